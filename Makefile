@@ -1,0 +1,31 @@
+# Every target sets up .venv on first use (a fresh machine needs only python3 and make).
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+export ANNY_CACHE_DIR ?= $(CURDIR)/$(VENV)/anny-cache
+export NUMBA_CACHE_DIR ?= $(CURDIR)/$(VENV)/numba-cache
+
+.PHONY: demo test bench setup clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	# torch 2.13.0 CPU lies on this disk; an unpinned torch would pull a CUDA build.
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[test,anny]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/trophies-graph demo --out out/demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	mkdir -p bench-results
+	$(VENV)/bin/trophies-graph bench fk --json bench-results/fk.json
+
+clean:
+	rm -rf $(VENV) out bench-results
