@@ -1,0 +1,164 @@
+"""The plain-numpy state of a reconstruction: cameras, people, floor, gravity, covariances.
+
+Both a solver's output and a synthetic scene's ground truth are an :class:`Estimate`, so metrics,
+exports and plots take the same object. Nothing here touches gtsam.
+
+Frames and shapes (T frames, C cameras, J joints, B shape parameters):
+
+- ``w_T_c`` (T, C, 4, 4): camera → world for every frame (a static camera repeats its pose);
+  ``camera_static`` (C,) says which cameras are static.
+- each :class:`PersonTrack`: ``w_T_root`` (T, 4, 4) canonical root frame → world (see
+  ``trophies_graph.body.model``), ``theta`` (T, 69) local joint rotations, ``betas`` (B,),
+  ``joints`` (T, J, 3) posed world joints (derived, kept so metrics need no body model),
+  ``present`` (T,) bool: frames where the person is estimated / exists; other frames are ignored.
+- ``floor`` (4,): plane ``n·x + d = 0`` with unit normal n pointing up, or None.
+- ``gravity`` (3,): unit gravity direction in the world (default −z).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from trophies_graph.errors import InputError, check_array
+
+FORMAT_VERSION = 1
+
+
+@dataclass
+class PersonTrack:
+    person_id: str
+    model: str
+    w_T_root: np.ndarray
+    theta: np.ndarray
+    betas: np.ndarray
+    joints: np.ndarray
+    present: np.ndarray
+    contact: np.ndarray | None = None  # (T, J) bool: joint in contact with the floor (ground truth)
+
+    def __post_init__(self):
+        T = len(self.w_T_root)
+        self.w_T_root = check_array(self.w_T_root, f"person {self.person_id} w_T_root", (T, 4, 4))
+        self.theta = check_array(self.theta, f"person {self.person_id} theta", (T, None))
+        self.betas = check_array(self.betas, f"person {self.person_id} betas", (None,))
+        self.joints = check_array(self.joints, f"person {self.person_id} joints", (T, None, 3))
+        self.present = check_array(self.present, f"person {self.person_id} present", (T,), dtype=bool)
+        if self.contact is not None:
+            self.contact = check_array(
+                self.contact, f"person {self.person_id} contact", (T, self.joints.shape[1]), dtype=bool
+            )
+
+
+@dataclass
+class Estimate:
+    camera_names: tuple[str, ...]
+    w_T_c: np.ndarray
+    camera_static: np.ndarray
+    people: list[PersonTrack]
+    times: np.ndarray
+    floor: np.ndarray | None = None
+    gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -1.0]))
+    covariances: dict[str, np.ndarray] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        T = len(self.times)
+        C = len(self.camera_names)
+        self.times = check_array(self.times, "estimate times", (T,))
+        self.w_T_c = check_array(self.w_T_c, "estimate w_T_c", (T, C, 4, 4))
+        self.camera_static = check_array(self.camera_static, "estimate camera_static", (C,), dtype=bool)
+        if self.floor is not None:
+            self.floor = check_array(self.floor, "estimate floor", (4,))
+        self.gravity = check_array(self.gravity, "estimate gravity", (3,))
+        for p in self.people:
+            if len(p.w_T_root) != T:
+                raise InputError(f"person {p.person_id}: {len(p.w_T_root)} frames, estimate has {T}")
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.times)
+
+    def person(self, person_id: str) -> PersonTrack:
+        for p in self.people:
+            if p.person_id == person_id:
+                return p
+        raise InputError(f"no person {person_id!r}; people: {[p.person_id for p in self.people]}")
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path) -> Path:
+        """Write to ``path`` (.npz) atomically: a temp file in the same folder, then rename."""
+        path = Path(path)
+        arrays = {
+            "w_T_c": self.w_T_c, "camera_static": self.camera_static, "times": self.times,
+            "gravity": self.gravity,
+        }
+        if self.floor is not None:
+            arrays["floor"] = self.floor
+        people_meta = []
+        for i, p in enumerate(self.people):
+            people_meta.append({"person_id": p.person_id, "model": p.model})
+            for name in ("w_T_root", "theta", "betas", "joints", "present", "contact"):
+                value = getattr(p, name)
+                if value is not None:
+                    arrays[f"person{i}/{name}"] = value
+        for name, cov in self.covariances.items():
+            arrays[f"cov/{name}"] = cov
+        meta = {
+            "format": "trophies_graph.estimate", "version": FORMAT_VERSION,
+            "camera_names": list(self.camera_names), "people": people_meta, "info": self.info,
+        }
+        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, **arrays)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path) -> "Estimate":
+        path = Path(path)
+        try:
+            data = np.load(path, allow_pickle=False)
+            meta = json.loads(bytes(data["meta"]).decode())
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such estimate file") from None
+        except Exception as exc:  # zip/json corruption of any kind
+            raise InputError(f"{path}: not a readable trophies_graph estimate ({exc})") from None
+        if meta.get("format") != "trophies_graph.estimate":
+            raise InputError(f"{path}: not a trophies_graph estimate (format {meta.get('format')!r})")
+        if meta.get("version", 0) > FORMAT_VERSION:
+            raise InputError(
+                f"{path}: estimate format version {meta['version']} is newer than this library's "
+                f"{FORMAT_VERSION}; upgrade trophies_graph"
+            )
+
+        def get(key):
+            if key not in data.files:
+                raise InputError(f"{path}: missing array {key!r}")
+            return data[key]
+
+        people = []
+        for i, pm in enumerate(meta["people"]):
+            contact_key = f"person{i}/contact"
+            people.append(PersonTrack(
+                pm["person_id"], pm["model"], get(f"person{i}/w_T_root"), get(f"person{i}/theta"),
+                get(f"person{i}/betas"), get(f"person{i}/joints"), get(f"person{i}/present"),
+                data[contact_key] if contact_key in data.files else None,
+            ))
+        covs = {k[4:]: data[k] for k in data.files if k.startswith("cov/")}
+        return cls(
+            tuple(meta["camera_names"]), get("w_T_c"), get("camera_static"), people, get("times"),
+            data["floor"] if "floor" in data.files else None, get("gravity"), covs, meta.get("info", {}),
+        )
