@@ -18,14 +18,13 @@ Frames and shapes (T frames, C cameras, J joints, B shape parameters):
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.storage import load_npz, save_npz
 
 FORMAT_VERSION = 1
 
@@ -91,8 +90,7 @@ class Estimate:
 
     # ------------------------------------------------------------------ persistence
     def save(self, path) -> Path:
-        """Write to ``path`` (.npz) atomically: a temp file in the same folder, then rename."""
-        path = Path(path)
+        """Write to ``path`` (.npz), atomically and deterministically (``storage.save_npz``)."""
         arrays = {
             "w_T_c": self.w_T_c, "camera_static": self.camera_static, "times": self.times,
             "gravity": self.gravity,
@@ -113,29 +111,16 @@ class Estimate:
             "camera_names": list(self.camera_names), "people": people_meta, "info": self.info,
         }
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return save_npz(path, arrays)
 
     @classmethod
     def load(cls, path) -> "Estimate":
         path = Path(path)
+        data = load_npz(path, "trophies_graph estimate")
         try:
-            data = np.load(path, allow_pickle=False)
             meta = json.loads(bytes(data["meta"]).decode())
-        except FileNotFoundError:
-            raise InputError(f"{path}: no such estimate file") from None
-        except Exception as exc:  # zip/json corruption of any kind
-            raise InputError(f"{path}: not a readable trophies_graph estimate ({exc})") from None
+        except (KeyError, ValueError) as exc:
+            raise InputError(f"{path}: estimate has no readable manifest 'meta' ({exc})") from None
         if meta.get("format") != "trophies_graph.estimate":
             raise InputError(f"{path}: not a trophies_graph estimate (format {meta.get('format')!r})")
         if meta.get("version", 0) > FORMAT_VERSION:
@@ -145,7 +130,7 @@ class Estimate:
             )
 
         def get(key):
-            if key not in data.files:
+            if key not in data:
                 raise InputError(f"{path}: missing array {key!r}")
             return data[key]
 
@@ -155,10 +140,10 @@ class Estimate:
             people.append(PersonTrack(
                 pm["person_id"], pm["model"], get(f"person{i}/w_T_root"), get(f"person{i}/theta"),
                 get(f"person{i}/betas"), get(f"person{i}/joints"), get(f"person{i}/present"),
-                data[contact_key] if contact_key in data.files else None,
+                data.get(contact_key),
             ))
-        covs = {k[4:]: data[k] for k in data.files if k.startswith("cov/")}
+        covs = {k[4:]: v for k, v in data.items() if k.startswith("cov/")}
         return cls(
             tuple(meta["camera_names"]), get("w_T_c"), get("camera_static"), people, get("times"),
-            data["floor"] if "floor" in data.files else None, get("gravity"), covs, meta.get("info", {}),
+            data.get("floor"), get("gravity"), covs, meta.get("info", {}),
         )

@@ -1,0 +1,94 @@
+"""Command line: ``trophies-graph COMMAND ...`` (``--help`` on any command lists its options).
+
+Each command's work lives in its own module; this file only parses arguments and dispatches.
+Benchmarks print a table and, with ``--json PATH``, write their figures as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+
+from trophies_graph.errors import TrophiesGraphError
+
+#: bench name → module exposing ``run(quick: bool) -> dict`` and ``format_table(dict) -> str``.
+BENCHMARKS = {
+    "fk": "trophies_graph.bench.fk",
+    "synth": "trophies_graph.bench.synth",
+}
+
+
+def _write_json(result: dict, path: str | None) -> None:
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(result, indent=2, sort_keys=True, default=float) + "\n")
+        print(f"wrote {path}")
+
+
+def _cmd_bench(args) -> None:
+    names = list(BENCHMARKS) if args.name == "all" else [args.name]
+    results = {}
+    for name in names:
+        mod = importlib.import_module(BENCHMARKS[name])
+        result = mod.run(quick=args.quick)
+        print(mod.format_table(result))
+        results[name] = result
+    _write_json(results if args.name == "all" else results[names[0]], args.json)
+
+
+def _cmd_synth(args) -> None:
+    from trophies_graph import synth
+
+    scene = synth.generate(args.preset, seed=args.seed, frames=args.frames)
+    out = Path(args.out)
+    scene.save(out)
+    print(f"wrote {args.preset} (seed {args.seed}, {scene.session.n_frames} frames, "
+          f"{scene.session.n_cameras} cameras, {scene.session.n_people} people) to {out}")
+
+
+def _cmd_eval(args) -> None:
+    from trophies_graph import evaluate
+
+    evaluate.main(args.estimate, args.ground_truth, json_path=args.json)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="trophies-graph", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("bench", help="run a benchmark; prints a table, --json writes the figures")
+    p.add_argument("name", choices=[*BENCHMARKS, "all"])
+    p.add_argument("--quick", action="store_true", help="smaller problem, for a fast check")
+    p.add_argument("--json", metavar="PATH", help="write the figures as JSON")
+    p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("synth", help="generate a synthetic session with ground truth")
+    p.add_argument("--preset", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=None, help="override the preset's frame count")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(func=_cmd_synth)
+
+    p = sub.add_parser("eval", help="score an estimate against ground truth")
+    p.add_argument("estimate", metavar="ESTIMATE")
+    p.add_argument("ground_truth", metavar="GROUND_TRUTH")
+    p.add_argument("--json", metavar="PATH")
+    p.set_defaults(func=_cmd_eval)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except TrophiesGraphError as exc:
+        print(f"trophies-graph {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
