@@ -114,33 +114,48 @@ def distort_kernel(intr, x, y):
 
 
 @njit(cache=True, error_model="numpy")
-def project_point_kernel(intr, X, Y, Z, J):
+def project_point_scalar(fx, fy, cx, cy, k1, k2, p1, p2, k3, X, Y, Z):
     """Project one camera-frame point (X, Y, Z) (m) to pixels with OpenCV distortion.
 
-    Returns (u, v, valid) and writes J (2×3) = ∂(u, v)/∂(X, Y, Z). For Z ≤ MIN_DEPTH returns
-    (0, 0, False) and J = 0. u = fx·xd + cx, v = fy·yd + cy (see :func:`distort_kernel`).
+    Scalars only (no arrays, so it inlines into loops without overhead). Returns
+    (u, v, valid, J00, J01, J02, J10, J11, J12) with J = ∂(u, v)/∂(X, Y, Z) (2×3):
+    u = fx·xd + cx, v = fy·yd + cy (see :func:`distort_kernel`), and with (x, y) = (X, Y)/Z,
+    ``J = diag(fx, fy) · ∂(xd, yd)/∂(x, y) · [[1, 0, −x], [0, 1, −y]] / Z``.
+    For Z ≤ MIN_DEPTH returns (0, 0, False, 0, …, 0).
     """
     if not Z > MIN_DEPTH:
-        for i in range(2):
-            for j in range(3):
-                J[i, j] = 0.0
-        return 0.0, 0.0, False
+        return 0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     iz = 1.0 / Z
     x = X * iz
     y = Y * iz
-    xd, yd, jxx, jxy, jyx, jyy = distort_kernel(intr, x, y)
-    fx, fy = intr[0], intr[1]
-    a = fx * jxx * iz
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    r6 = r4 * r2
+    a1 = 2.0 * x * y
+    a2 = r2 + 2.0 * x * x
+    a3 = r2 + 2.0 * y * y
+    cdist = 1.0 + k1 * r2 + k2 * r4 + k3 * r6
+    xd = x * cdist + p1 * a1 + p2 * a2
+    yd = y * cdist + p1 * a3 + p2 * a1
+    dc = 2.0 * (k1 + 2.0 * k2 * r2 + 3.0 * k3 * r4)
+    jxy = x * y * dc + 2.0 * p1 * x + 2.0 * p2 * y
+    a = fx * (cdist + x * x * dc + 2.0 * p1 * y + 6.0 * p2 * x) * iz
     b = fx * jxy * iz
-    c = fy * jyx * iz
-    d = fy * jyy * iz
-    J[0, 0] = a
-    J[0, 1] = b
-    J[0, 2] = -(a * x + b * y)
-    J[1, 0] = c
-    J[1, 1] = d
-    J[1, 2] = -(c * x + d * y)
-    return xd * fx + intr[2], yd * fy + intr[3], True
+    c = fy * jxy * iz
+    d = fy * (cdist + y * y * dc + 6.0 * p1 * y + 2.0 * p2 * x) * iz
+    return (xd * fx + cx, yd * fy + cy, True,
+            a, b, -(a * x + b * y), c, d, -(c * x + d * y))
+
+
+@njit(cache=True, error_model="numpy")
+def project_point_kernel(intr, X, Y, Z, J):
+    """Array form of :func:`project_point_scalar`: ``intr`` (9,) from :meth:`Intrinsics.as_array`.
+
+    Returns (u, v, valid) and writes J (2×3) = ∂(u, v)/∂(X, Y, Z) (0 when not valid).
+    """
+    u, v, ok, J[0, 0], J[0, 1], J[0, 2], J[1, 0], J[1, 1], J[1, 2] = project_point_scalar(
+        intr[0], intr[1], intr[2], intr[3], intr[4], intr[5], intr[6], intr[7], intr[8], X, Y, Z)
+    return u, v, ok
 
 
 @njit(cache=True, error_model="numpy")

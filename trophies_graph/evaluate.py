@@ -58,7 +58,7 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     "foot_skate_mm": ("mm/frame", "horizontal motion in GT contact"),
     "gravity_err_deg": ("deg", "gravity after the camera SE(3)"),
     "floor_normal_err_deg": ("deg", "floor normal after the camera SE(3)"),
-    "scale_err_pct": ("%", "|s−1|·100, Sim(3) of camera centres"),
+    "scale_err_pct": ("%", "|s−1|·100, Sim(3) of camera centres (of joints without cameras)"),
 }
 #: metrics reported per person under ``people`` (besides ``n_frames`` and ``coverage``).
 PERSON_METRICS = (
@@ -238,8 +238,10 @@ def format_table(metrics: dict) -> str:
     """A readable table: one row per metric with value, unit and convention, then the
     per-person breakdown (rows = people) and the alignment / scale sources."""
     rows = [("metric", "value", "unit", "convention")]
+    chunk = (metrics.get("meta") or {}).get("chunk_frames", 100)
     for key, (unit, conv) in METRIC_INFO.items():
         if key in metrics:
+            conv = conv.replace("chunks of 100 frames", f"chunks of {chunk} frames")
             rows.append((key, _fmt(metrics[key]), unit, conv))
     widths = [max(len(r[i]) for r in rows) for i in range(4)]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]

@@ -243,40 +243,61 @@ def right_jacobian_inv(w) -> np.ndarray:
 
 
 __all__ = [
-    "check_poses", "coefficients_kernel", "exp_jl_kernel", "exp_kernel", "exp_so3", "hat", "jl_inv_kernel",
-    "left_jacobian", "left_jacobian_inv", "log_kernel", "log_so3", "right_jacobian",
+    "ORTHO_TOL", "as_pose_array", "check_poses", "coefficients_kernel", "exp_jl_kernel", "exp_kernel", "exp_so3", "hat", "jl_inv_kernel",
+    "left_jacobian", "left_jacobian_inv", "log_kernel", "log_so3", "pose_code_kernel", "right_jacobian",
     "right_jacobian_inv",
 ]
 
 
 # --------------------------------------------------------------------------- rigid-pose checks
 
-_ORTHO_TOL = 1e-5  # max |RᵀR − I| accepted for a rotation block (float32-sourced poses pass)
+ORTHO_TOL = 1e-5  # max |RᵀR − I| accepted for a rotation block (float32-sourced poses pass)
+
+
+@njit(cache=True)
+def pose_code_kernel(M, tol):
+    """0 if the 4×4 ``M`` is a finite rigid transform, else 1 not finite, 2 last row not
+    [0, 0, 0, 1] (to 1e-9), 3 rotation block not orthonormal within ``tol`` or det ≤ 0."""
+    for i in range(4):
+        for j in range(4):
+            if not math.isfinite(M[i, j]):
+                return 1
+    if abs(M[3, 0]) > 1e-9 or abs(M[3, 1]) > 1e-9 or abs(M[3, 2]) > 1e-9 or abs(M[3, 3] - 1.0) > 1e-9:
+        return 2
+    for i in range(3):
+        for j in range(3):
+            s = M[0, i] * M[0, j] + M[1, i] * M[1, j] + M[2, i] * M[2, j]
+            if abs(s - (1.0 if i == j else 0.0)) > tol:
+                return 3
+    det = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+           - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+           + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+    if det <= 0.0:
+        return 3
+    return 0
 
 
 @njit(cache=True)
 def _first_bad_pose(a, tol):
-    """(index, code) of the first bad 4×4 in a (N,4,4); code 0 ok, 1 not finite, 2 last row, 3 R."""
+    """(index, code) of the first bad 4×4 in a (N,4,4) (see :func:`pose_code_kernel`), or (−1, 0)."""
     for n in range(a.shape[0]):
-        M = a[n]
-        for i in range(4):
-            for j in range(4):
-                if not math.isfinite(M[i, j]):
-                    return n, 1
-        if (abs(M[3, 0]) > 1e-9 or abs(M[3, 1]) > 1e-9 or abs(M[3, 2]) > 1e-9
-                or abs(M[3, 3] - 1.0) > 1e-9):
-            return n, 2
-        for i in range(3):
-            for j in range(3):
-                s = M[0, i] * M[0, j] + M[1, i] * M[1, j] + M[2, i] * M[2, j]
-                if abs(s - (1.0 if i == j else 0.0)) > tol:
-                    return n, 3
-        det = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
-               - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
-               + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
-        if det <= 0.0:
-            return n, 3
+        code = pose_code_kernel(a[n], tol)
+        if code:
+            return n, code
     return -1, 0
+
+
+def as_pose_array(x):
+    """``x`` with gtsam ``Pose3`` objects (anything with ``.matrix()``, or nested lists of them)
+    replaced by their 4×4 matrices; arrays pass through unchanged."""
+    if isinstance(x, np.ndarray):
+        return x
+    if hasattr(x, "matrix") and callable(x.matrix):
+        return np.asarray(x.matrix(), dtype=np.float64)
+    if isinstance(x, (list, tuple)) and len(x) and (
+            hasattr(x[0], "matrix") or (isinstance(x[0], (list, tuple)) and len(x[0]) and hasattr(x[0][0], "matrix"))):
+        return np.array([as_pose_array(e) for e in x], dtype=np.float64)
+    return x
 
 
 def check_poses(x, name: str, lead: tuple) -> np.ndarray:
@@ -287,13 +308,9 @@ def check_poses(x, name: str, lead: tuple) -> np.ndarray:
     a last row other than [0, 0, 0, 1], and rotation blocks that are not orthonormal with det +1
     (tolerance 1e-5 on RᵀR − I).
     """
-    if hasattr(x, "matrix") and callable(x.matrix):
-        x = x.matrix()
-    elif isinstance(x, (list, tuple)) and x and hasattr(np.ravel(np.asarray(x, dtype=object))[0], "matrix"):
-        x = np.array([[p.matrix() for p in row] if isinstance(row, (list, tuple)) else row.matrix()
-                      for row in x])
+    x = as_pose_array(x)
     a = check_array(x, name, (*lead, 4, 4), finite=False)
-    n, code = _first_bad_pose(a.reshape(-1, 4, 4), _ORTHO_TOL)
+    n, code = _first_bad_pose(a.reshape(-1, 4, 4), ORTHO_TOL)
     if code:
         idx = tuple(int(i) for i in np.unravel_index(n, a.shape[:-2])) if a.ndim > 2 else ()
         where = f" (at index {idx})" if idx else ""

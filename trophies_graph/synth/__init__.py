@@ -127,8 +127,9 @@ def _script(rng, radius, n_frames, fps):
 
 
 def _ego_script(rng, radius):
+    """Walks between points on a ring of the capture area (people watch each other across it)."""
     def waypoint():
-        r = radius * np.sqrt(rng.uniform(0.1, 1.0))
+        r = radius * rng.uniform(0.6, 1.0)
         a = rng.uniform(0, 2 * np.pi)
         return (r * np.cos(a), r * np.sin(a))
 
@@ -194,7 +195,8 @@ def generate(preset: str, seed: int = 0, frames: int | None = None, **overrides)
         script = _ego_script(rng, cfg.area_radius) if cfg.ego else _script(rng, cfg.area_radius, T, fps)
         w_T_root, theta, _ = synthesize(model, betas, script, T, fps, start_xy=start,
                                         start_heading=rng.uniform(-np.pi, np.pi), floor=floor,
-                                        seed=int(rng.integers(1 << 31)))
+                                        seed=int(rng.integers(1 << 31)),
+                                        look_at=(0.0, 0.0) if cfg.ego else None)
         fk = forward_kinematics(model, w_T_root, theta, betas, layout=cfg.layout)
         joints = forward_kinematics(model, w_T_root, theta, betas, layout="joints")
         kp_world[h] = fk.points

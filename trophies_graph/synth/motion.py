@@ -379,10 +379,12 @@ def _leg_ik(g: BodyGeometry, side: str, R_pelvis, hip_w, ankle_w, R_foot):
 
 
 def synthesize(model: BodyModel, betas, script, n_frames, fps=30.0, start_xy=(0.0, 0.0),
-               start_heading=0.0, floor: Floor | None = None, seed=0):
+               start_heading=0.0, floor: Floor | None = None, seed=0, look_at=None):
     """Root poses (T, 4, 4) and joint rotations (T, 69) of one person following ``script``.
 
-    Also returns the per-frame ``planted`` (2, T) plan of the left/right foot.
+    ``look_at`` (x, y): the person turns trunk, neck and head (up to ±70° in all) to look at
+    that world point, as people do when they watch others. Also returns the per-frame
+    ``planted`` (2, T) plan of the left/right foot.
     """
     floor = floor or Floor()
     rng = np.random.default_rng(seed)
@@ -438,10 +440,16 @@ def synthesize(model: BodyModel, betas, script, n_frames, fps=30.0, start_xy=(0.
     # trunk: counter the pelvis lean partly, arms swing against the legs, head looks ahead
     swing = 0.35 * wgt * np.sin(ph)
     spine = _rot_x(0.2 * lean) @ _rot_y(-0.1 * wgt * np.sin(ph))
-    for name in ("spine1", "spine2", "spine3"):
+    yaw = np.zeros(T)
+    if look_at is not None:
+        d = np.asarray(look_at, dtype=float)[None] - P[:, :2]
+        yaw = np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - heading)))
+        yaw = gaussian_filter1d(np.clip(yaw, -1.2, 1.2), 0.3 * fps, mode="nearest")
+    for name in ("spine1", "spine2"):
         theta[:, _J[name] - 1] = log_so3(spine)
-    theta[:, _J["neck"] - 1] = log_so3(_rot_x(-0.5 * lean))
-    theta[:, _J["head"] - 1] = log_so3(_rot_x(-0.3 * lean - 0.1 * lean))
+    theta[:, _J["spine3"] - 1] = log_so3(spine @ _rot_y(0.3 * yaw))
+    theta[:, _J["neck"] - 1] = log_so3(_rot_x(-0.5 * lean) @ _rot_y(0.4 * yaw))
+    theta[:, _J["head"] - 1] = log_so3(_rot_x(-0.4 * lean) @ _rot_y(0.3 * yaw))
     jitter = rng.normal(0.0, 0.05, 4)
     for sgn, side, sw in ((1.0, "left", swing), (-1.0, "right", -swing)):
         lower = _rot_z(-sgn * (1.25 + jitter[0]))

@@ -128,22 +128,25 @@ def _pixel_rays(intr: Intrinsics, uv):
 
 
 def person_mask(intr: Intrinsics, w_T_c, joints, parents, grid=(48, 27), radius=0.11):
-    """Coarse mask (h, w) bool of one posed body: capsules of ``radius`` m around its bones."""
+    """Coarse mask (h, w) bool of one posed body: its bones drawn as thick lines of ``radius`` m."""
+    import cv2
+
     gw, gh = grid
     sx, sy = intr.width / gw, intr.height / gh
-    a = joints[1:]
-    b = joints[np.asarray(parents[1:])]
-    s = np.linspace(0.0, 1.0, 6)
-    pts = (a[:, None] * (1 - s)[None, :, None] + b[:, None] * s[None, :, None]).reshape(-1, 3)
-    pc = world_to_camera(w_T_c, pts)
+    child, par = np.arange(1, len(joints)), np.asarray(parents[1:])
+    pc = world_to_camera(w_T_c, joints)
+    mask = np.zeros((gh, gw), np.uint8)
     front = pc[:, 2] > 0.1
-    if not front.any():
-        return np.zeros((gh, gw), bool)
-    uv = _project_uv(intr, w_T_c, pts[front])
-    r_px = intr.fx * radius / pc[front, 2]
-    cols = (np.arange(gw) + 0.5) * sx - 0.5
-    rows = (np.arange(gh) + 0.5) * sy - 0.5
-    du = (cols[None, :] - uv[:, [0]]) ** 2  # (P, w)
-    dv = (rows[None, :] - uv[:, [1]]) ** 2  # (P, h)
-    inside = dv[:, :, None] + du[:, None, :] <= (r_px * r_px)[:, None, None]
-    return inside.any(axis=0)
+    ok = front[child] & front[par]
+    if not ok.any():
+        return mask.astype(bool)
+    uv = np.full((len(joints), 2), np.nan)
+    uv[front] = _project_uv(intr, w_T_c, joints[front])
+    grid_uv = (uv + 0.5) / np.array([sx, sy]) - 0.5  # image pixels → grid pixels
+    for a, b in zip(child[ok], par[ok]):
+        r = intr.fx * radius / (0.5 * (pc[a, 2] + pc[b, 2])) / sx
+        pa, pb = grid_uv[a], grid_uv[b]
+        if np.all(np.abs(np.concatenate([pa, pb])) < 1e4):
+            cv2.line(mask, tuple(np.round(pa * 16).astype(int)), tuple(np.round(pb * 16).astype(int)), 1,
+                     thickness=max(1, int(round(2 * r))), lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool)
