@@ -97,6 +97,8 @@ def test_motion_is_anatomically_plausible(static4):
     th = static4.truth.people[0].theta.reshape(-1, 23, 3)
     ang = np.degrees(np.linalg.norm(th, axis=-1))
     assert ang.max() < 120.0
+    d2 = np.linalg.norm(th[2:] - 2 * th[1:-1] + th[:-2], axis=-1)
+    assert d2.max() < 0.5, "joint rotations are smooth (no axis-angle flips, no impossible twists)"
     for side in ("left", "right"):
         knee = th[:, SMPL24_JOINTS.index(f"{side}_knee") - 1]
         assert np.all(knee[:, 0] >= -1e-6), "knees never hyperextend (flexion about +x is positive)"

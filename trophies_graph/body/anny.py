@@ -34,8 +34,9 @@ are folded into the mapped joints).
 ``Σ_b w_vb G_{j(b)} o_vb``. A regressed keypoint ``Σ_v r_kv v`` is therefore exactly
 ``Σ_j W_kj G_j o_kj(β)`` with constant weights ``W_kj = Σ_{v, b: j(b)=j} r_kv w_vb`` and offsets
 ``o_kj(β)`` (joint frame, metres) nonlinear in β. No blending approximation is involved: the FK of
-:mod:`trophies_graph.body.kinematics` reproduces Anny's posed joints and ``KeypointsRegressor.coco``
-to rounding (≈1e-15 m). ``keypoint_offsets`` returns the exact ``o(β)`` and ``∂o/∂β``;
+:mod:`trophies_graph.body.kinematics` reproduces Anny's posed joints to rounding (≈2e-15 m) and
+``KeypointsRegressor.coco`` to ≈1e-6 m (entries lighter than ``MIN_WEIGHT`` = 1e-6 are dropped:
+107 → 77 attachments for ``coco23``). ``keypoint_offsets`` returns the exact ``o(β)`` and ``∂o/∂β``;
 ``attachments()`` gives their tangent at ``REFERENCE_BETAS`` (``offset0 = o(β_ref) − ∂o·β_ref``,
 ``offset_dirs = ∂o(β_ref)``) as the protocol's linear form.
 
@@ -56,24 +57,29 @@ Canonical keypoints placed (every layout of :mod:`trophies_graph.body.layouts` w
 :class:`InputError`); reference ``REFERENCE_BETAS`` = 0.5 each (Anny's default). Anny interpolates
 blend shapes piecewise-linearly between anchors (muscle and weight have a kink at 0.5, age at 1/3
 and 2/3): J(β) and o(β) are continuous, their derivatives (exact, torch forward-mode autograd
-through Anny's own code) are one-sided there. Results per β are cached (LRU).
+through Anny's own code) are one-sided there. Results per β are cached (LRU of 32 shapes); a new
+β costs ≈20–40 ms (one forward-mode pass of a small Anny sub-model), a cached one a few µs.
 
 **Cost and cache.** ``import trophies_graph.body.anny`` imports neither torch nor anny;
-``AnnyBody()`` imports anny (≈3 s with torch) and the Anny model is built on first use. The first
-build ever runs ``anny.Anny()`` from source data (≈60–70 s, ≈1.7 GB RAM) and writes ≈790 MB to
-the cache directory: ``$ANNY_CACHE_DIR`` if set, else ``~/.cache/trophies_graph/anny``
-(``$XDG_CACHE_HOME`` respected). Only the ≈51 MB compact file is needed afterwards, so the files
-that this first build created besides it are deleted (``prune_cache=False`` keeps them, e.g. if
-other Anny configurations will be built from the same directory). Later starts take ≈0.5 s, plus
-≈0.1 s to derive the keypoint tables. Anny imports ``warp-lang``; its start-up banner on stdout
-is silenced (log level raised to warnings) when warp was not already imported.
+``AnnyBody()`` imports anny (≈3–4 s with torch and warp); the Anny model is built on first use
+(:meth:`AnnyBody.load`) and shared by the instances of a process. The first build on a machine runs
+``anny.Anny()`` from its source data (measured 60–85 s on 2 shared cores, peak ≈1.8 GB RAM) and
+writes ≈790 MB to the cache directory: ``$ANNY_CACHE_DIR`` if set, else
+``$XDG_CACHE_HOME/trophies_graph/anny`` (``~/.cache/trophies_graph/anny``). Only the 51 MB compact
+file is needed afterwards, so the files this first build created besides it are deleted (files
+already there are never touched; ``prune_cache=False`` keeps everything, e.g. if other Anny
+configurations will be built from the same directory). Later loads take ≈0.5 s, and the first
+shape evaluation ≈0.6 s (torch warm-up). Anny imports ``warp-lang``; its start-up banner on
+stdout is silenced (log level raised to warnings) when warp was not already imported.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import warnings
 from collections import OrderedDict
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -193,11 +199,25 @@ def _build_anny(cache_dir: Path, prune_cache: bool):
     return model
 
 
-_CORES: dict[tuple[str, bool], "_AnnyCore"] = {}
+@contextmanager
+def _one_thread(torch):
+    """Run torch single-threaded inside (restored after): the sub-model's ops are tiny, and on
+    busy shared cores torch's intra-op threads made them 10–20× slower (measured)."""
+    n = torch.get_num_threads()
+    if n > 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if n > 1:
+            torch.set_num_threads(n)
+
+
+_CORES: dict[str, "_AnnyCore"] = {}
 
 
 def _core(cache_dir: Path, prune_cache: bool) -> "_AnnyCore":
-    key = (str(cache_dir.resolve()), bool(prune_cache))
+    key = str(cache_dir.expanduser().resolve())
     core = _CORES.get(key)
     if core is None:
         core = _CORES[key] = _AnnyCore(_build_anny(cache_dir, prune_cache))
@@ -349,7 +369,8 @@ class _AnnyCore:
         keep = self.entry_w >= MIN_WEIGHT
         self.entry_base, self.entry_joint = self.entry_base[keep], self.entry_joint[keep]
         self.S, self.entry_w = self.S[keep], self.entry_w[keep]
-        self.entry_w /= np.bincount(self.entry_base, weights=self.entry_w, minlength=len(self.base_names))[self.entry_base]
+        totals = np.bincount(self.entry_base, weights=self.entry_w, minlength=len(self.base_names))
+        self.entry_w /= totals[self.entry_base]
         self.base_entries = {name: np.flatnonzero(self.entry_base == p) for p, name in enumerate(self.base_names)}
 
         # ---- canonical keypoint name -> [(base name, coefficient)]
@@ -388,7 +409,9 @@ class _AnnyCore:
         B = len(PHENOTYPES)
         dt = self.sub.dtype
         pose = torch.from_numpy(self._rest_pose(B)).to(dt)
-        with torch.no_grad(), fwAD.dual_level():
+        with _one_thread(torch), torch.no_grad(), fwAD.dual_level(), warnings.catch_warnings():
+            # torch's forward-AD decompositions use torch.jit.script on first use and warn about it
+            warnings.filterwarnings("ignore", message=".*torch.jit.script.* is deprecated", category=DeprecationWarning)
             phen = fwAD.make_dual(torch.from_numpy(np.tile(betas, (B, 1))).to(dt), torch.eye(B, dtype=dt))
             out = self.sub(pose_parameters=pose, phenotype_kwargs=phen, pose_parameterization="local-ref")
             h = fwAD.unpack_dual(out["bone_poses"][..., :3, 3])
@@ -411,7 +434,7 @@ class _AnnyCore:
         """Canonical rest bone heads (N,nb,3) for N shapes (N,6), no derivatives, not cached."""
         torch = self.torch
         dt = self.sub.dtype
-        with torch.no_grad():
+        with _one_thread(torch), torch.no_grad():
             out = self.sub(pose_parameters=torch.from_numpy(self._rest_pose(len(betas))).to(dt),
                            phenotype_kwargs=torch.from_numpy(betas).to(dt), pose_parameterization="local-ref")
         return out["bone_poses"][..., :3, 3].cpu().numpy()

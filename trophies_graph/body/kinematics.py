@@ -46,13 +46,15 @@ from trophies_graph.errors import InputError, check_array
 
 @njit(cache=True, error_model="numpy")
 def fk_frame_kernel(root, theta, parents, rel, drel, att_kp, att_joint, att_w, att_off, att_doff,
-                    ch_ptr, ch_joint, Rw, cw, M, dcw, P, dR, dT, dB, jac):
+                    ch_ptr, ch_joint, ch_slot, Rw, cw, M, dcw, P, dR, blocks, dB, jac):
     """Forward kinematics of one frame into preallocated arrays (no allocation, no checks).
 
     In: root (4,4), theta (3(J−1),), the constants of :class:`BodyKernel`.
     Out: Rw (J,3,3) world joint rotations, cw (J,3) world joint centres, P (K,3) keypoints; with
-    ``jac`` also the scratch M (J,3,3) = R_p J_l(θ_j) and dcw (J,3,B) = ∂c_j/∂β, and the dense
-    Jacobians dR (K,3,6) = ∂p_k/∂ξ_root, dT (K,3,3(J−1)) = ∂p_k/∂θ, dB (K,3,B) = ∂p_k/∂β.
+    ``jac`` also the scratch M (J,3,3) = R_p J_l(θ_j) and dcw (J,3,B) = ∂c_j/∂β, and the
+    Jacobians dR (K,3,6) = ∂p_k/∂ξ_root, dB (K,3,B) = ∂p_k/∂β and blocks (nnz,3,3): the non-zero
+    3×3 blocks ∂p_k/∂θ_j, block s belonging to keypoint k for kb_ptr[k] ≤ s < kb_ptr[k+1] and to
+    joint kb_joint[s] (see :class:`BodyKernel`).
     """
     J = parents.shape[0]
     B = drel.shape[2]
@@ -83,7 +85,7 @@ def fk_frame_kernel(root, theta, parents, rel, drel, att_kp, att_joint, att_w, a
                     dcw[j, i, b] = dcw[p, i, b] + r0 * drel[j, 0, b] + r1 * drel[j, 1, b] + r2 * drel[j, 2, b]
     P[:, :] = 0.0
     if jac:
-        dT[:, :, :] = 0.0
+        blocks[:, :, :] = 0.0
         dB[:, :, :] = 0.0
     for a in range(att_kp.shape[0]):
         k = att_kp[a]
@@ -105,13 +107,13 @@ def fk_frame_kernel(root, theta, parents, rel, drel, att_kp, att_joint, att_w, a
                                     + ri2 * att_doff[a, 2, b])
         for c in range(ch_ptr[a], ch_ptr[a + 1]):
             i = ch_joint[c]
-            o = 3 * (i - 1)
+            s = ch_slot[c]
             dx, dy, dz = px - cw[i, 0], py - cw[i, 1], pz - cw[i, 2]
             for m in range(3):  # column m of −[p_a − c_i]× M_i = M_i[:, m] × (p_a − c_i)
                 mx, my, mz = M[i, 0, m], M[i, 1, m], M[i, 2, m]
-                dT[k, 0, o + m] += w * (my * dz - mz * dy)
-                dT[k, 1, o + m] += w * (mz * dx - mx * dz)
-                dT[k, 2, o + m] += w * (mx * dy - my * dx)
+                blocks[s, 0, m] += w * (my * dz - mz * dy)
+                blocks[s, 1, m] += w * (mz * dx - mx * dz)
+                blocks[s, 2, m] += w * (mx * dy - my * dx)
     if jac:
         for k in range(K):
             dx, dy, dz = P[k, 0] - cw[0, 0], P[k, 1] - cw[0, 1], P[k, 2] - cw[0, 2]
@@ -127,9 +129,10 @@ def fk_frame_kernel(root, theta, parents, rel, drel, att_kp, att_joint, att_w, a
 
 @njit(cache=True)
 def unpack_constants(ints, floats):
-    """Views of the packed constants of a :class:`BodyKernel`, in ``fk_frame_kernel`` order."""
-    J, A, B, NC = ints[0], ints[1], ints[2], ints[3]
-    o = 4
+    """Views of the packed constants of a :class:`BodyKernel`, in ``fk_frame_kernel`` order,
+    then kb_ptr and kb_joint."""
+    J, K, A, B, NC, NNZ = ints[0], ints[1], ints[2], ints[3], ints[4], ints[5]
+    o = 6
     parents = ints[o:o + J]
     o += J
     att_kp = ints[o:o + A]
@@ -139,6 +142,12 @@ def unpack_constants(ints, floats):
     ch_ptr = ints[o:o + A + 1]
     o += A + 1
     ch_joint = ints[o:o + NC]
+    o += NC
+    ch_slot = ints[o:o + NC]
+    o += NC
+    kb_ptr = ints[o:o + K + 1]
+    o += K + 1
+    kb_joint = ints[o:o + NNZ]
     f = 0
     rel = floats[f:f + 3 * J].reshape((J, 3))
     f += 3 * J
@@ -149,30 +158,39 @@ def unpack_constants(ints, floats):
     att_off = floats[f:f + 3 * A].reshape((A, 3))
     f += 3 * A
     att_doff = floats[f:f + 3 * A * B].reshape((A, 3, B))
-    return parents, rel, drel, att_kp, att_joint, att_w, att_off, att_doff, ch_ptr, ch_joint
+    return (parents, rel, drel, att_kp, att_joint, att_w, att_off, att_doff, ch_ptr, ch_joint,
+            ch_slot, kb_ptr, kb_joint)
 
 
 @njit(cache=True, error_model="numpy")
 def _fk_batch(roots, thetas, ints, floats, points, joints, rotations, d_root, d_theta, d_beta, jac):
-    parents, rel, drel, att_kp, att_joint, att_w, att_off, att_doff, ch_ptr, ch_joint = unpack_constants(ints, floats)
+    (parents, rel, drel, att_kp, att_joint, att_w, att_off, att_doff, ch_ptr, ch_joint, ch_slot,
+     kb_ptr, kb_joint) = unpack_constants(ints, floats)
     T = roots.shape[0]
     J = parents.shape[0]
     K = points.shape[1]
     B = drel.shape[2]
     M = np.empty((J, 3, 3))
     dcw = np.empty((J, 3, B))
+    blocks = np.empty((kb_joint.shape[0], 3, 3))
     sR = np.empty((K, 3, 6))  # scratch when no Jacobians are written
-    sT = np.empty((K, 3, thetas.shape[1]))
     sB = np.empty((K, 3, B))
     for t in range(T):
-        if jac:
+        if not jac:
             fk_frame_kernel(roots[t], thetas[t], parents, rel, drel, att_kp, att_joint, att_w, att_off,
-                            att_doff, ch_ptr, ch_joint, rotations[t], joints[t], M, dcw, points[t],
-                            d_root[t], d_theta[t], d_beta[t], True)
-        else:
-            fk_frame_kernel(roots[t], thetas[t], parents, rel, drel, att_kp, att_joint, att_w, att_off,
-                            att_doff, ch_ptr, ch_joint, rotations[t], joints[t], M, dcw, points[t],
-                            sR, sT, sB, False)
+                            att_doff, ch_ptr, ch_joint, ch_slot, rotations[t], joints[t], M, dcw,
+                            points[t], sR, blocks, sB, False)
+            continue
+        fk_frame_kernel(roots[t], thetas[t], parents, rel, drel, att_kp, att_joint, att_w, att_off,
+                        att_doff, ch_ptr, ch_joint, ch_slot, rotations[t], joints[t], M, dcw,
+                        points[t], d_root[t], blocks, d_beta[t], True)
+        d_theta[t] = 0.0
+        for k in range(K):
+            for s in range(kb_ptr[k], kb_ptr[k + 1]):
+                o = 3 * (kb_joint[s] - 1)
+                for i in range(3):
+                    for m in range(3):
+                        d_theta[t, k, i, o + m] = blocks[s, i, m]
 
 
 @njit(cache=True)
@@ -220,7 +238,9 @@ class BodyKernel:
     ``parents`` (J,), ``rel`` (J,3) rest bone vectors J_j − J_p (row 0 zero), ``drel`` (J,3,B);
     attachments ``att_kp, att_joint, att_w`` (A,), ``att_off`` (A,3) o_a(β), ``att_doff`` (A,3,B);
     per attachment the chain of joints ≥ 1 from its joint up to the root, CSR ``ch_ptr`` (A+1,),
-    ``ch_joint``. ``ints`` / ``floats`` pack all of these for the kernels
+    ``ch_joint``, ``ch_slot`` (index of that joint's block in the keypoint's block list); per
+    keypoint the joints ≥ 1 that move it, CSR ``kb_ptr`` (K+1,), ``kb_joint`` (nnz,): the
+    sparsity of ∂p/∂θ. ``ints`` / ``floats`` pack all of these for the kernels
     (:func:`unpack_constants`).
     """
 
@@ -256,11 +276,18 @@ class BodyKernel:
             return out
 
         chains = [chain(att_joint[a]) for a in range(A)]
+        # per keypoint, the joints ≥ 1 that move it (union of its attachments' chains)
+        kb = [sorted({i for a in np.flatnonzero(att_kp == k) for i in chains[a]}) for k in range(K)]
+        kb_ptr = np.cumsum([0] + [len(x) for x in kb])
+        slot = {(k, i): int(kb_ptr[k]) + n for k in range(K) for n, i in enumerate(kb[k])}
 
         def ro(x, dtype=np.float64):
             x = np.ascontiguousarray(x, dtype=dtype)
             x.setflags(write=False)
             return x
+
+        def ivec(x):
+            return ro(np.array(x, dtype=np.int64).reshape(-1), np.int64)
 
         self.model, self.layout, self.betas, self.names = model, layout, ro(b), tuple(kmap.names)
         self.n_joints, self.n_keypoints, self.n_betas, self.n_theta = J, K, B, 3 * (J - 1)
@@ -268,12 +295,16 @@ class BodyKernel:
         self.rel, self.drel = ro(rel), ro(drel)
         self.att_kp, self.att_joint = ro(att_kp, np.int64), ro(att_joint, np.int64)
         self.att_w, self.att_off, self.att_doff = ro(kmap.weight), ro(off), ro(doff)
-        self.ch_ptr = ro(np.cumsum([0] + [len(c) for c in chains]), np.int64)
-        self.ch_joint = ro(np.array([i for c in chains for i in c], dtype=np.int64).reshape(-1), np.int64)
+        self.ch_ptr = ivec(np.cumsum([0] + [len(c) for c in chains]))
+        self.ch_joint = ivec([i for c in chains for i in c])
+        self.ch_slot = ivec([slot[(int(att_kp[a]), i)] for a in range(A) for i in chains[a]])
+        self.kb_ptr = ivec(kb_ptr)
+        self.kb_joint = ivec([i for x in kb for i in x])
         # everything packed into one int64 and one float64 array: two kernel arguments instead
-        # of ten (numba's dispatch costs a fraction of a µs per array argument)
-        self.ints = ro(np.concatenate([[J, A, B, len(self.ch_joint)], self.parents, self.att_kp,
-                                       self.att_joint, self.ch_ptr, self.ch_joint]), np.int64)
+        # of thirteen (numba's dispatch costs a fraction of a µs per array argument)
+        self.ints = ro(np.concatenate([[J, K, A, B, len(self.ch_joint), len(self.kb_joint)],
+                                       self.parents, self.att_kp, self.att_joint, self.ch_ptr,
+                                       self.ch_joint, self.ch_slot, self.kb_ptr, self.kb_joint]), np.int64)
         self.floats = ro(np.concatenate([self.rel.ravel(), self.drel.ravel(), self.att_w,
                                          self.att_off.ravel(), self.att_doff.ravel()]))
 
@@ -281,7 +312,7 @@ class BodyKernel:
     @property
     def fk_args(self) -> tuple:
         return (self.parents, self.rel, self.drel, self.att_kp, self.att_joint, self.att_w,
-                self.att_off, self.att_doff, self.ch_ptr, self.ch_joint)
+                self.att_off, self.att_doff, self.ch_ptr, self.ch_joint, self.ch_slot)
 
     def check_inputs(self, w_T_root, theta) -> tuple[np.ndarray, np.ndarray]:
         """Validated (T,4,4) root poses and (T, 3(J−1)) joint rotations (InputError otherwise).

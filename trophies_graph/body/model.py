@@ -158,7 +158,7 @@ class BodyModel(ABC):
                 dirs.append(np.asarray(od, dtype=np.float64).reshape(3, B))
         return KeypointMap(
             layout, names, np.array(kp), np.array(joint), np.array(weight),
-            np.array(off0), np.array(dirs).reshape(-1, 3, B),
+            np.array(off0), np.array(dirs).reshape(len(dirs), 3, B),
         )
 
 

@@ -20,11 +20,14 @@ reusing the output buffers through ``out=``.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 
 import numba
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.extending import intrinsic
 
 from trophies_graph.body.kinematics import BodyKernel, fk_frame_kernel, prepare_body, unpack_constants
 from trophies_graph.body.model import BodyModel
@@ -33,11 +36,143 @@ from trophies_graph.camera import intrinsics_array, project_point_scalar
 from trophies_graph.errors import InputError
 
 
+# ---------------------------------------------------------------------- streaming stores
+# The batched outputs (≈135 kB per frame for 4 cameras × 23 keypoints) do not fit in cache.
+# Ordinary stores first read every cache line they write (write-allocate), which halves the
+# bandwidth; non-temporal stores skip that read. The batched path therefore computes one frame
+# into cache-resident scratch and streams it out; small calls keep ordinary stores (their
+# caller reads the result right away).
+
+
+@intrinsic
+def _nt_store4(typingctx, arr, idx, a, b, c, d):
+    """Non-temporal store of the 4 doubles (a, b, c, d) at arr[idx:idx+4] (32-byte aligned)."""
+    sig = types.void(arr, idx, a, b, c, d)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = builder.gep(ary.data, [args[1]])
+        vty = ir.VectorType(ir.DoubleType(), 4)
+        vec = ir.Constant(vty, ir.Undefined)
+        for i in range(4):
+            vec = builder.insert_element(vec, args[2 + i], ir.Constant(ir.IntType(32), i))
+        store = builder.store(vec, builder.bitcast(ptr, vty.as_pointer()), align=32)
+        store.set_metadata("nontemporal", builder.module.add_metadata([ir.Constant(ir.IntType(32), 1)]))
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _store_fence(typingctx):
+    """Order the preceding non-temporal stores before any later store (x86 sfence/mfence)."""
+    sig = types.void()
+
+    def codegen(context, builder, signature, args):
+        builder.fence("seq_cst")
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@njit(cache=True)
+def _stream_copy(dst, offset, src):
+    """dst[offset:offset+len(src)] = src (1-D float64), non-temporal for the aligned body."""
+    n = src.shape[0]
+    i = 0
+    head = ((32 - (dst.ctypes.data + 8 * offset) % 32) % 32) // 8
+    while i < n and i < head:
+        dst[offset + i] = src[i]
+        i += 1
+    while i + 4 <= n:
+        _nt_store4(dst, offset + i, src[i], src[i + 1], src[i + 2], src[i + 3])
+        i += 4
+    while i < n:
+        dst[offset + i] = src[i]
+        i += 1
+
+
+#: Outputs larger than this (bytes) are written with streaming stores.
+STREAM_MIN_BYTES = 4 << 20
+
+# ---------------------------------------------------------------------- kernels
+
+
+@njit(cache=True, error_model="numpy")
+def _project_one(root, theta, parents, rel, drel, att_kp, att_joint, att_w, att_off, att_doff,
+                 ch_ptr, ch_joint, ch_slot, kb_ptr, kb_joint, intr, cams, Rw, cw, M, dcw, dR,
+                 blocks, dB, uv, valid, points, d_root, d_theta, d_beta, d_cam, jac, zero_theta):
+    """One frame: FK then projection into C cameras (cams (C,4,4)); outputs (C,K,…) of frame t.
+
+    Only the non-zero blocks of d_theta are written; the rest is zeroed if ``zero_theta``
+    (otherwise the caller guarantees it is already zero).
+    """
+    K = points.shape[0]
+    B = drel.shape[2]
+    C = intr.shape[0]
+    NT = theta.shape[0]
+    fk_frame_kernel(root, theta, parents, rel, drel, att_kp, att_joint, att_w, att_off,
+                    att_doff, ch_ptr, ch_joint, ch_slot, Rw, cw, M, dcw, points, dR, blocks, dB, jac)
+    if jac and zero_theta:
+        d_theta.reshape(d_theta.size)[:] = 0.0  # one memset; the non-zero blocks are written below
+    for c in range(C):
+        fx, fy, cx, cy = intr[c, 0], intr[c, 1], intr[c, 2], intr[c, 3]
+        k1, k2, p1, p2, k3 = intr[c, 4], intr[c, 5], intr[c, 6], intr[c, 7], intr[c, 8]
+        r00, r01, r02 = cams[c, 0, 0], cams[c, 0, 1], cams[c, 0, 2]
+        r10, r11, r12 = cams[c, 1, 0], cams[c, 1, 1], cams[c, 1, 2]
+        r20, r21, r22 = cams[c, 2, 0], cams[c, 2, 1], cams[c, 2, 2]
+        tx, ty, tz = cams[c, 0, 3], cams[c, 1, 3], cams[c, 2, 3]
+        for k in range(K):
+            dx = points[k, 0] - tx
+            dy = points[k, 1] - ty
+            dz = points[k, 2] - tz
+            X = r00 * dx + r10 * dy + r20 * dz  # p_c = Rᵀ (p − t)
+            Y = r01 * dx + r11 * dy + r21 * dz
+            Z = r02 * dx + r12 * dy + r22 * dz
+            u, v, ok, j00, j01, j02, j10, j11, j12 = project_point_scalar(
+                fx, fy, cx, cy, k1, k2, p1, p2, k3, X, Y, Z)
+            uv[c, k, 0] = u
+            uv[c, k, 1] = v
+            valid[c, k] = ok
+            if not jac:
+                continue
+            # (invalid points have J = 0, so every row below is 0 for them)
+            for i in range(2):
+                if i == 0:
+                    j0, j1, j2 = j00, j01, j02
+                else:
+                    j0, j1, j2 = j10, j11, j12
+                # camera: ∂uv/∂p_c · [[p_c]×, −I]
+                d_cam[c, k, i, 0] = j1 * Z - j2 * Y
+                d_cam[c, k, i, 1] = j2 * X - j0 * Z
+                d_cam[c, k, i, 2] = j0 * Y - j1 * X
+                d_cam[c, k, i, 3] = -j0
+                d_cam[c, k, i, 4] = -j1
+                d_cam[c, k, i, 5] = -j2
+                # body: row i of A = ∂uv/∂p_c · Rᵀ times the dense ∂p_k/∂(ξ_root, θ, β)
+                a0 = j0 * r00 + j1 * r01 + j2 * r02
+                a1 = j0 * r10 + j1 * r11 + j2 * r12
+                a2 = j0 * r20 + j1 * r21 + j2 * r22
+                for n in range(6):
+                    d_root[c, k, i, n] = a0 * dR[k, 0, n] + a1 * dR[k, 1, n] + a2 * dR[k, 2, n]
+                for s in range(kb_ptr[k], kb_ptr[k + 1]):
+                    o = 3 * (kb_joint[s] - 1)
+                    for m in range(3):
+                        d_theta[c, k, i, o + m] = a0 * blocks[s, 0, m] + a1 * blocks[s, 1, m] + a2 * blocks[s, 2, m]
+                for n in range(B):
+                    d_beta[c, k, i, n] = a0 * dB[k, 0, n] + a1 * dB[k, 1, n] + a2 * dB[k, 2, n]
+
+
 @njit(cache=True, error_model="numpy")
 def _project_frames(roots, thetas, ints, floats, intr, cams, uv, valid, points, d_root, d_theta,
-                    d_beta, d_cam, jac, t0, t1):
-    """Frames t0 ≤ t < t1 of the fused FK + projection (outputs preallocated, no checks)."""
-    parents, rel, drel, att_kp, att_joint, att_w, att_off, att_doff, ch_ptr, ch_joint = unpack_constants(ints, floats)
+                    d_beta, d_cam, jac, stream, t0, t1):
+    """Frames t0 ≤ t < t1 of the fused FK + projection (outputs preallocated, no checks).
+
+    ``stream``: compute each frame into scratch and write its Jacobians out with non-temporal
+    stores (for outputs much larger than the cache).
+    """
+    (parents, rel, drel, att_kp, att_joint, att_w, att_off, att_doff, ch_ptr, ch_joint, ch_slot,
+     kb_ptr, kb_joint) = unpack_constants(ints, floats)
     J = parents.shape[0]
     K = points.shape[1]
     B = drel.shape[2]
@@ -49,67 +184,49 @@ def _project_frames(roots, thetas, ints, floats, intr, cams, uv, valid, points, 
     M = np.empty((J, 3, 3))
     dcw = np.empty((J, 3, B))
     dR = np.empty((K, 3, 6))
-    dT = np.empty((K, 3, NT))
+    blocks = np.empty((kb_joint.shape[0], 3, 3))
     dB = np.empty((K, 3, B))
+    direct = jac and not stream
+    # frame scratch for the Jacobians of one frame when they are streamed (empty otherwise: with
+    # jac False nothing is written to it)
+    n = C if stream else 0
+    sr = np.empty((n, K, 2, 6))
+    st = np.zeros((n, K, 2, NT))  # stays zero outside the fixed non-zero blocks
+    sb = np.empty((n, K, 2, B))
+    sc = np.empty((n, K, 2, 6))
+    if stream:
+        fr, ft, fb, fc = (d_root.reshape(d_root.size), d_theta.reshape(d_theta.size),
+                          d_beta.reshape(d_beta.size), d_cam.reshape(d_cam.size))
+        fsr, fst, fsb, fsc = sr.reshape(sr.size), st.reshape(st.size), sb.reshape(sb.size), sc.reshape(sc.size)
     for t in range(t0, t1):
-        fk_frame_kernel(roots[t], thetas[t], parents, rel, drel, att_kp, att_joint, att_w, att_off,
-                        att_doff, ch_ptr, ch_joint, Rw, cw, M, dcw, points[t], dR, dT, dB, jac)
-        for c in range(C):
-            tc = t if moving else 0
-            fx, fy, cx, cy = intr[c, 0], intr[c, 1], intr[c, 2], intr[c, 3]
-            k1, k2, p1, p2, k3 = intr[c, 4], intr[c, 5], intr[c, 6], intr[c, 7], intr[c, 8]
-            r00, r01, r02 = cams[tc, c, 0, 0], cams[tc, c, 0, 1], cams[tc, c, 0, 2]
-            r10, r11, r12 = cams[tc, c, 1, 0], cams[tc, c, 1, 1], cams[tc, c, 1, 2]
-            r20, r21, r22 = cams[tc, c, 2, 0], cams[tc, c, 2, 1], cams[tc, c, 2, 2]
-            tx, ty, tz = cams[tc, c, 0, 3], cams[tc, c, 1, 3], cams[tc, c, 2, 3]
-            for k in range(K):
-                dx = points[t, k, 0] - tx
-                dy = points[t, k, 1] - ty
-                dz = points[t, k, 2] - tz
-                X = r00 * dx + r10 * dy + r20 * dz  # p_c = Rᵀ (p − t)
-                Y = r01 * dx + r11 * dy + r21 * dz
-                Z = r02 * dx + r12 * dy + r22 * dz
-                u, v, ok, j00, j01, j02, j10, j11, j12 = project_point_scalar(
-                    fx, fy, cx, cy, k1, k2, p1, p2, k3, X, Y, Z)
-                uv[t, c, k, 0] = u
-                uv[t, c, k, 1] = v
-                valid[t, c, k] = ok
-                if not jac:
-                    continue
-                # (invalid points have J = 0, so every row below is 0 for them)
-                for i in range(2):
-                    if i == 0:
-                        j0, j1, j2 = j00, j01, j02
-                    else:
-                        j0, j1, j2 = j10, j11, j12
-                    # camera: ∂uv/∂p_c · [[p_c]×, −I]
-                    d_cam[t, c, k, i, 0] = j1 * Z - j2 * Y
-                    d_cam[t, c, k, i, 1] = j2 * X - j0 * Z
-                    d_cam[t, c, k, i, 2] = j0 * Y - j1 * X
-                    d_cam[t, c, k, i, 3] = -j0
-                    d_cam[t, c, k, i, 4] = -j1
-                    d_cam[t, c, k, i, 5] = -j2
-                    # body: row i of A = ∂uv/∂p_c · Rᵀ times the dense ∂p_k/∂(ξ_root, θ, β)
-                    a0 = j0 * r00 + j1 * r01 + j2 * r02
-                    a1 = j0 * r10 + j1 * r11 + j2 * r12
-                    a2 = j0 * r20 + j1 * r21 + j2 * r22
-                    for n in range(6):
-                        d_root[t, c, k, i, n] = a0 * dR[k, 0, n] + a1 * dR[k, 1, n] + a2 * dR[k, 2, n]
-                    for n in range(NT):
-                        d_theta[t, c, k, i, n] = a0 * dT[k, 0, n] + a1 * dT[k, 1, n] + a2 * dT[k, 2, n]
-                    for n in range(B):
-                        d_beta[t, c, k, i, n] = a0 * dB[k, 0, n] + a1 * dB[k, 1, n] + a2 * dB[k, 2, n]
+        cam = cams[t if moving else 0]
+        if direct:
+            _project_one(roots[t], thetas[t], parents, rel, drel, att_kp, att_joint, att_w, att_off,
+                         att_doff, ch_ptr, ch_joint, ch_slot, kb_ptr, kb_joint, intr, cam, Rw, cw, M,
+                         dcw, dR, blocks, dB, uv[t], valid[t], points[t], d_root[t], d_theta[t],
+                         d_beta[t], d_cam[t], jac, True)
+            continue
+        _project_one(roots[t], thetas[t], parents, rel, drel, att_kp, att_joint, att_w, att_off,
+                     att_doff, ch_ptr, ch_joint, ch_slot, kb_ptr, kb_joint, intr, cam, Rw, cw, M,
+                     dcw, dR, blocks, dB, uv[t], valid[t], points[t], sr, st, sb, sc, jac, False)
+        if stream and jac:
+            _stream_copy(fr, t * sr.size, fsr)
+            _stream_copy(ft, t * st.size, fst)
+            _stream_copy(fb, t * sb.size, fsb)
+            _stream_copy(fc, t * sc.size, fsc)
+    if stream:
+        _store_fence()
 
 
 @njit(cache=True, parallel=True)
 def _project_frames_parallel(roots, thetas, ints, floats, intr, cams, uv, valid, points, d_root,
-                             d_theta, d_beta, d_cam, jac, n_chunks):
+                             d_theta, d_beta, d_cam, jac, stream, n_chunks):
     """:func:`_project_frames` over all frames, split into ``n_chunks`` contiguous chunks run in
     parallel (each chunk has its own scratch; chunks write disjoint output frames)."""
     T = roots.shape[0]
     for c in prange(n_chunks):
         _project_frames(roots, thetas, ints, floats, intr, cams, uv, valid, points, d_root, d_theta,
-                        d_beta, d_cam, jac, (c * T) // n_chunks, ((c + 1) * T) // n_chunks)
+                        d_beta, d_cam, jac, stream, (c * T) // n_chunks, ((c + 1) * T) // n_chunks)
 
 
 @njit(cache=True)
@@ -169,8 +286,49 @@ def _buffer(out, name, shape, dtype):
     return a
 
 
-#: Below this many frames the kernel runs on one thread.
-PARALLEL_MIN_FRAMES = 16
+#: Jacobian blocks at least this large (bytes) are recycled between calls (see _jacobian_arrays).
+RECYCLE_MIN_BYTES = 1 << 20
+_RECYCLE: dict[int, np.ndarray] = {}  # block size → block, at most _RECYCLE_SLOTS entries
+_RECYCLE_SLOTS = 2
+_REFCOUNT_OK = getattr(sys, "_is_gil_enabled", lambda: True)()  # refcounts are exact with the GIL
+
+
+def _jacobian_arrays(T, C, K, NT, B):
+    """d_root, d_theta, d_beta, d_cam as C-contiguous views of one float64 block.
+
+    Large blocks (≥ RECYCLE_MIN_BYTES) are kept after use and handed out again once no array of
+    an earlier result refers to them (its reference count shows only this cache): a fresh block
+    of tens of MB is page-faulted in by the OS on every call, which costs more than the kernel
+    (measured 51 against 21 µs per frame for 300 frames). Results still alive are never
+    overwritten. :func:`release_buffers` drops the kept blocks.
+    """
+    n = T * C * K * 2
+    sizes = (6, NT, B, 6)
+    total = n * sum(sizes)
+    buf = None
+    if _REFCOUNT_OK and 8 * total >= RECYCLE_MIN_BYTES:
+        buf = _RECYCLE.get(total)
+        # references: the dict, `buf`, getrefcount's argument; any live view adds one
+        if buf is not None and sys.getrefcount(buf) != 3:
+            buf = None
+        if buf is None:
+            buf = np.empty(total)
+            _RECYCLE.pop(total, None)
+            while len(_RECYCLE) >= _RECYCLE_SLOTS:
+                _RECYCLE.pop(next(iter(_RECYCLE)))
+            _RECYCLE[total] = buf
+    else:
+        buf = np.empty(total)
+    out, o = [], 0
+    for w in sizes:
+        out.append(buf[o:o + n * w].reshape(T, C, K, 2, w))
+        o += n * w
+    return out
+
+
+def release_buffers() -> None:
+    """Free the Jacobian blocks kept for reuse by large batched calls."""
+    _RECYCLE.clear()
 
 
 def project_prepared(body: BodyKernel, w_T_root, theta, intrinsics, w_T_c, jacobians: bool = True,
@@ -180,8 +338,9 @@ def project_prepared(body: BodyKernel, w_T_root, theta, intrinsics, w_T_c, jacob
     w_T_root (T,4,4), theta (T,n_θ), intrinsics a list of C :class:`Intrinsics` or the (C,9)
     array of :func:`intrinsics_array`, w_T_c (C,4,4) static or (T,C,4,4) moving. ``out``: a
     previous :class:`BodyProjection` of the same shapes whose arrays are overwritten (saves the
-    allocation in repeated calls; the returned object is ``out``). ``threads``: frames are split
-    over this many threads (default: numba's thread count when T ≥ PARALLEL_MIN_FRAMES, else 1).
+    allocation in repeated calls; the returned object is ``out``). ``threads``: split the frames
+    over this many numba threads (default 1: a library call should not grab every core of a
+    shared machine; 2 threads roughly halve the time of a large batch on an idle machine).
     """
     if not isinstance(body, BodyKernel):
         raise InputError(f"body: expected a BodyKernel (see prepare_body), got {type(body).__name__}")
@@ -205,8 +364,7 @@ def project_prepared(body: BodyKernel, w_T_root, theta, intrinsics, w_T_c, jacob
     if out is None:
         uv, valid, points = np.empty((T, C, K, 2)), np.empty((T, C, K), dtype=np.bool_), np.empty((T, K, 3))
         if jac:
-            jr, jt, jb, jc = (np.empty((T, C, K, 2, 6)), np.empty((T, C, K, 2, NT)),
-                              np.empty((T, C, K, 2, B)), np.empty((T, C, K, 2, 6)))
+            jr, jt, jb, jc = _jacobian_arrays(T, C, K, NT, B)
     else:
         if not isinstance(out, BodyProjection):
             raise InputError(f"out: expected a BodyProjection, got {type(out).__name__}")
@@ -221,14 +379,14 @@ def project_prepared(body: BodyKernel, w_T_root, theta, intrinsics, w_T_c, jacob
     if not jac:
         jr = jc = np.empty((0, 0, 0, 2, 6))
         jt, jb = np.empty((0, 0, 0, 2, NT)), np.empty((0, 0, 0, 2, B))
-    n = (numba.get_num_threads() if T >= PARALLEL_MIN_FRAMES else 1) if threads is None else int(threads)
-    n = max(1, min(n, T, numba.config.NUMBA_NUM_THREADS))
+    n = 1 if threads is None else max(1, min(int(threads), T, numba.config.NUMBA_NUM_THREADS))
+    stream = jac and 8 * T * C * K * 2 * (NT + B + 12) >= STREAM_MIN_BYTES
     if n == 1:
         _project_frames(roots, thetas, body.ints, body.floats, intr, cams, uv, valid, points,
-                        jr, jt, jb, jc, jac, 0, T)
+                        jr, jt, jb, jc, jac, stream, 0, T)
     else:
         _project_frames_parallel(roots, thetas, body.ints, body.floats, intr, cams, uv, valid, points,
-                                 jr, jt, jb, jc, jac, n)
+                                 jr, jt, jb, jc, jac, stream, n)
     if out is None:
         if jac:
             return BodyProjection(uv, valid, points, jr, jt, jb, jc, body.names)
@@ -251,4 +409,4 @@ def project_body(model: BodyModel, w_T_root, theta, betas, layout: str, intrinsi
                             jacobians)
 
 
-__all__ = ["BodyProjection", "project_body", "project_prepared"]
+__all__ = ["BodyProjection", "project_body", "project_prepared", "release_buffers"]

@@ -36,14 +36,19 @@ def coefficients_kernel(theta):
     if theta < _TINY:
         a = 1.0 - t2 / 6.0
         b = 0.5 - t2 / 24.0
-    else:
-        h = math.sin(0.5 * theta) / (0.5 * theta)
-        a = math.sin(theta) / theta
-        b = 0.5 * h * h
+        c = (1.0 / 6.0) - t2 / 120.0 * (1.0 - t2 / 42.0 * (1.0 - t2 / 72.0 * (1.0 - t2 / 110.0 * (1.0 - t2 / 156.0))))
+        return a, b, c
+    # half-angle forms: sin θ = 2 sin(θ/2) cos(θ/2), 1 − cos θ = 2 sin²(θ/2) (one sincos)
+    h = 0.5 * theta
+    sh = math.sin(h)
+    ch = math.cos(h)
+    q = sh / h
+    a = q * ch
+    b = 0.5 * q * q
     if theta < _TAYLOR:
         c = (1.0 / 6.0) - t2 / 120.0 * (1.0 - t2 / 42.0 * (1.0 - t2 / 72.0 * (1.0 - t2 / 110.0 * (1.0 - t2 / 156.0))))
     else:
-        c = (theta - math.sin(theta)) / (t2 * theta)
+        c = (theta - 2.0 * sh * ch) / (t2 * theta)
     return a, b, c
 
 

@@ -108,35 +108,51 @@ class SyntheticScene:
                    Estimate.load(folder / "truth.npz"), extras)
 
 
-def _script(rng, radius, n_frames, fps):
-    """A random action script that fills ``n_frames``: walks on curves, a squat, a jump, stands."""
-    def waypoint():
-        r = radius * np.sqrt(rng.uniform(0.05, 1.0))
-        a = rng.uniform(0, 2 * np.pi)
-        return (r * np.cos(a), r * np.sin(a))
+class _Wanderer:
+    """Waypoints of a walk that stays in a disc and never turns back by more than ``max_turn``."""
 
-    actions = [
-        ("walk", {"path": [waypoint(), waypoint()], "speed": rng.uniform(0.9, 1.2)}),
+    def __init__(self, rng, start, heading, radius, step=(1.2, 2.2), max_turn=np.radians(100), ring=False):
+        self.rng, self.pos, self.dir = rng, np.asarray(start, float), float(heading)
+        self.radius, self.step, self.max_turn, self.ring = radius, step, max_turn, ring
+
+    def next(self):
+        for _ in range(200):
+            d = self.dir + self.rng.uniform(-self.max_turn, self.max_turn)
+            p = self.pos + self.rng.uniform(*self.step) * np.array([np.cos(d), np.sin(d)])
+            r = np.linalg.norm(p)
+            if r <= self.radius and (not self.ring or r >= 0.55 * self.radius):
+                break
+        else:  # boxed in: head for the centre (or across the ring)
+            d = np.arctan2(-self.pos[1], -self.pos[0])
+            p = self.pos + 0.5 * self.radius * np.array([np.cos(d), np.sin(d)])
+        self.dir = float(np.arctan2(*(p - self.pos)[::-1]))
+        self.pos = p
+        return (float(p[0]), float(p[1]))
+
+    def path(self, n):
+        return [self.next() for _ in range(n)]
+
+
+def _script(rng, start, heading, radius):
+    """A random action script: walks on curves, a stand, a squat, a jump, more walking."""
+    w = _Wanderer(rng, start, heading, radius)
+    return [
+        ("walk", {"path": w.path(2), "speed": rng.uniform(0.9, 1.2)}),
         ("stand", {"duration": rng.uniform(0.4, 0.8)}),
         ("squat", {"duration": rng.uniform(1.6, 2.2), "depth": rng.uniform(0.25, 0.38)}),
-        ("walk", {"path": [waypoint(), waypoint()], "speed": rng.uniform(0.9, 1.2)}),
+        ("walk", {"path": w.path(2), "speed": rng.uniform(0.9, 1.2)}),
         ("jump", {"height": rng.uniform(0.1, 0.18)}),
-        ("walk", {"path": [waypoint(), waypoint(), waypoint()], "speed": rng.uniform(0.9, 1.2)}),
+        ("walk", {"path": w.path(3), "speed": rng.uniform(0.9, 1.2)}),
     ]
-    return actions
 
 
-def _ego_script(rng, radius):
-    """Walks between points on a ring of the capture area (people watch each other across it)."""
-    def waypoint():
-        r = radius * rng.uniform(0.6, 1.0)
-        a = rng.uniform(0, 2 * np.pi)
-        return (r * np.cos(a), r * np.sin(a))
-
+def _ego_script(rng, start, heading, radius):
+    """Walks around a ring of the capture area (people watch each other across it)."""
+    w = _Wanderer(rng, start, heading, radius, ring=True)
     return [
-        ("walk", {"path": [waypoint(), waypoint(), waypoint()], "speed": rng.uniform(0.8, 1.1)}),
+        ("walk", {"path": w.path(3), "speed": rng.uniform(0.8, 1.1)}),
         ("stand", {"duration": rng.uniform(0.5, 1.0)}),
-        ("walk", {"path": [waypoint(), waypoint(), waypoint()], "speed": rng.uniform(0.8, 1.1)}),
+        ("walk", {"path": w.path(3), "speed": rng.uniform(0.8, 1.1)}),
     ]
 
 
@@ -192,9 +208,10 @@ def generate(preset: str, seed: int = 0, frames: int | None = None, **overrides)
         betas = np.clip(rng.normal(0.0, 0.7, model.n_betas), -2.0, 2.0)
         a0 = 2 * np.pi * h / H + rng.uniform(-0.4, 0.4)
         start = cfg.area_radius * 0.6 * np.array([np.cos(a0), np.sin(a0)])
-        script = _ego_script(rng, cfg.area_radius) if cfg.ego else _script(rng, cfg.area_radius, T, fps)
+        heading = a0 + np.pi / 2 + rng.uniform(-0.5, 0.5)  # roughly tangential to start with
+        script = (_ego_script if cfg.ego else _script)(rng, start, heading, cfg.area_radius)
         w_T_root, theta, _ = synthesize(model, betas, script, T, fps, start_xy=start,
-                                        start_heading=rng.uniform(-np.pi, np.pi), floor=floor,
+                                        start_heading=heading, floor=floor,
                                         seed=int(rng.integers(1 << 31)),
                                         look_at=(0.0, 0.0) if cfg.ego else None)
         fk = forward_kinematics(model, w_T_root, theta, betas, layout=cfg.layout)

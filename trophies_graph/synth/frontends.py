@@ -2,7 +2,8 @@
 
 Each front-end is simulated with the error model of its real counterpart:
 
-- rig calibration (static presets): metric, each camera off by 1–2° and 5–10 cm;
+- rig calibration (static presets): metric, each camera off by 1–2° and 5–10 cm (stated σ
+  per axis 0.88° and 4.4 cm, the rms of those errors);
 - DUSt3R-like poses (every preset): one arbitrary similarity frame (rotated, shifted, scaled),
   2–3° rotation error, 2 % (of the scene size) translation error; keyframes every 10 frames for
   moving cameras;
@@ -82,7 +83,9 @@ def build_session(truth, extras, m) -> Session:
         poses = []
         if static[i]:
             rig = _compose_error(w_T_c[0, i], _rotation_error(rng, (), 1.0, 2.0), _offset(rng, (), 0.05, 0.10))
-            poses.append(CameraPoses("rig", rig, 1.5 * _DEG, 0.075))
+            # stated σ per axis = the rms of the error per axis: angle U(1°, 2°) → 0.88°,
+            # offset U(5, 10) cm → 4.4 cm
+            poses.append(CameraPoses("rig", rig, 0.88 * _DEG, 0.044))
             d = _compose_error(w_T_c[0, i], _rotation_error(rng, (), 2.0, 3.0),
                                _offset(rng, (), 0.0, 0.04 * scene_size))
             poses.append(CameraPoses("dust3r", render.apply_similarity(sim, d), 2.5 * _DEG,

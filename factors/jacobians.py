@@ -1,0 +1,35 @@
+"""Handing Jacobians to gtsam safely.
+
+A ``CustomFactor`` callback that forgets an ``H[i]``, writes one in place, gives it the wrong
+number of rows or passes a 1-D array for a 1×n Jacobian segfaults gtsam 4.3; a wrong number of
+columns is silently accepted and makes LM wrong. Every callback in this package therefore goes
+through :func:`assign`, which checks the shape against the factor's declared dimensions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class FactorShapeError(ValueError):
+    """A callback produced a residual or Jacobian of the wrong shape (caught before gtsam sees it)."""
+
+
+def check_residual(e, rows: int, name: str) -> np.ndarray:
+    e = np.ascontiguousarray(e, dtype=np.float64).reshape(-1)
+    if e.shape != (rows,):
+        raise FactorShapeError(f"{name}: residual has {e.size} rows, the factor declares {rows}")
+    return e
+
+
+def assign(H, jacobians, rows: int, dims, name: str) -> None:
+    """Store ``jacobians[i]`` (rows × dims[i]) into ``H[i]`` for every key, after checking shapes."""
+    if H is None:
+        return
+    if len(jacobians) != len(dims):
+        raise FactorShapeError(f"{name}: {len(jacobians)} Jacobians for {len(dims)} keys")
+    for i, (J, d) in enumerate(zip(jacobians, dims)):
+        J = np.asarray(J, dtype=np.float64)
+        if J.ndim != 2 or J.shape != (rows, d):
+            raise FactorShapeError(f"{name}: Jacobian {i} has shape {J.shape}, expected ({rows}, {d})")
+        H[i] = np.asfortranarray(J)  # a new array each call, never written in place

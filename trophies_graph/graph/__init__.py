@@ -1,0 +1,1 @@
+"""From a Session to a GTSAM factor graph: keys, initialisation, the problem builder."""

@@ -1,0 +1,196 @@
+"""From a Session and a config to a gtsam graph, initial values and the key map.
+
+Variables (keys from :mod:`trophies_graph.graph.keys`): per person h and frame t a root pose
+``x(h,t)`` (Pose3, canonical root frame → world) and joint rotations ``q(h,t)`` (69-vector,
+rad); per person one shape ``b(h)`` (or one per frame with ``per_frame``); per static camera a
+pose ``c(i)`` (``w_T_c``) unless cameras are frozen; ``per_frame`` gives every frame its own
+shape ``b(h,t)`` and cameras ``c(i,t)`` and no temporal terms, so frames are independent problems
+(the HSfM-style per-frame baseline).
+
+Factor groups (each switchable in :class:`ProblemConfig`):
+
+- keypoints: one :class:`factors.reprojection.ReprojectionBlock` per (person, frame) over all
+  cameras, weights = detector confidence, pixel σ ``sigma_px``, robust loss per keypoint;
+- temporal: constant-velocity priors on roots (``pose_second_difference``) and on θ (native
+  linear second differences);
+- priors: β ~ N(0, σ_β² I); θ ~ N(0, diag σ_θ²) (keeps unobservable twists well posed: tight on
+  the hinge joints' off-axis components); hinge limits against knee and elbow hyperextension; a
+  weak prior on every root at its initial value (σ 0.5 m / 0.5 rad) so a frame nobody sees stays
+  determined; camera priors from the session's pose source with its stated σ (the gauge:
+  the rig fixes the world frame, metric).
+
+Nothing here is a stub: every group is exercised by the tests with a Gauss–Newton step
+(which, unlike LM, fails on an indeterminate system).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from factors.limits import hinge
+from factors.reprojection import ReprojectionBlock
+from factors.smoothness import pose_second_difference, vector_second_difference
+from trophies_graph.body.model import SMPL24_JOINTS, BodyModel
+from trophies_graph.errors import InputError
+from trophies_graph.graph import keys as K
+from trophies_graph.graph.projector import PersonProjector
+
+N_THETA = 69
+
+
+def _theta_sigmas() -> np.ndarray:
+    """Prior σ (rad) of each θ component: loose on ball joints, tight off-axis on hinges."""
+    s = np.full((23, 3), 0.8)
+    idx = {n: i - 1 for i, n in enumerate(SMPL24_JOINTS) if i > 0}
+    for side in ("left", "right"):
+        s[idx[f"{side}_knee"], 1:] = 0.08      # knee: flexion about x only
+        s[idx[f"{side}_elbow"], [0, 2]] = 0.15  # elbow: flexion about y only
+        s[idx[f"{side}_foot"]] = 0.3
+        s[idx[f"{side}_hand"]] = 0.4
+        s[idx[f"{side}_collar"]] = 0.3
+        s[idx[f"{side}_wrist"]] = 0.6
+    for n in ("spine1", "spine2", "spine3", "neck"):
+        s[idx[n]] = 0.4
+    return s.reshape(-1)
+
+
+def _hinge_spec():
+    """(index, sign, bound): knee flexion θx ≥ 0; elbow flexion −θy ≥ 0 (left), θy ≥ 0 (right)."""
+    idx = {n: i - 1 for i, n in enumerate(SMPL24_JOINTS) if i > 0}
+    index, sign = [], []
+    for side, s_el in (("left", -1.0), ("right", 1.0)):
+        index += [3 * idx[f"{side}_knee"] + 0, 3 * idx[f"{side}_elbow"] + 1]
+        sign += [1.0, s_el]
+    return np.array(index), np.array(sign), np.full(len(index), -0.05)
+
+
+@dataclass
+class ProblemConfig:
+    """What the graph contains. Units: pixels, metres, radians (per frame for the smoothness σ)."""
+
+    keypoints: bool = True
+    temporal: bool = True
+    per_frame: bool = False            # frames independent: own shape and cameras, no temporal terms
+    cameras: str = "variable"          # "variable" | "frozen"
+    camera_source: str = "rig"
+    sigma_px: float = 2.0
+    loss: str = "geman_mcclure"
+    loss_c: float = 3.0                 # in units of σ_px (whitened)
+    smooth_root_rot: float = 0.01
+    smooth_root_trans: float = 0.02    # loose: metric smoothness priors pull the scale down
+    smooth_theta: float = 0.02
+    shape_sigma: float = 1.0
+    root_prior_rot: float = 0.5
+    root_prior_trans: float = 0.5
+    joint_limits: bool = True
+    theta_sigmas: np.ndarray = field(default_factory=_theta_sigmas)
+
+    def __post_init__(self):
+        if self.cameras not in ("variable", "frozen"):
+            raise InputError(f"config cameras: 'variable' or 'frozen', got {self.cameras!r}")
+        if self.per_frame:
+            self.temporal = False
+
+
+@dataclass
+class Problem:
+    graph: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    config: ProblemConfig
+    frames: np.ndarray                 # (T,) frame indices of the session in the graph
+    people: list[int]                  # person indices h
+    blocks: dict[tuple[int, int], ReprojectionBlock]  # (h, t) → keypoint block
+    projectors: dict[int, PersonProjector]
+    w_T_c_fixed: np.ndarray            # (C,4,4) cameras used when frozen (the initial ones)
+
+    def shape_key(self, h: int, t: int) -> int:
+        return K.shape(h, t if self.config.per_frame else 0)
+
+
+def build_problem(session, model: BodyModel, w_T_c0: np.ndarray, people_init: dict, config: ProblemConfig,
+                  camera_sigmas: tuple[float, float] = (0.026, 0.075)) -> Problem:
+    """Graph + initial values for ``session``.
+
+    ``w_T_c0`` (C,4,4): initial static camera poses (world). ``people_init``: h → dict with
+    ``w_T_root`` (T,4,4), ``theta`` (T,69), ``betas`` (B,) or (T,B), ``observed`` (T,) bool.
+    ``camera_sigmas``: (rotation rad, translation m) of the camera prior.
+    """
+    if not np.all(session.static):
+        raise InputError("batch smoothing with moving cameras needs the alignment stage (issue 6); "
+                         "every camera of this session must be static")
+    T, C = session.n_frames, session.n_cameras
+    if not config.keypoints:
+        raise InputError("config: a graph without keypoint factors observes no body")
+    intr = [cam.intrinsics for cam in session.cameras]
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    frames = np.arange(T)
+    variable_cams = config.cameras == "variable"
+    # per_frame: every frame has its own copy of the cameras (frames are independent problems)
+    cam_frames = frames if config.per_frame else [0]
+    cam_key = (lambda i, t: K.camera(i, t)) if config.per_frame else (lambda i, t: K.camera(i))
+    if variable_cams:
+        s_rot, s_tr = camera_sigmas
+        cam_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([s_rot] * 3 + [s_tr] * 3))
+        for t in cam_frames:
+            for i in range(C):
+                pose = gtsam.Pose3(np.asarray(w_T_c0[i]))
+                values.insert(cam_key(i, t), pose)
+                graph.add(gtsam.PriorFactorPose3(cam_key(i, t), pose, cam_noise))
+    theta_prior = gtsam.noiseModel.Diagonal.Sigmas(config.theta_sigmas)
+    root_prior = gtsam.noiseModel.Diagonal.Sigmas(
+        np.array([config.root_prior_rot] * 3 + [config.root_prior_trans] * 3))
+    h_index, h_sign, h_bound = _hinge_spec()
+    blocks, projectors = {}, {}
+    for h, init in people_init.items():
+        betas = np.asarray(init["betas"], dtype=np.float64)
+        B = model.n_betas
+        shape_noise = gtsam.noiseModel.Isotropic.Sigma(B, config.shape_sigma)
+        if config.per_frame:
+            for t in frames:
+                b = betas[t] if betas.ndim == 2 else betas
+                values.insert(K.shape(h, t), b)
+                graph.add(gtsam.PriorFactorVector(K.shape(h, t), np.zeros(B), shape_noise))
+        else:
+            b = betas.mean(axis=0) if betas.ndim == 2 else betas
+            values.insert(K.shape(h), b)
+            graph.add(gtsam.PriorFactorVector(K.shape(h), np.zeros(B), shape_noise))
+        for t in frames:
+            root = gtsam.Pose3(np.asarray(init["w_T_root"][t]))
+            values.insert(K.root(h, t), root)
+            values.insert(K.theta(h, t), np.asarray(init["theta"][t], dtype=np.float64))
+            graph.add(gtsam.PriorFactorPose3(K.root(h, t), root, root_prior))
+            graph.add(gtsam.PriorFactorVector(K.theta(h, t), np.zeros(N_THETA), theta_prior))
+            if config.joint_limits:
+                graph.add(hinge(K.theta(h, t), N_THETA, h_index, h_sign, h_bound, 0.02))
+        if config.temporal:
+            for t in frames[1:-1]:
+                graph.add(pose_second_difference(K.root(h, t - 1), K.root(h, t), K.root(h, t + 1),
+                                                 config.smooth_root_rot, config.smooth_root_trans))
+                graph.add(vector_second_difference(K.theta(h, t - 1), K.theta(h, t), K.theta(h, t + 1),
+                                                   config.smooth_theta, N_THETA))
+        per_frame = config.per_frame
+        proj = PersonProjector(
+            model, session.layout, intr, frames,
+            root_key=lambda t, h=h: K.root(h, t), theta_key=lambda t, h=h: K.theta(h, t),
+            shape_key=(lambda t, h=h: K.shape(h, t)) if per_frame else (lambda t, h=h: K.shape(h)),
+            camera_keys=(lambda t: [cam_key(i, t) for i in range(C)]) if variable_cams else None,
+            fixed_w_T_c=None if variable_cams else np.asarray(w_T_c0), per_frame_shape=per_frame)
+        projectors[h] = proj
+        uv, conf = session.uv[:, :, h], session.conf[:, :, h]  # (C, T, K, 2), (C, T, K)
+        for t in frames:
+            keys = [K.root(h, t), K.theta(h, t), K.shape(h, t) if per_frame else K.shape(h)]
+            dims = [6, N_THETA, B]
+            if variable_cams:
+                keys += [cam_key(i, t) for i in range(C)]
+                dims += [6] * C
+            z, w = uv[:, t], conf[:, t]
+            if not np.isfinite(z).any():
+                continue  # nobody seen in this frame: the priors (and smoothness) carry it
+            block = ReprojectionBlock(keys, dims, proj, int(t), z, w, config.sigma_px, config.loss,
+                                      config.loss_c, name=f"keypoints person {h} frame {t}")
+            blocks[(h, int(t))] = block
+            graph.add(block.factor())
+    return Problem(graph, values, config, frames, list(people_init), blocks, projectors, np.asarray(w_T_c0))

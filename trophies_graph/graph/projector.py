@@ -1,0 +1,141 @@
+"""Batched body projection behind the per-(person, frame) keypoint factors.
+
+gtsam linearises factors one at a time, but projecting a body is ~4× cheaper per frame when all
+frames go through the compiled kernel at once. A :class:`PersonProjector` therefore answers a
+factor's request for frame t from a cache computed for *all* frames of its person at the same
+``Values``: on a request it reads frame t's inputs (root, θ, β, cameras) from the Values; if they
+equal what the cache was computed from, it returns the cached slice, otherwise it reads every
+frame and recomputes them all in one kernel call. Correct for any call order and any Values;
+fast for the way LM calls (all factors at one Values, then all at the next).
+
+Observation rows of a frame are camera-major: m = i·K + k for camera i, keypoint k.
+Jacobian order (= factor key order): root (6), θ (3(J−1)), β (B), then each variable camera (6).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import gtsam
+import numpy as np
+
+from trophies_graph.body.kinematics import prepare_body
+from trophies_graph.body.projection import project_prepared
+from trophies_graph.camera import Intrinsics, intrinsics_array
+
+
+class PersonProjector:
+    """Projects one person's keypoints into all cameras for the frames ``frames``.
+
+    ``root_key(t)``, ``theta_key(t)``, ``shape_key(t)`` give the person's keys of frame t;
+    ``camera_keys(t)`` the keys of the C cameras in frame t when cameras are variables, or None;
+    then ``fixed_w_T_c`` ((C,4,4) or (T,C,4,4)) holds the frozen cameras. ``per_frame_shape``:
+    each frame has its own β (no batching over frames then: one kernel call per frame).
+    """
+
+    def __init__(self, model, layout: str, intrinsics: Sequence[Intrinsics], frames: Sequence[int],
+                 root_key: Callable[[int], int], theta_key: Callable[[int], int],
+                 shape_key: Callable[[int], int], camera_keys: Callable[[int], list[int]] | None = None,
+                 fixed_w_T_c: np.ndarray | None = None, per_frame_shape: bool = False):
+        if camera_keys is None and fixed_w_T_c is None:
+            raise ValueError("PersonProjector: give camera keys (variable cameras) or fixed camera poses")
+        self.model, self.layout = model, layout
+        self.intr = intrinsics_array(intrinsics)
+        self.C = len(intrinsics)
+        self.frames = np.asarray(frames, dtype=np.int64)
+        self.slot = {int(t): n for n, t in enumerate(self.frames)}
+        self.root_key, self.theta_key, self.shape_key = root_key, theta_key, shape_key
+        self.camera_keys = camera_keys
+        self.fixed = None if fixed_w_T_c is None else np.ascontiguousarray(fixed_w_T_c, dtype=np.float64)
+        self.per_frame_shape = per_frame_shape
+        self._inputs = None  # (roots (N,4,4), thetas (N,n), betas (N,B), cams (N,C,4,4) or None)
+        self._proj = None
+        self._has_jac = False
+        self.kernel_calls = 0
+
+    # ------------------------------------------------------------------ reading Values
+    def _read_frame(self, values: gtsam.Values, t: int):
+        root = values.atPose3(self.root_key(t)).matrix()
+        theta = values.atVector(self.theta_key(t))
+        beta = values.atVector(self.shape_key(t))
+        cams = None
+        if self.camera_keys is not None:
+            cams = np.stack([values.atPose3(k).matrix() for k in self.camera_keys(t)])
+        return root, theta, beta, cams
+
+    def _read_all(self, values: gtsam.Values):
+        rows = [self._read_frame(values, int(t)) for t in self.frames]
+        roots = np.ascontiguousarray(np.stack([r[0] for r in rows]))
+        thetas = np.ascontiguousarray(np.stack([r[1] for r in rows]))
+        betas = np.stack([r[2] for r in rows])
+        cams = None if self.camera_keys is None else np.ascontiguousarray(np.stack([r[3] for r in rows]))
+        return roots, thetas, betas, cams
+
+    def _cached(self, n: int, frame_inputs, jacobians: bool) -> bool:
+        if self._inputs is None or (jacobians and not self._has_jac):
+            return False
+        roots, thetas, betas, cams = self._inputs
+        root, theta, beta, cam = frame_inputs
+        return (np.array_equal(roots[n], root) and np.array_equal(thetas[n], theta)
+                and np.array_equal(betas[n], beta) and (cam is None or np.array_equal(cams[n], cam)))
+
+    # ------------------------------------------------------------------ projecting
+    def _cameras_for(self, cams, idx):
+        if cams is not None:
+            return cams[idx]
+        if self.fixed.ndim == 3:
+            return self.fixed
+        return np.ascontiguousarray(self.fixed[self.frames[idx]])
+
+    def _compute(self, inputs, jacobians: bool):
+        roots, thetas, betas, cams = inputs
+        self.kernel_calls += 1
+        if not self.per_frame_shape:
+            body = prepare_body(self.model, self.layout, betas[0])
+            w_T_c = self._cameras_for(cams, slice(None))
+            return project_prepared(body, roots, thetas, self.intr, w_T_c, jacobians)
+        parts = []
+        for n in range(len(roots)):
+            body = prepare_body(self.model, self.layout, betas[n])
+            w_T_c = self._cameras_for(cams, slice(n, n + 1))
+            parts.append(project_prepared(body, roots[n:n + 1], thetas[n:n + 1], self.intr, w_T_c, jacobians))
+        out = parts[0]
+        for name in ("uv", "valid", "points", "d_root", "d_theta", "d_beta", "d_cam"):
+            if getattr(out, name) is not None:
+                setattr(out, name, np.concatenate([getattr(p, name) for p in parts]))
+        return out
+
+    def projection(self, values: gtsam.Values, jacobians: bool = False):
+        """The :class:`BodyProjection` of all frames at ``values`` (recomputed if stale)."""
+        inputs = self._read_all(values)
+        if not (self._inputs is not None and all(
+                (a is None and b is None) or np.array_equal(a, b) for a, b in zip(inputs, self._inputs))
+                and (self._has_jac or not jacobians)):
+            self._proj = self._compute(inputs, jacobians)
+            self._inputs, self._has_jac = inputs, jacobians
+        return self._proj
+
+    def __call__(self, values: gtsam.Values, t: int, jacobians: bool):
+        """(uv (C·K, 2), valid (C·K,), ∂uv/∂[root, θ, β, cam_0 … cam_C−1] (C·K, 2, D)) of frame t."""
+        n = self.slot[int(t)]
+        if not self._cached(n, self._read_frame(values, int(t)), jacobians):
+            inputs = self._read_all(values)
+            self._proj = self._compute(inputs, jacobians)
+            self._inputs, self._has_jac = inputs, jacobians
+        p = self._proj
+        C, K = self.C, p.uv.shape[2]
+        uv = p.uv[n].reshape(C * K, 2)
+        valid = p.valid[n].reshape(C * K)
+        if not jacobians:
+            return uv, valid, None
+        nt, nb = p.d_theta.shape[-1], p.d_beta.shape[-1]
+        ncam = 6 * C if self.camera_keys is not None else 0
+        J = np.zeros((C, K, 2, 6 + nt + nb + ncam))
+        J[..., :6] = p.d_root[n]
+        J[..., 6:6 + nt] = p.d_theta[n]
+        J[..., 6 + nt:6 + nt + nb] = p.d_beta[n]
+        if ncam:
+            base = 6 + nt + nb
+            for i in range(C):
+                J[i, :, :, base + 6 * i:base + 6 * i + 6] = p.d_cam[n, i]
+        return uv, valid, J.reshape(C * K, 2, -1)

@@ -1,0 +1,1 @@
+"""Solvers: batch smoothing (LM / Dogleg); online iSAM2 comes next."""

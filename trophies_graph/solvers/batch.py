@@ -1,0 +1,180 @@
+"""Batch smoothing of a recorded session: initialise, build the graph, Levenberg–Marquardt.
+
+``solve(session, config)`` returns a :class:`BatchResult`: the :class:`Estimate` (plain numpy),
+convergence information and residual statistics per camera and keypoint (median pixel error of
+the detections the robust loss kept, fraction it rejected). ``config.per_frame`` is the
+HSfM-style ablation: every frame solved on its own (no temporal terms, per-frame shape) against
+the initial cameras.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from trophies_graph.body.kinematics import forward_kinematics
+from trophies_graph.body.model import BodyModel
+from trophies_graph.errors import InputError
+from trophies_graph.estimate import Estimate, PersonTrack
+from trophies_graph.graph import keys as K
+from trophies_graph.graph.builder import Problem, ProblemConfig, build_problem
+
+
+@dataclass
+class SolverConfig:
+    problem: ProblemConfig = field(default_factory=ProblemConfig)
+    optimizer: str = "lm"          # "lm" | "dogleg"
+    max_iterations: int = 30
+    relative_tol: float = 1e-5
+    progress: bool = True
+
+
+@dataclass
+class BatchResult:
+    estimate: Estimate
+    iterations: int
+    initial_error: float
+    final_error: float
+    wall_s: float
+    init_wall_s: float
+    residuals: dict          # per_camera / per_keypoint statistics (see residual_stats)
+    problem: Problem
+
+
+def initial_cameras(session, source: str = "rig") -> tuple[np.ndarray, tuple[float, float]]:
+    """(C,4,4) static camera poses of ``source`` and its stated (σ_rot rad, σ_trans m)."""
+    poses, s_rot, s_tr = [], [], []
+    for cam in session.cameras:
+        if not cam.has_pose(source):
+            raise InputError(f"camera {cam.name!r} has no {source!r} pose; sources: {cam.pose_sources}")
+        rec = cam.pose(source)
+        if rec.up_to_scale:
+            raise InputError(f"camera {cam.name!r}: pose source {source!r} is up to scale; batch "
+                             "smoothing needs metric cameras (the Sim(3) alignment stage handles it)")
+        poses.append(np.asarray(rec.w_T_c))
+        s_rot.append(rec.sigma_rot)
+        s_tr.append(rec.sigma_trans)
+    return np.stack(poses), (float(np.median(s_rot)), float(np.median(s_tr)))
+
+
+def _optimizer(problem: Problem, cfg: SolverConfig):
+    if cfg.optimizer == "lm":
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(cfg.max_iterations)
+        params.setRelativeErrorTol(cfg.relative_tol)
+        params.setAbsoluteErrorTol(0.0)
+        return gtsam.LevenbergMarquardtOptimizer(problem.graph, problem.values, params)
+    if cfg.optimizer == "dogleg":
+        params = gtsam.DoglegParams()
+        params.setMaxIterations(cfg.max_iterations)
+        params.setRelativeErrorTol(cfg.relative_tol)
+        params.setAbsoluteErrorTol(0.0)
+        return gtsam.DoglegOptimizer(problem.graph, problem.values, params)
+    raise InputError(f"optimizer: 'lm' or 'dogleg', got {cfg.optimizer!r}")
+
+
+def optimize(problem: Problem, cfg: SolverConfig) -> tuple[gtsam.Values, int, float, float]:
+    """Run the optimiser, one line of progress per iteration on stderr when ``cfg.progress``."""
+    opt = _optimizer(problem, cfg)
+    e0 = prev = opt.error()
+    it = 0
+    t0 = time.perf_counter()
+    for it in range(1, cfg.max_iterations + 1):
+        opt.iterate()
+        e = opt.error()
+        if cfg.progress:
+            print(f"  iteration {it:2d}  cost {e:14.2f}  ({time.perf_counter() - t0:5.2f} s)", file=sys.stderr)
+        if prev - e <= cfg.relative_tol * max(prev, 1e-12):
+            break
+        prev = e
+    return opt.values(), it, e0, opt.error()
+
+
+def to_estimate(problem: Problem, values: gtsam.Values, session, model: BodyModel) -> Estimate:
+    T, C = session.n_frames, session.n_cameras
+    if problem.config.cameras == "variable" and problem.config.per_frame:
+        cams = np.stack([[values.atPose3(K.camera(i, t)).matrix() for i in range(C)] for t in range(T)])
+    elif problem.config.cameras == "variable":
+        cams = np.repeat(np.stack([values.atPose3(K.camera(i)).matrix() for i in range(C)])[None], T, axis=0)
+    else:
+        cams = np.repeat(problem.w_T_c_fixed[None], T, axis=0)
+    people = []
+    for h in problem.people:
+        roots = np.stack([values.atPose3(K.root(h, t)).matrix() for t in range(T)])
+        theta = np.stack([values.atVector(K.theta(h, t)) for t in range(T)])
+        if problem.config.per_frame:
+            betas_t = np.stack([values.atVector(K.shape(h, t)) for t in range(T)])
+            joints = np.concatenate([forward_kinematics(model, roots[t:t + 1], theta[t:t + 1], betas_t[t]).joints
+                                     for t in range(T)])
+            betas = np.median(betas_t, axis=0)
+        else:
+            betas = values.atVector(K.shape(h))
+            joints = forward_kinematics(model, roots, theta, betas).joints
+        present = np.isfinite(session.uv[:, :, h, :, 0]).any(axis=(0, 2))
+        people.append(PersonTrack(session.people[h], model.name, roots, theta, betas, joints, present))
+    times = session.times if session.times is not None else np.arange(T, dtype=float)
+    return Estimate(session.camera_names, cams, np.ones(C, bool), people,
+                    np.asarray(times, dtype=float))
+
+
+def residual_stats(problem: Problem, values: gtsam.Values, session) -> dict:
+    """Pixel residuals of every detection at ``values``: per camera and per keypoint the median
+    error of kept detections (robust weight ≥ 0.5) and the fraction rejected (weight < 0.5)."""
+    C, Kp = session.n_cameras, session.n_keypoints
+    err = np.full((C, session.n_frames, len(session.people), Kp), np.nan)
+    wts = np.full_like(err, np.nan)
+    for (h, t), block in problem.blocks.items():
+        uv, valid, _ = block.projector(values, t, False)
+        z = session.uv[:, t, h].reshape(-1, 2)
+        e = np.linalg.norm(uv - z, axis=1)
+        e[~np.asarray(valid)] = np.nan
+        err[:, t, h] = e.reshape(C, Kp)
+        wts[:, t, h] = block.weights(values).reshape(C, Kp)
+    kept = wts >= 0.5
+    seen = np.isfinite(wts)
+
+    def stats(axis):
+        med = [float(np.nanmedian(np.where(kept, err, np.nan)[idx])) if kept[idx].any() else float("nan")
+               for idx in axis]
+        rej = [float((seen[idx] & ~kept[idx]).sum() / max(1, seen[idx].sum())) for idx in axis]
+        return med, rej
+
+    cam_idx = [(i,) for i in range(C)]
+    kp_idx = [(slice(None), slice(None), slice(None), k) for k in range(Kp)]
+    cm, cr = stats(cam_idx)
+    km, kr = stats(kp_idx)
+    all_kept = np.where(kept, err, np.nan)
+    return {
+        "median_px": float(np.nanmedian(all_kept)) if kept.any() else float("nan"),
+        "rejected_fraction": float((seen & ~kept).sum() / max(1, seen.sum())),
+        "per_camera": {session.camera_names[i]: {"median_px": cm[i], "rejected": cr[i]} for i in range(C)},
+        "per_keypoint": {session.keypoint_names[k]: {"median_px": km[k], "rejected": kr[k]} for k in range(Kp)},
+    }
+
+
+def solve(session, model: BodyModel | None = None, config: SolverConfig | None = None,
+          people_init: dict | None = None) -> BatchResult:
+    """Batch estimate of every camera and person of ``session`` (static cameras)."""
+    from trophies_graph.body.builtin import BuiltinBody
+
+    model = model or BuiltinBody()
+    cfg = config or SolverConfig()
+    t0 = time.perf_counter()
+    w_T_c0, cam_sigmas = initial_cameras(session, cfg.problem.camera_source)
+    if people_init is None:
+        from trophies_graph.graph.init import initialize_people
+
+        intr = [c.intrinsics for c in session.cameras]
+        inits = initialize_people(session, model, w_T_c0, intr)
+        people_init = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
+    t_init = time.perf_counter() - t0
+    problem = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas)
+    values, iters, e0, e1 = optimize(problem, cfg)
+    estimate = to_estimate(problem, values, session, model)
+    wall = time.perf_counter() - t0
+    estimate.info.update({"iterations": iters, "wall_s": wall, "per_frame": cfg.problem.per_frame})
+    return BatchResult(estimate, iters, e0, e1, wall, t_init, residual_stats(problem, values, session), problem)
