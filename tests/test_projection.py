@@ -169,9 +169,28 @@ def test_bad_input(builtin_body, rig):
         project_body(m, roots, theta, betas[:4], "coco17", intr, cams)
     with pytest.raises(InputError, match="unknown keypoint layout 'openpose'"):
         project_body(m, roots, theta, betas, "openpose", intr, cams)
-    with pytest.raises(InputError, match="out.uv: expected .* 2×4×17×2"):
+    with pytest.raises(InputError, match="out.uv: expected .* shape 2×4×17×2"):
         pr = project_body(m, roots[:1], theta[:1], betas, "coco17", intr, cams)
         project_prepared(prepare_body(m, "coco17", betas), roots, theta, intr, cams, out=pr)
     with pytest.raises(InputError, match="body"):
         project_prepared(m, roots, theta, intr, cams)
     assert isinstance(project_body(m, roots, theta, betas, "coco17", intr, cams), BodyProjection)
+
+
+def test_recycled_outputs_never_overwrite_live_results(builtin_body, rig):
+    intr, cams = rig
+    rng = np.random.default_rng(7)
+    T = 40  # > 1 MB of Jacobians: the block is recycled between calls
+    roots, theta, betas = _state(rng, T)
+    body = prepare_body(builtin_body, "coco23", betas)
+    first = project_prepared(body, roots, theta, intr, cams)
+    keep, view = first.d_theta.copy(), first.d_beta[3]
+    kept_beta = view.copy()
+    second = project_prepared(body, roots[::-1].copy(), theta[::-1].copy(), intr, cams)
+    assert np.array_equal(first.d_theta, keep) and np.array_equal(view, kept_beta)
+    del first
+    third = project_prepared(body, roots, theta, intr, cams)  # may reuse first's (now free) block
+    assert np.array_equal(third.d_theta, keep) and np.array_equal(view, kept_beta)
+    assert np.array_equal(second.d_theta, keep[::-1])
+    with pytest.raises(InputError, match="threads"):
+        project_prepared(body, roots, theta, intr, cams, threads=0)

@@ -1,7 +1,23 @@
 """Pinhole cameras with OpenCV distortion: projection with Jacobians, undistortion, extrinsics.
 
-Frames: a camera's pose is ``w_T_c`` (camera → world, OpenCV camera axes x right, y down, z
-forward). Pixel origin at the top-left corner of the top-left pixel's centre, as OpenCV.
+Frames: a camera's pose is ``w_T_c = (R, t)`` (camera → world; OpenCV camera axes x right, y
+down, z forward). Pixel (0, 0) is the centre of the top-left pixel, as in OpenCV. Units: metres,
+pixels.
+
+Model (OpenCV's 5-coefficient one, k1, k2, p1, p2, k3)::
+
+    p_c = Rᵀ (p_w − t),   (x, y) = (X/Z, Y/Z),   r² = x² + y²
+    c   = 1 + k1 r² + k2 r⁴ + k3 r⁶
+    xd  = x c + 2 p1 x y + p2 (r² + 2x²),   yd = y c + p1 (r² + 2y²) + 2 p2 x y
+    u   = fx xd + cx,   v = fy yd + cy
+
+Jacobians: ``∂uv/∂p_c = diag(fx, fy) · ∂(xd, yd)/∂(x, y) · [[1, 0, −x], [0, 1, −y]] / Z``;
+``∂uv/∂p_w = ∂uv/∂p_c · Rᵀ``; for the right perturbation ``w_T_c · Exp([ω, v])`` (gtsam's Pose3
+retract) ``∂p_c/∂ω = [p_c]×`` and ``∂p_c/∂v = −I``.
+
+Points with Z ≤ ``MIN_DEPTH`` are reported invalid (uv and Jacobians 0, never NaN). The
+distortion polynomial is only invertible inside some radius; far outside the field of view a
+point can still project (validly, by this definition) to a misleading pixel.
 """
 
 from __future__ import annotations

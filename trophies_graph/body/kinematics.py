@@ -12,6 +12,9 @@ Posed world transform of joint j, with rest joints J(β) from ``model.rest_joint
     G_0 = w_T_root,   G_j = G_p · [Exp(θ_j) | J_j(β) − J_p(β)],  p = parent(j)
     R_j = R_p Exp(θ_j),   c_j = c_p + R_p (J_j − J_p)          (c_j: world joint centre)
 
+(the root joint sits at the origin of w_T_root by definition; only bone vectors J_j − J_p
+enter, so a model whose J_0(β) is not exactly 0 is still posed consistently).
+
 Keypoints are weighted sums of rigid attachments (``model.keypoints(layout)``):
 ``p_k = Σ_a w_a p_a``, ``p_a = R_{j_a} o_a(β) + c_{j_a}``.
 

@@ -15,6 +15,16 @@ Use :func:`project_body` for one-off calls; an optimiser prepares the body once
 (:func:`trophies_graph.body.kinematics.prepare_body`) and the intrinsics once
 (:func:`trophies_graph.camera.intrinsics_array`) and calls :func:`project_prepared`, optionally
 reusing the output buffers through ``out=``.
+
+Performance (``trophies-graph bench fk``; builtin body, coco23, 4 cameras, all Jacobians, one
+thread, 2-core shared VM): one frame ≈ 20 µs through the prepared path (≈ 12 µs of it the
+kernel), 300 frames ≈ 19 µs per frame. ∂uv/∂θ is computed from the non-zero 3×3 blocks only
+(a keypoint depends on the ≈ 4 joints above it); large batches write their Jacobians with
+non-temporal stores and recycle their output block (see ``_jacobian_arrays``).
+
+Numba caches each kernel on disk next to its source file and does not notice edits to kernels
+it calls from other files (``so3.py``, ``camera.py``, ``kinematics.py``): after editing those,
+delete the ``*.nbi`` / ``*.nbc`` files in ``__pycache__`` (or ``$NUMBA_CACHE_DIR``).
 """
 
 from __future__ import annotations
@@ -137,30 +147,40 @@ def _project_one(root, theta, parents, rel, drel, att_kp, att_joint, att_w, att_
             if not jac:
                 continue
             # (invalid points have J = 0, so every row below is 0 for them)
-            for i in range(2):
-                if i == 0:
-                    j0, j1, j2 = j00, j01, j02
-                else:
-                    j0, j1, j2 = j10, j11, j12
-                # camera: ∂uv/∂p_c · [[p_c]×, −I]
-                d_cam[c, k, i, 0] = j1 * Z - j2 * Y
-                d_cam[c, k, i, 1] = j2 * X - j0 * Z
-                d_cam[c, k, i, 2] = j0 * Y - j1 * X
-                d_cam[c, k, i, 3] = -j0
-                d_cam[c, k, i, 4] = -j1
-                d_cam[c, k, i, 5] = -j2
-                # body: row i of A = ∂uv/∂p_c · Rᵀ times the dense ∂p_k/∂(ξ_root, θ, β)
-                a0 = j0 * r00 + j1 * r01 + j2 * r02
-                a1 = j0 * r10 + j1 * r11 + j2 * r12
-                a2 = j0 * r20 + j1 * r21 + j2 * r22
-                for n in range(6):
-                    d_root[c, k, i, n] = a0 * dR[k, 0, n] + a1 * dR[k, 1, n] + a2 * dR[k, 2, n]
-                for s in range(kb_ptr[k], kb_ptr[k + 1]):
-                    o = 3 * (kb_joint[s] - 1)
-                    for m in range(3):
-                        d_theta[c, k, i, o + m] = a0 * blocks[s, 0, m] + a1 * blocks[s, 1, m] + a2 * blocks[s, 2, m]
-                for n in range(B):
-                    d_beta[c, k, i, n] = a0 * dB[k, 0, n] + a1 * dB[k, 1, n] + a2 * dB[k, 2, n]
+            # camera: ∂uv/∂p_c · [[p_c]×, −I]
+            d_cam[c, k, 0, 0] = j01 * Z - j02 * Y
+            d_cam[c, k, 0, 1] = j02 * X - j00 * Z
+            d_cam[c, k, 0, 2] = j00 * Y - j01 * X
+            d_cam[c, k, 0, 3] = -j00
+            d_cam[c, k, 0, 4] = -j01
+            d_cam[c, k, 0, 5] = -j02
+            d_cam[c, k, 1, 0] = j11 * Z - j12 * Y
+            d_cam[c, k, 1, 1] = j12 * X - j10 * Z
+            d_cam[c, k, 1, 2] = j10 * Y - j11 * X
+            d_cam[c, k, 1, 3] = -j10
+            d_cam[c, k, 1, 4] = -j11
+            d_cam[c, k, 1, 5] = -j12
+            # body: A = ∂uv/∂p_c · Rᵀ (rows a, b) times ∂p_k/∂(ξ_root, θ, β); both rows per pass
+            a0 = j00 * r00 + j01 * r01 + j02 * r02
+            a1 = j00 * r10 + j01 * r11 + j02 * r12
+            a2 = j00 * r20 + j01 * r21 + j02 * r22
+            b0 = j10 * r00 + j11 * r01 + j12 * r02
+            b1 = j10 * r10 + j11 * r11 + j12 * r12
+            b2 = j10 * r20 + j11 * r21 + j12 * r22
+            for n in range(6):
+                e0, e1, e2 = dR[k, 0, n], dR[k, 1, n], dR[k, 2, n]
+                d_root[c, k, 0, n] = a0 * e0 + a1 * e1 + a2 * e2
+                d_root[c, k, 1, n] = b0 * e0 + b1 * e1 + b2 * e2
+            for s in range(kb_ptr[k], kb_ptr[k + 1]):
+                o = 3 * (kb_joint[s] - 1)
+                for m in range(3):
+                    e0, e1, e2 = blocks[s, 0, m], blocks[s, 1, m], blocks[s, 2, m]
+                    d_theta[c, k, 0, o + m] = a0 * e0 + a1 * e1 + a2 * e2
+                    d_theta[c, k, 1, o + m] = b0 * e0 + b1 * e1 + b2 * e2
+            for n in range(B):
+                e0, e1, e2 = dB[k, 0, n], dB[k, 1, n], dB[k, 2, n]
+                d_beta[c, k, 0, n] = a0 * e0 + a1 * e1 + a2 * e2
+                d_beta[c, k, 1, n] = b0 * e0 + b1 * e1 + b2 * e2
 
 
 @njit(cache=True, error_model="numpy")
@@ -280,9 +300,9 @@ def _check_cameras(w_T_c, T: int, C: int) -> np.ndarray:
 def _buffer(out, name, shape, dtype):
     a = getattr(out, name, None)
     if (not isinstance(a, np.ndarray) or a.shape != shape or a.dtype != dtype
-            or not a.flags.c_contiguous or not a.flags.writeable):
-        raise InputError(f"out.{name}: expected a writeable C-contiguous {np.dtype(dtype).name} array "
-                         f"of shape {'×'.join(map(str, shape))}")
+            or not a.flags.c_contiguous or not a.flags.writeable or not a.flags.aligned):
+        raise InputError(f"out.{name}: expected a writeable, aligned, C-contiguous {np.dtype(dtype).name} "
+                         f"array of shape {'×'.join(map(str, shape))}")
     return a
 
 
@@ -379,6 +399,9 @@ def project_prepared(body: BodyKernel, w_T_root, theta, intrinsics, w_T_c, jacob
     if not jac:
         jr = jc = np.empty((0, 0, 0, 2, 6))
         jt, jb = np.empty((0, 0, 0, 2, NT)), np.empty((0, 0, 0, 2, B))
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer))
+                                or threads < 1):
+        raise InputError(f"threads: expected a positive integer or None, got {threads!r}")
     n = 1 if threads is None else max(1, min(int(threads), T, numba.config.NUMBA_NUM_THREADS))
     stream = jac and 8 * T * C * K * 2 * (NT + B + 12) >= STREAM_MIN_BYTES
     if n == 1:

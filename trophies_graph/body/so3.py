@@ -8,9 +8,10 @@ With θ = |ω| and W = [ω]× (the hat / cross-product matrix):
 - ``J_l(ω)    = I + ((1−cos θ)/θ²) W + ((θ−sin θ)/θ³) W²``
 - ``J_l(ω)⁻¹  = I − ½ W + (1/θ² − cot(θ/2)/(2θ)) W²``
 
-Every coefficient is evaluated without cancellation: ``(1−cos θ)/θ² = ½ (sin(θ/2)/(θ/2))²``, and
-series for (θ−sin θ)/θ³ and the inverse-Jacobian coefficient below θ = 0.2, so the results are exact to rounding (no NaN) at
-θ = 0 and accurate near π. ``log`` recovers the axis from the symmetric part of R near π.
+Every coefficient is evaluated without cancellation — half-angle forms such as
+``(1−cos θ)/θ² = ½ (sin(θ/2)/(θ/2))²``, and series for (θ−sin θ)/θ³ and the inverse-Jacobian
+coefficient below θ = 0.2 — so the results are exact to rounding (no NaN) at θ = 0 and accurate
+up to π. ``log`` recovers the axis from the symmetric part of R near π (cos θ < −0.9).
 
 The ``*_kernel`` functions are numba ``@njit`` scalar kernels (no allocation, no checks) for
 reuse inside other kernels; the numpy wrappers take (..., 3) / (..., 3, 3) float64 arrays.
@@ -247,11 +248,6 @@ def right_jacobian_inv(w) -> np.ndarray:
     return left_jacobian_inv(-np.asarray(w, dtype=np.float64))
 
 
-__all__ = [
-    "ORTHO_TOL", "as_pose_array", "check_poses", "coefficients_kernel", "exp_jl_kernel", "exp_kernel", "exp_so3", "hat", "jl_inv_kernel",
-    "left_jacobian", "left_jacobian_inv", "log_kernel", "log_so3", "pose_code_kernel", "right_jacobian",
-    "right_jacobian_inv",
-]
 
 
 # --------------------------------------------------------------------------- rigid-pose checks
@@ -324,3 +320,10 @@ def check_poses(x, name: str, lead: tuple) -> np.ndarray:
                 3: "rotation block is not a rotation (RᵀR ≠ I or det ≤ 0)"}[code]
         raise InputError(f"{name}: {what}{where}")
     return a
+
+
+__all__ = [
+    "ORTHO_TOL", "as_pose_array", "check_poses", "coefficients_kernel", "exp_jl_kernel", "exp_kernel",
+    "exp_so3", "hat", "jl_inv_kernel", "left_jacobian", "left_jacobian_inv", "log_kernel", "log_so3",
+    "pose_code_kernel", "right_jacobian", "right_jacobian_inv",
+]

@@ -57,6 +57,16 @@ def _theta_sigmas() -> np.ndarray:
     return s.reshape(-1)
 
 
+def _theta_smoothing_sigmas() -> np.ndarray:
+    """Constant-velocity σ (rad/frame²) per θ component: legs swing fast in gait (0.03), the
+    rest of the body moves more slowly (0.01)."""
+    s = np.full((23, 3), 0.01)
+    for i, n in enumerate(SMPL24_JOINTS[1:]):
+        if n.endswith(("_hip", "_knee", "_ankle")):
+            s[i] = 0.03
+    return s.reshape(-1)
+
+
 def _hinge_spec():
     """(index, sign, bound): knee flexion θx ≥ 0; elbow flexion −θy ≥ 0 (left), θy ≥ 0 (right)."""
     idx = {n: i - 1 for i, n in enumerate(SMPL24_JOINTS) if i > 0}
@@ -79,9 +89,9 @@ class ProblemConfig:
     sigma_px: float = 2.0
     loss: str = "geman_mcclure"
     loss_c: float = 3.0                 # in units of σ_px (whitened)
-    smooth_root_rot: float = 0.01
-    smooth_root_trans: float = 0.02    # loose: metric smoothness priors pull the scale down
-    smooth_theta: float = 0.02
+    smooth_root_rot: float = 0.005
+    smooth_root_trans: float = 0.005   # m/frame²; much tighter and the prior pulls the scale down
+    smooth_theta: np.ndarray = field(default_factory=_theta_smoothing_sigmas)
     shape_sigma: float = 1.0
     root_prior_rot: float = 0.5
     root_prior_trans: float = 0.5
@@ -111,8 +121,8 @@ class Problem:
 
 
 def build_problem(session, model: BodyModel, w_T_c0: np.ndarray, people_init: dict, config: ProblemConfig,
-                  camera_sigmas: tuple[float, float] = (0.026, 0.075)) -> Problem:
-    """Graph + initial values for ``session``.
+                  camera_sigmas: tuple[float, float] = (0.026, 0.075), frames=None) -> Problem:
+    """Graph + initial values for ``session`` (all frames, or the session frame indices ``frames``).
 
     ``w_T_c0`` (C,4,4): initial static camera poses (world). ``people_init``: h → dict with
     ``w_T_root`` (T,4,4), ``theta`` (T,69), ``betas`` (B,) or (T,B), ``observed`` (T,) bool.
@@ -126,7 +136,7 @@ def build_problem(session, model: BodyModel, w_T_c0: np.ndarray, people_init: di
         raise InputError("config: a graph without keypoint factors observes no body")
     intr = [cam.intrinsics for cam in session.cameras]
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    frames = np.arange(T)
+    frames = np.arange(T) if frames is None else np.asarray(frames, dtype=np.int64)
     variable_cams = config.cameras == "variable"
     # per_frame: every frame has its own copy of the cameras (frames are independent problems)
     cam_frames = frames if config.per_frame else [0]
@@ -166,6 +176,8 @@ def build_problem(session, model: BodyModel, w_T_c0: np.ndarray, people_init: di
             if config.joint_limits:
                 graph.add(hinge(K.theta(h, t), N_THETA, h_index, h_sign, h_bound, 0.02))
         if config.temporal:
+            if len(frames) != T:
+                raise InputError("temporal terms need every frame of the session in one problem")
             for t in frames[1:-1]:
                 graph.add(pose_second_difference(K.root(h, t - 1), K.root(h, t), K.root(h, t + 1),
                                                  config.smooth_root_rot, config.smooth_root_trans))

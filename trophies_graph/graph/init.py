@@ -51,6 +51,28 @@ TORSO_JOINTS: tuple[str, ...] = (
 
 _N_ROOT = 6
 
+#: Prior one-sigma (rad) of each joint's local rotation θ_j around 0 (SMPL-24 names; other joints
+#: 1 rad). The spine, neck and collar joints are unobservable from detector keypoints (a spine bend
+#: trades against the root's pitch and the shape), so they get anatomical ranges; wrists and hands
+#: carry no keypoint in most layouts.
+THETA_PRIOR_SIGMA: dict[str, float] = {
+    "spine1": 0.25, "spine2": 0.25, "spine3": 0.25, "neck": 0.3, "head": 0.4,
+    "left_collar": 0.15, "right_collar": 0.15, "left_wrist": 0.5, "right_wrist": 0.5,
+    "left_hand": 0.3, "right_hand": 0.3, "left_foot": 0.3, "right_foot": 0.3,
+}
+
+
+def theta_prior_sigma(model: BodyModel, default: float = 1.0) -> np.ndarray:
+    """(3(J−1),) prior sigma (rad) per θ entry from :data:`THETA_PRIOR_SIGMA`."""
+    return np.repeat([THETA_PRIOR_SIGMA.get(n, default) for n in model.joint_names[1:]], 3).astype(np.float64)
+
+
+def _col_index(cols: np.ndarray):
+    """A slice when ``cols`` is one contiguous run (fast views), else the index array."""
+    if len(cols) and (np.diff(cols) == 1).all():
+        return slice(int(cols[0]), int(cols[-1]) + 1)
+    return cols
+
 
 # ============================================================================ small helpers
 
@@ -271,14 +293,24 @@ class _Views:
         return X, ok & (inl.sum(axis=0) >= 2)
 
 
+def _masked_median(v: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median over axis 1 of v (T,K,…) restricted to mask (T,K); NaN where a row has none."""
+    m = mask.reshape(mask.shape + (1,) * (v.ndim - 2))
+    srt = np.sort(np.where(m, v, np.inf), axis=1)
+    n = mask.sum(1)
+    lo = np.take_along_axis(srt, np.maximum((n - 1) // 2, 0).reshape((-1, 1) + (1,) * (v.ndim - 2)), 1)[:, 0]
+    hi = np.take_along_axis(srt, np.maximum(n // 2, 0).reshape((-1, 1) + (1,) * (v.ndim - 2)), 1)[:, 0]
+    out = 0.5 * (lo + hi)
+    out[n == 0] = np.nan
+    return out
+
+
 def _frame_centre(X, support):
     """Per-frame median (T,3) of the points with ``support`` (T,K) (all points if none)."""
     fin = np.isfinite(X[..., 0])
     use = fin & support
     use = np.where(use.any(1, keepdims=True), use, fin)
-    with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
-        sup.filter(RuntimeWarning)
-        return np.nanmedian(np.where(use[..., None], X, np.nan), axis=1)
+    return _masked_median(X, use)
 
 
 def _ransac(V: _Views, w_obs, tau, min_ndet, max_pairs, max_spread, refits=2):
@@ -624,8 +656,9 @@ def _rest_keypoints(model, layout, betas) -> np.ndarray:
     return kern.forward_kinematics(np.eye(4)[None], np.zeros((1, kern.n_theta))).points[0]
 
 
-def _init_pose(model, layout, betas, sk: _Skeleton, y, w):
-    """Root by Kabsch of the torso keypoints (all keypoints if that fails), limbs by swing.
+def _init_pose(model, layout, betas, sk: _Skeleton, y, w, theta0):
+    """Root by Kabsch of the torso keypoints (all keypoints if that fails), limbs by swing,
+    other joints at ``theta0`` (N,69).
 
     y (N,K,3), w (N,K). Returns roots (N,4,4), theta (N,69), ok (N,).
     """
@@ -645,7 +678,7 @@ def _init_pose(model, layout, betas, sk: _Skeleton, y, w):
     roots[:, :3, :3] = np.where(ok[:, None, None], Rm, np.eye(3))
     roots[:, :3, 3] = np.where(ok[:, None], t, 0.0)
     kern = prepare_body(model, layout, betas)
-    theta = np.zeros((N, kern.n_theta))
+    theta = np.array(theta0, dtype=np.float64)
     # limbs: walk the tree in order, aligning each rest bone with the observed one
     J = len(sk.parents)
     rel = kern.rel
@@ -656,16 +689,15 @@ def _init_pose(model, layout, betas, sk: _Skeleton, y, w):
     for j in range(1, J):
         p = sk.parents[j]
         cw[:, j] = cw[:, p] + np.einsum("nij,j->ni", Rw[:, p], rel[j])
-        Rw[:, j] = Rw[:, p]
+        o = 3 * (j - 1)
         if j in swing:
             c = swing[j]
             kc = sk.kp_of_joint[c]
-            seen = w[:, kc] > 0
+            seen = (w[:, kc] > 0) & ok
             target = np.einsum("nji,nj->ni", Rw[:, p], y[:, kc] - cw[:, j])  # in the rest-aligned frame
             th = _swing(np.broadcast_to(rel[c], target.shape), target)
-            th[~seen | ~ok] = 0.0
-            theta[:, 3 * (j - 1):3 * j] = th
-            Rw[:, j] = Rw[:, p] @ exp_so3(th)
+            theta[seen, o:o + 3] = th[seen]
+        Rw[:, j] = Rw[:, p] @ exp_so3(theta[:, o:o + 3])
     return roots, theta, ok
 
 
@@ -679,22 +711,35 @@ def _active_theta(model, layout) -> np.ndarray:
     return np.flatnonzero(np.abs(fk.d_theta[0]).max(axis=(0, 1)) > 1e-12)
 
 
+def theta_observed(model: BodyModel, layout: str, weights) -> np.ndarray:
+    """(T, 3(J−1)) bool: θ entries that move some keypoint with weight > 0 in that frame
+    (``weights`` (T,K)); the others are fixed by priors alone."""
+    kern = prepare_body(model, layout, np.zeros(model.n_betas))
+    th = np.random.default_rng(0).normal(0.0, 0.3, (1, kern.n_theta))
+    fk = kern.forward_kinematics(np.eye(4)[None], th, jacobians=True)
+    dep = (np.abs(fk.d_theta[0]).max(axis=1) > 1e-12).astype(np.float64)  # (K, 69)
+    return (np.asarray(weights) > 0).astype(np.float64) @ dep > 0
+
+
 def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, betas=None,
-             fit_betas: bool = True, sigma_point: float = 0.02, sigma_theta: float = 1.0,
+             fit_betas: bool = True, sigma_point: float = 0.02, sigma_theta=None, theta_mean=None,
              sigma_beta: float = 1.0, robust_scale: float = 0.05, rounds: int = 3,
-             iterations: Sequence[int] = (8, 4, 4), min_points: int = 6) -> BodyFit:
+             iterations: Sequence[int] = (3, 2, 2), min_points: int = 6) -> BodyFit:
     """Inverse kinematics of ``model`` to world keypoints ``points`` (T,K,3) m of ``layout``.
 
-    ``weights`` (T,K) ≥ 0 (default 1; NaN points get 0): the cost per frame is
-    Σ_k (w_k/σ_p²) ρ(‖p_k(x) − y_k‖²) + ‖θ‖²/σ_θ² (+ ‖β‖²/σ_β² once over all frames),
-    σ_p = ``sigma_point`` (m), σ_θ = ``sigma_theta`` (rad, keeps unobserved twists at 0),
-    σ_β = ``sigma_beta``. Initialisation: root by Kabsch of the torso keypoints against the rest
-    pose at the current β, limbs by swinging each rest bone onto its observed direction. Then
-    ``rounds`` rounds of batched LM (``iterations[r]`` each; robust ρ: Huber at 4·``robust_scale``,
-    then Cauchy at 2× and 1× ``robust_scale`` m) with, between rounds, an exact linear solve of β
-    (if ``fit_betas``) and the root translations over all frames. ``betas`` (B,) is the start
-    (default 0). Frames with fewer than ``min_points`` weighted points are not fitted
-    (``valid`` False, NaN pose).
+    ``weights`` (T,K) ≥ 0 (default 1; NaN points get 0). Cost per frame:
+    Σ_k (w_k/σ_p²) ρ(‖p_k(x) − y_k‖²) + Σ ((θ − θ̄)/σ_θ)², plus ‖β‖²/σ_β² once for all frames;
+    σ_p = ``sigma_point`` (m); σ_θ = ``sigma_theta`` (rad; scalar, (69,) or (T,69); default
+    :func:`theta_prior_sigma`: anatomical ranges for the unobservable spine / neck / collars, 1 rad
+    elsewhere), θ̄ = ``theta_mean`` ((T,69), default 0); σ_β = ``sigma_beta``.
+
+    Initialisation: root by weighted Kabsch of the torso keypoints against the rest pose, limbs by
+    swinging each rest bone onto its observed direction (other joints start at θ̄). Then
+    ``rounds`` robust stages (Huber at 4·``robust_scale``, Cauchy at 2× and 1× ``robust_scale``
+    m) of batched Levenberg–Marquardt, ``iterations[r]`` each, over all frames at once: per frame
+    a root [ω, v] + θ system, β shared and eliminated by a Schur complement (``fit_betas``;
+    ``betas`` (B,) is the start, default 0). Frames with fewer than ``min_points`` weighted points
+    are not fitted (``valid`` False, NaN pose).
     """
     if not isinstance(model, BodyModel):
         raise InputError(f"body model: expected a BodyModel, got {type(model).__name__}")
@@ -715,10 +760,23 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
     y = np.where(finite[..., None], y, 0.0)
     B = model.n_betas
     beta = np.zeros(B) if betas is None else model.check_betas(betas).copy()
-    for name, v in (("sigma_point", sigma_point), ("sigma_theta", sigma_theta), ("sigma_beta", sigma_beta),
-                    ("robust_scale", robust_scale)):
+    for name, v in (("sigma_point", sigma_point), ("sigma_beta", sigma_beta), ("robust_scale", robust_scale)):
         if not (np.isfinite(v) and v > 0):
             raise InputError(f"{name}: expected a positive number, got {v}")
+    n_th = 3 * (model.n_joints - 1)
+    if sigma_theta is None:
+        sig_th = theta_prior_sigma(model)
+    elif np.ndim(sigma_theta) == 0:
+        sig_th = np.full(n_th, float(sigma_theta))
+    else:
+        sig_th = np.asarray(sigma_theta, dtype=np.float64)
+        sig_th = check_array(sig_th, f"sigma_theta ({n_th},) or (T×{n_th} = {T}×{n_th})",
+                             (n_th,) if sig_th.ndim == 1 else (T, n_th))
+    sig_th = np.broadcast_to(sig_th, (T, n_th))
+    if not (sig_th > 0).all():
+        raise InputError("sigma_theta: every prior sigma must be positive")
+    th_mean = np.zeros((T, n_th)) if theta_mean is None else check_array(
+        theta_mean, f"theta_mean (T×{n_th} = {T}×{n_th})", (T, n_th))
     iters = list(iterations) + [iterations[-1]] * max(0, rounds - len(iterations))
     sk = _Skeleton(model, layout)
     valid = (w > 0).sum(1) >= max(int(min_points), 3)
@@ -729,10 +787,11 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
         return BodyFit(out_roots, out_theta, beta, valid, resid, 0)
     idx = np.flatnonzero(valid)
     yv, wv = y[idx], w[idx]
-    roots, theta, ok = _init_pose(model, layout, beta, sk, yv, wv)
+    roots, theta, ok = _init_pose(model, layout, beta, sk, yv, wv, th_mean[idx])
     valid[idx[~ok]] = False
     keep = ok
     idx, yv, wv, roots, theta = idx[keep], yv[keep], wv[keep], roots[keep], theta[keep]
+    pm, pprec = th_mean[idx], 1.0 / sig_th[idx] ** 2
     if len(idx) == 0:
         return BodyFit(out_roots, out_theta, beta, valid, resid, 0)
     base = wv / sigma_point ** 2
@@ -742,20 +801,24 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
     if rounds == 1:
         schedule = [("cauchy", robust_scale)]
 
+    ci = _col_index(cols)
+    Jbuf = np.empty(yv.shape + (_N_ROOT + len(cols),))
+
     def linearize(R_, th_, b_, jac):
         fk = prepare_body(model, layout, b_).forward_kinematics(R_, th_, jacobians=jac)
         r = fk.points - yv
         if not jac:
             return r, None, None, base
-        Jm = np.concatenate([fk.d_root, fk.d_theta[..., cols]], axis=-1)
-        return r, Jm, fk.d_beta, base
+        Jbuf[..., :_N_ROOT] = fk.d_root
+        Jbuf[..., _N_ROOT:] = fk.d_theta[..., ci]
+        return r, Jbuf, fk.d_beta, base
 
     total = 0
     lam = None
     for rnd in range(rounds):
         robust = schedule[min(rnd, len(schedule) - 1)]
-        roots, theta, beta, lam, _, n = _lm(linearize, roots, theta, beta, cols=cols, prior_mean=0.0,
-                                            prior_prec=1.0 / sigma_theta ** 2, robust=robust,
+        roots, theta, beta, lam, _, n = _lm(linearize, roots, theta, beta, cols=cols, prior_mean=pm,
+                                            prior_prec=pprec, robust=robust,
                                             iters=iters[rnd], beta_prec=beta_prec, lam=lam)
         total += n
     kern = prepare_body(model, layout, beta)
@@ -842,7 +905,7 @@ def _refine_single_view(model, layout, betas, roots, theta, theta_prec, cam_R, c
         Dp[..., 0, :] *= fx[..., None]
         Dp[..., 1, :] *= fy[..., None]
         Dw = Dp @ Rc.transpose(0, 1, 3, 2)
-        Jm = Dw @ np.concatenate([fk.d_root, fk.d_theta[..., cols]], axis=-1)
+        Jm = Dw @ np.concatenate([fk.d_root, fk.d_theta[..., _col_index(cols)]], axis=-1)
         return r, Jm, None, base
 
     out = _lm(linearize, roots, theta, betas, cols=cols, prior_mean=theta.copy(), prior_prec=theta_prec,
@@ -888,37 +951,70 @@ class InitResult:
         return self.source != "none"
 
 
-def _best_views(session, h, body_init, obs_count):
+def _best_views(session, h, body_init):
     """Per frame the most confident per-view body estimate of person h: (T,) camera or −1.
 
     Confidence = Σ of that view's keypoint confidences for the person, ties broken by the
     smaller stated translation sigma."""
     present = body_init.present[:, :, h]  # (C,T)
     score = np.where(present, session.conf[:, :, h].sum(-1), -np.inf)
-    sig = np.where(present, np.linalg.norm(body_init.trans_sigma[:, :, h], axis=-1), np.inf)
-    score = score - 1e-6 * sig
-    best = np.argmax(score, axis=0)
+    sig = np.where(present, np.linalg.norm(np.nan_to_num(body_init.trans_sigma[:, :, h], nan=np.inf), axis=-1), np.inf)
+    best = np.argmax(score - 1e-6 * np.minimum(sig, 1e6), axis=0)
     best[~present.any(0)] = -1
     return best
 
 
+def _gaps(good: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For every frame: length of the run of non-good frames it lies in (0 for good frames) and
+    whether that run is bounded by good frames on both sides."""
+    T = len(good)
+    gi = np.flatnonzero(good)
+    t = np.arange(T)
+    if len(gi) == 0:
+        return np.where(good, 0, T), np.zeros(T, bool)
+    nxt = np.searchsorted(gi, t)
+    prev = np.where(nxt > 0, gi[np.maximum(nxt - 1, 0)], -1)
+    prev = np.where(good, t, prev)
+    nx = np.where(nxt < len(gi), gi[np.minimum(nxt, len(gi) - 1)], T)
+    length = np.where(good, 0, nx - prev - 1)
+    bounded = ~good & (prev >= 0) & (nx < T)
+    return length, bounded
+
+
+def _median_residual(res: np.ndarray) -> np.ndarray:
+    """Per-frame median of the finite entries of res (T,K); inf for a frame without any."""
+    med = _masked_median(res, np.isfinite(res))
+    return np.where(np.isfinite(med), med, np.inf)
+
+
 def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *, pose_source: str = "rig",
                       threshold_px: float = 15.0, min_points: int = 6, max_residual: float = 0.08,
-                      refine_min_keypoints: int = 8, fit_options: dict | None = None) -> list[InitResult]:
+                      refine_min_keypoints: int = 8, max_interp_gap: int = 30,
+                      fit_options: dict | None = None) -> list[InitResult]:
     """Initial w_T_root, θ, β of every person of ``session`` for the batch solver.
 
     ``w_T_c`` (C,4,4) static or (T,C,4,4) moving cameras (camera → world, metres); None takes
     the session's ``pose_source`` poses (:func:`camera_poses`). ``intrinsics``: C
-    :class:`Intrinsics` (None: the session's). Per person: :func:`triangulate` (``threshold_px``),
-    :func:`fit_body` (``fit_options`` passed on), a frame counts as triangulated with at least
-    ``min_points`` points and a median fit residual ≤ ``max_residual`` m; other frames take
-    the best per-view body estimate (refined against its view's 2D keypoints if at least
-    ``refine_min_keypoints`` are detected), else interpolation over time.
+    :class:`Intrinsics` (None: the session's). Per person:
+
+    1. :func:`triangulate` (``threshold_px``) and :func:`fit_body` (``fit_options`` passed on);
+       a frame is "triangulated" with ≥ ``min_points`` points and a median fit residual
+       ≤ ``max_residual`` m.
+    2. Other frames take the most confident per-view body estimate (``session.body_init``,
+       mapped to the world by that view's ``w_T_c``) — except frames where no view has
+       ≥ ``refine_min_keypoints`` detections *and* that lie in a gap of at most
+       ``max_interp_gap`` frames between triangulated frames: a regressor's root depth
+       (≈ 10 % of the distance) is worse there than interpolation (measured on static4, a
+       10-frame gap: 417 mm vs 43 mm MPJPE), so they are interpolated.
+    3. The remaining frames are interpolated (slerp / linear root, linear θ) between the frames
+       of 1–2, or hold the nearest one before the first / after the last ("none").
+    4. body_init and interpolated frames with ≥ ``refine_min_keypoints`` detections in one view
+       are refined against that view's 2D keypoints (root and θ, β fixed; ``refined``).
 
     Raises :class:`InputError` for bad shapes, and naming the person when it can be initialised in
-    no frame at all (never triangulated — fewer than two cameras see it — and no per-view body
-    estimate). With no triangulated frame but some body_init, β is the median of the per-view
-    estimates if they belong to this model (else 0): a documented fallback.
+    no frame at all (never triangulated — fewer than two cameras see it consistently — and no
+    per-view body estimate). With no triangulated frame but some body_init, β is the median of
+    the per-view estimates if they belong to this model (else 0): a documented fallback.
     """
     from trophies_graph.session import Session
 
@@ -937,8 +1033,11 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
     if kmap.n_keypoints != K:
         raise InputError(f"session has {K} keypoints per person but layout {layout!r} on model "
                          f"{model.name!r} has {kmap.n_keypoints}")
+    if C < 2:
+        raise InputError(f"initialize_people: triangulation needs at least two cameras, the session has {C} "
+                         "(single-view initialisation from body_init alone is not supported here)")
     opts = dict(fit_options or {})
-    cams_t = np.broadcast_to(cams, (C, T, 4, 4))  # (C,T,4,4)
+    cams_t = np.broadcast_to(cams, (C, T, 4, 4))
     f_all = np.array([[k.fx, k.fy] for k in intr])
     body_init = session.body_init
     n_th = 3 * (model.n_joints - 1)
@@ -950,64 +1049,73 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
         xy, obs = _undistort_all(uv, ~np.isnan(uv[..., 0]), intr)
         tri = _triangulate_xy(xy, obs, conf, cams, intr, threshold_px=threshold_px)
         t1 = time.perf_counter()
-        fit = fit_body(model, tri.points, layout, tri.weights, min_points=min_points, **opts)
+        best = _best_views(session, h, body_init) if body_init is not None else np.full(T, -1)
+        fopts = dict(opts)
+        if best.max() >= 0 and "sigma_theta" not in fopts and "theta_mean" not in fopts:
+            # θ that no observed keypoint constrains: the per-view regressor's θ as prior mean
+            free = ~theta_observed(model, layout, tri.weights) & (best >= 0)[:, None]
+            tb = np.maximum(best, 0)
+            th_bi = np.nan_to_num(body_init.theta[tb, np.arange(T), h])
+            sig_bi = np.nan_to_num(body_init.theta_sigma[tb, np.arange(T), h], nan=1.0)
+            fopts["theta_mean"] = np.where(free, th_bi, 0.0)
+            fopts["sigma_theta"] = np.where(free, np.maximum(sig_bi, 0.1)[:, None], theta_prior_sigma(model)[None])
+        fit = fit_body(model, tri.points, layout, tri.weights, min_points=min_points, **fopts)
         t2 = time.perf_counter()
-        with np.errstate(invalid="ignore"):
-            med_res = np.nanmedian(np.where(np.isfinite(fit.residual), fit.residual, np.nan), axis=1) \
-                if fit.valid.any() else np.full(T, np.nan)
-        good = fit.valid & (med_res <= max_residual)
-        roots = np.where(good[:, None, None], fit.w_T_root, np.nan)
-        theta = np.where(good[:, None], fit.theta, np.nan)
+        good = fit.valid & (_median_residual(fit.residual) <= max_residual)
+        roots = np.where(good[:, None, None], fit.w_T_root, 0.0)
+        theta = np.where(good[:, None], fit.theta, 0.0)
         source = np.full(T, "none", dtype="<U12")
         source[good] = "triangulated"
         view = np.full(T, -1)
         betas = fit.betas
+        n_det = obs.sum(-1)  # (C,T) detections per view
+        supported = n_det.max(0) >= refine_min_keypoints
         # ---- per-view body estimates where not triangulated
         use_bi = np.zeros(T, bool)
         if body_init is not None:
-            best = _best_views(session, h, body_init, obs)
-            use_bi = ~good & (best >= 0)
+            gap_len, bounded = _gaps(good)
+            short = bounded & (gap_len <= max_interp_gap)
+            use_bi = ~good & (best >= 0) & (supported | ~short)
             if not good.any() and use_bi.any():
                 if body_init.model == model.name and body_init.betas.shape[-1] == model.n_betas:
-                    betas = np.nanmedian(body_init.betas[:, :, h].reshape(-1, model.n_betas), axis=0)
+                    bb = body_init.betas[:, :, h][body_init.present[:, :, h]]
+                    betas = np.median(bb, axis=0)
                 else:
                     betas = np.zeros(model.n_betas)
             if use_bi.any():
                 tb = np.flatnonzero(use_bi)
                 cb = best[tb]
-                c_T_root = body_init.c_T_root[cb, tb, h]
-                roots[tb] = cams_t[cb, tb] @ c_T_root
-                # re-orthonormalise (products of float32-sourced poses)
-                U, _, Vt = np.linalg.svd(roots[tb, :3, :3])
-                roots[tb, :3, :3] = U @ Vt
+                rb = cams_t[cb, tb] @ body_init.c_T_root[cb, tb, h]
+                U, _, Vt = np.linalg.svd(rb[:, :3, :3])  # re-orthonormalise the product
+                rb[:, :3, :3] = U @ Vt
+                roots[tb] = rb
                 th = body_init.theta[cb, tb, h]
                 theta[tb] = th if th.shape[-1] == n_th else 0.0
                 source[tb] = "body_init"
                 view[tb] = cb
-        # ---- interpolate the rest (needs some good frame)
-        have = good | use_bi
-        if not have.any():
+        anchors = good | use_bi
+        if not anchors.any():
             raise InputError(
                 f"person {pid!r}: cannot be initialised — never seen by two cameras with enough "
-                f"consistent keypoints (at most {int(tri.n_inliers.max(initial=0))} agreeing views, "
-                f"{int(good.sum())} triangulated frames) and no per-view body estimate (session.body_init)")
-        roots, theta, kind = _slerp_fill(np.nan_to_num(roots), np.nan_to_num(theta), have)
-        fill = np.flatnonzero(kind > 0)
+                f"consistent keypoints (at most {int(tri.n_inliers.max(initial=0))} agreeing views per "
+                f"keypoint, no frame with {min_points} triangulated keypoints) and no per-view body "
+                "estimate (session.body_init)")
+        # ---- interpolate the rest over time
+        roots, theta, kind = _slerp_fill(roots, theta, anchors)
         source[kind == 1] = "interpolated"
         source[kind == 2] = "none"
-        # ---- refine single-view frames (body_init or interpolated with a view) against their 2D keypoints
-        n_det = obs.sum(-1)  # (C,T)
+        # ---- refine single-view frames against their 2D keypoints
         refined = np.zeros(T, bool)
-        cand = ((source == "body_init") | (source == "interpolated")) & (n_det.max(0) >= refine_min_keypoints)
+        cand = ((source == "body_init") | (source == "interpolated")) & supported
         if cand.any():
             tr = np.flatnonzero(cand)
-            cv = np.where(view[tr] >= 0, view[tr], np.argmax(n_det[:, tr], axis=0))
-            cv = np.where(n_det[cv, tr] >= refine_min_keypoints, cv, np.argmax(n_det[:, tr], axis=0))
+            most = np.argmax(n_det[:, tr], axis=0)
+            cv = np.where((view[tr] >= 0) & (n_det[np.maximum(view[tr], 0), tr] >= refine_min_keypoints),
+                          view[tr], most)
+            ths = np.full(len(tr), 0.5)
             if body_init is not None:
-                ths = np.where(source[tr] == "body_init",
-                               np.nan_to_num(body_init.theta_sigma[cv, tr, h], nan=0.5), 0.5)
-            else:
-                ths = np.full(len(tr), 0.5)
+                sig = body_init.theta_sigma[cv, tr, h]
+                ths = np.where((source[tr] == "body_init") & np.isfinite(sig), sig, ths)
             prec = np.broadcast_to((1.0 / np.maximum(ths, 1e-3) ** 2)[:, None], (len(tr), n_th))
             r_new, th_new = _refine_single_view(
                 model, layout, betas, roots[tr], theta[tr], prec, cams_t[cv, tr, :3, :3], cams_t[cv, tr, :3, 3],
@@ -1015,19 +1123,19 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
             roots[tr], theta[tr] = r_new, th_new
             refined[tr] = True
         t3 = time.perf_counter()
-        observed2 = (tri.n_views >= 2)
         n_obs = int(obs.sum())
+        fin_r = np.isfinite(tri.reproj_px)
+        fin_f = np.isfinite(fit.residual)
         summary = {
-            "frames": {s: int((source == s).sum()) for s in SOURCES},
+            "frames": {src: int((source == src).sum()) for src in SOURCES},
             "n_frames": T,
             "points_triangulated": int(np.isfinite(tri.points[..., 0]).sum()),
-            "points_observed_2views": int(observed2.sum()),
+            "points_observed_2views": int((tri.n_views >= 2).sum()),
             "inlier_fraction": float(tri.inliers.sum() / max(n_obs, 1)),
-            "median_reproj_px": float(np.nanmedian(tri.reproj_px)) if np.isfinite(tri.reproj_px).any() else float("nan"),
-            "median_fit_residual_m": float(np.nanmedian(fit.residual)) if np.isfinite(fit.residual).any() else float("nan"),
+            "median_reproj_px": float(np.median(tri.reproj_px[fin_r])) if fin_r.any() else float("nan"),
+            "median_fit_residual_m": float(np.median(fit.residual[fin_f])) if fin_f.any() else float("nan"),
             "fit_iterations": int(fit.iterations),
             "single_view_refined": int(refined.sum()),
-            "filled_frames": fill.tolist(),
             "time_s": {"triangulate": t1 - t0, "fit": t2 - t1, "fill": t3 - t2, "total": t3 - t0},
         }
         results.append(InitResult(pid, roots, theta, np.asarray(betas, dtype=np.float64), tri.points, tri.weights,
@@ -1035,5 +1143,5 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
     return results
 
 
-__all__ = ["BodyFit", "InitResult", "SOURCES", "TORSO_JOINTS", "Triangulation", "camera_poses", "fit_body",
-           "initialize_people", "triangulate"]
+__all__ = ["BodyFit", "InitResult", "SOURCES", "THETA_PRIOR_SIGMA", "TORSO_JOINTS", "Triangulation", "camera_poses",
+           "fit_body", "initialize_people", "theta_observed", "theta_prior_sigma", "triangulate"]

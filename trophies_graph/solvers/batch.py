@@ -156,6 +156,30 @@ def residual_stats(problem: Problem, values: gtsam.Values, session) -> dict:
     }
 
 
+def _solve_frames(session, model, w_T_c0, people_init, cfg: SolverConfig, cam_sigmas):
+    """Every frame its own problem and its own LM run (the per-frame baseline); merged result."""
+    quiet = SolverConfig(cfg.problem, cfg.optimizer, cfg.max_iterations, cfg.relative_tol, progress=False)
+    values, merged = gtsam.Values(), None
+    iters, e0, e1 = [], 0.0, 0.0
+    for t in range(session.n_frames):
+        prob = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas, frames=[t])
+        v, n, a, b = optimize(prob, quiet)
+        values.insert(v)
+        iters.append(n)
+        e0, e1 = e0 + a, e1 + b
+        if merged is None:
+            merged = prob
+        else:
+            merged.blocks.update(prob.blocks)
+            for h, proj in prob.projectors.items():
+                merged.projectors.setdefault(("frames", h), []).append(proj)
+    if cfg.progress:
+        print(f"  per-frame: {session.n_frames} problems, {np.median(iters):.0f} iterations (median), "
+              f"cost {e0:.1f} → {e1:.1f}", file=sys.stderr)
+    merged.frames = np.arange(session.n_frames)
+    return merged, values, int(np.max(iters)), e0, e1
+
+
 def solve(session, model: BodyModel | None = None, config: SolverConfig | None = None,
           people_init: dict | None = None) -> BatchResult:
     """Batch estimate of every camera and person of ``session`` (static cameras)."""
@@ -172,8 +196,11 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
         inits = initialize_people(session, model, w_T_c0, intr)
         people_init = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
     t_init = time.perf_counter() - t0
-    problem = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas)
-    values, iters, e0, e1 = optimize(problem, cfg)
+    if cfg.problem.per_frame:
+        problem, values, iters, e0, e1 = _solve_frames(session, model, w_T_c0, people_init, cfg, cam_sigmas)
+    else:
+        problem = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas)
+        values, iters, e0, e1 = optimize(problem, cfg)
     estimate = to_estimate(problem, values, session, model)
     wall = time.perf_counter() - t0
     estimate.info.update({"iterations": iters, "wall_s": wall, "per_frame": cfg.problem.per_frame})

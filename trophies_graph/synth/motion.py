@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, minimum_filter1d
+from scipy.ndimage import gaussian_filter1d, minimum_filter1d, uniform_filter1d
 
 from trophies_graph.body.model import SMPL24_JOINTS, BodyModel, upright_rotation
 from scipy.spatial.transform import Rotation
@@ -64,8 +64,15 @@ def _normalize(v):
 
 
 def _smoothstep(x):
+    """C²-continuous ramp 0 → 1 on [0, 1] (zero velocity and acceleration at both ends)."""
     x = np.clip(x, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+
+
+def _bump(x):
+    """C²-continuous bump on [0, 1]: 0 at both ends with zero slope and curvature, 1 at 0.5."""
+    x = np.clip(x, 0.0, 1.0)
+    return 64.0 * (x * (1.0 - x)) ** 3
 
 
 def _angle_lerp(a, b, w):
@@ -232,7 +239,7 @@ class _Planner:
             idx = np.flatnonzero(np.diff(np.concatenate([[0], sw.astype(int), [0]])))
             for a, b in zip(idx[::2], idx[1::2]):
                 m = b - a + 2
-                lift[k, a - 1:b + 1] = self.g.step_height * np.sin(np.pi * np.arange(m) / (m - 1)) ** 2
+                lift[k, a - 1:b + 1] = self.g.step_height * _bump(np.arange(m) / (m - 1))
         phase = 2.0 * np.pi * t / cycle
         self._emit(
             n, kind="walk", xy=xy, heading=heading, drop=np.full(n, 0.02), lift=np.zeros(n),
@@ -276,12 +283,9 @@ class _Planner:
                     planted[k].append(r["planted"][k])
                 else:
                     base = self._ankle(r["feet"][k])
-                    p = np.repeat(base[None], n, 0)
-                    if r["kind"] == "flight":
-                        p[:, 2] += r["lift"]
-                    foot_pos[k].append(p)
+                    foot_pos[k].append(np.repeat(base[None], n, 0))  # flight lift added later
                     foot_yaw[k].append(np.full(n, r["feet_yaw"][k]))
-                    planted[k].append(np.full(n, r["kind"] != "flight"))
+                    planted[k].append(np.full(n, True))
         cat = lambda xs: np.concatenate(xs)[:n_frames]  # noqa: E731
         return _Track(
             cat(pelvis_xy), np.unwrap(cat(heading)), cat(drop), cat(lift), cat(lean),
@@ -396,6 +400,11 @@ def synthesize(model: BodyModel, betas, script, n_frames, fps=30.0, start_xy=(0.
         getattr(plan, kind)(**params)
     tr = plan.track(n_frames)
     T = n_frames
+    # jumps: smooth the ballistic lift (push-off and landing take time) and carry the feet with it
+    tr.pelvis_lift = gaussian_filter1d(tr.pelvis_lift, 0.05 * fps, mode="nearest")
+    airborne = tr.pelvis_lift > 1e-4
+    tr.foot_pos[:, :, 2] += np.where(airborne, tr.pelvis_lift, 0.0)[None]
+    tr.planted &= ~airborne[None]
     sig = 0.12 * fps
     lean = gaussian_filter1d(tr.lean, sig, mode="nearest")
     arms = gaussian_filter1d(tr.arm_forward, sig, mode="nearest")
@@ -426,9 +435,14 @@ def synthesize(model: BodyModel, betas, script, n_frames, fps=30.0, start_xy=(0.
             raise InputError("motion plan: a foot target is farther than the leg's reach")
         max_z_gap = np.sqrt(rr)
         gap = H[:, 2] - tr.foot_pos[k, :, 2]
-        need = np.maximum(need, gap - max_z_gap + 0.005)
-    win = int(0.3 * fps) | 1
-    need = np.maximum(gaussian_filter1d(_maximum_filter(need, win), win / 6.0, mode="nearest"), need)
+        need = np.maximum(need, gap - max_z_gap + 0.015)  # 1.5 cm short of a locked knee
+    # smooth upper envelope: a max filter of width w, then three box filters of width w/6
+    # (support w/2 in all), so the result is C² and never below `need`
+    win = 6 * max(1, int(0.1 * fps)) + 1
+    env = _maximum_filter(need, win)
+    for _ in range(3):
+        env = uniform_filter1d(env, (win - 1) // 6, mode="nearest")
+    need = env
     P = pelvis_pos(need)
     theta = np.zeros((T, 23, 3))
     for k, side in enumerate(_SIDES):
