@@ -18,6 +18,7 @@ from trophies_graph.errors import TrophiesGraphError
 BENCHMARKS = {
     "fk": "trophies_graph.bench.fk",
     "synth": "trophies_graph.bench.synth",
+    "batch": "trophies_graph.bench.batch",
 }
 
 
@@ -55,6 +56,30 @@ def _cmd_eval(args) -> None:
     evaluate.main(args.estimate, args.ground_truth, json_path=args.json)
 
 
+def _cmd_demo(args) -> None:
+    from trophies_graph import demo
+
+    demo.main(args.out, seed=args.seed, frames=args.frames)
+
+
+def _cmd_solve(args) -> None:
+    from trophies_graph.body import load_model
+    from trophies_graph.graph.builder import ProblemConfig
+    from trophies_graph.session import Session
+    from trophies_graph.solvers.batch import SolverConfig, solve
+
+    session = Session.load(args.session)
+    cfg = SolverConfig(ProblemConfig(per_frame=args.per_frame, cameras=args.cameras,
+                                     sigma_px=args.sigma_px), optimizer=args.optimizer)
+    res = solve(session, model=load_model(args.model), config=cfg)
+    out = Path(args.out)
+    res.estimate.save(out / "estimate.npz")
+    (out / "residuals.json").write_text(json.dumps(res.residuals, indent=2, default=float))
+    print(f"{res.iterations} iterations, cost {res.initial_error:.1f} → {res.final_error:.1f}, "
+          f"{res.wall_s:.2f} s; median reprojection {res.residuals['median_px']:.2f} px; "
+          f"wrote {out / 'estimate.npz'}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trophies-graph", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -64,6 +89,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="smaller problem, for a fast check")
     p.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("demo", help="generate static4, solve it (init / per_frame / full), print and plot")
+    p.add_argument("--out", default="out/demo", metavar="DIR")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=300)
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("solve", help="batch smoothing of a session folder")
+    p.add_argument("session", metavar="SESSION")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--model", default="builtin", help="builtin, anny, or a SMPL/SMPL-X file")
+    p.add_argument("--cameras", choices=["variable", "frozen"], default="variable")
+    p.add_argument("--per-frame", action="store_true", help="frames independent (baseline)")
+    p.add_argument("--optimizer", choices=["lm", "dogleg"], default="lm")
+    p.add_argument("--sigma-px", type=float, default=2.0, help="keypoint noise (px)")
+    p.set_defaults(func=_cmd_solve)
 
     p = sub.add_parser("synth", help="generate a synthetic session with ground truth")
     p.add_argument("--preset", required=True)

@@ -402,5 +402,19 @@ def forward_kinematics(model: BodyModel, w_T_root, theta, betas, layout: str = "
     return prepare_body(model, layout, betas).forward_kinematics(w_T_root, theta, jacobians)
 
 
-__all__ = ["BodyKernel", "Kinematics", "fk_frame_kernel", "forward_kinematics", "prepare_body",
+def active_theta(model: BodyModel, layout: str) -> np.ndarray:
+    """Indices of the θ entries that move some keypoint of ``layout`` on ``model``.
+
+    The structural non-zeros of ∂points/∂θ at a random pose (an entry that moves a keypoint at
+    one pose moves it at almost every pose). The others — e.g. wrist and hand rotations for a
+    layout without hand keypoints — influence no measurement: an estimator can leave them out of
+    its state, where priors alone would hold them at their mean.
+    """
+    kern = prepare_body(model, layout, np.zeros(model.n_betas))
+    th = np.random.default_rng(0).normal(0.0, 0.3, (1, kern.n_theta))
+    fk = kern.forward_kinematics(np.eye(4)[None], th, jacobians=True)
+    return np.flatnonzero(np.abs(fk.d_theta[0]).max(axis=(0, 1)) > 1e-12)
+
+
+__all__ = ["BodyKernel", "Kinematics", "active_theta", "fk_frame_kernel", "forward_kinematics", "prepare_body",
            "unpack_constants"]

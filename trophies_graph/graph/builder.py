@@ -4,12 +4,12 @@ Variables (keys from :mod:`trophies_graph.graph.keys`): per person h and frame t
 ``x(h,t)`` (Pose3, canonical root frame → world) and joint rotations ``q(h,t)`` (69-vector,
 rad); per person one shape ``b(h)`` (or one per frame with ``per_frame``); per static camera a
 pose ``c(i)`` (``w_T_c``) unless cameras are frozen; ``per_frame`` gives every frame its own
-shape ``b(h,t)`` and cameras ``c(i,t)`` and no temporal terms, so frames are independent problems
-(the HSfM-style per-frame baseline).
+shape ``b(h,t)``, freezes the cameras at their initial poses and drops the temporal terms, so
+frames are independent problems (the HSfM-style per-frame baseline).
 
 Factor groups (each switchable in :class:`ProblemConfig`):
 
-- keypoints: one :class:`factors.reprojection.ReprojectionBlock` per (person, frame) over all
+- keypoints (always): one :class:`factors.reprojection.ReprojectionBlock` per (person, frame) over all
   cameras, weights = detector confidence, pixel σ ``sigma_px``, robust loss per keypoint;
 - temporal: constant-velocity priors on roots (``pose_second_difference``) and on θ (native
   linear second differences);
@@ -33,6 +33,7 @@ import numpy as np
 from factors.limits import hinge
 from factors.reprojection import ReprojectionBlock
 from factors.smoothness import pose_second_difference, vector_second_difference
+from trophies_graph.body.kinematics import active_theta
 from trophies_graph.body.model import SMPL24_JOINTS, BodyModel
 from trophies_graph.errors import InputError
 from trophies_graph.graph import keys as K
@@ -79,16 +80,15 @@ def _hinge_spec():
 
 @dataclass
 class ProblemConfig:
-    """What the graph contains. Units: pixels, metres, radians (per frame for the smoothness σ)."""
+    """What the graph contains. Units: pixels, metres, radians (per frame² for the smoothness σ)."""
 
-    keypoints: bool = True
     temporal: bool = True
-    per_frame: bool = False            # frames independent: own shape and cameras, no temporal terms
+    per_frame: bool = False            # frames independent: own shape, cameras frozen, no temporal
     cameras: str = "variable"          # "variable" | "frozen"
     camera_source: str = "rig"
     sigma_px: float = 2.0
     loss: str = "geman_mcclure"
-    loss_c: float = 3.0                 # in units of σ_px (whitened)
+    loss_c: float = 3.0                # in units of σ_px (whitened)
     smooth_root_rot: float = 0.005
     smooth_root_trans: float = 0.005   # m/frame²; much tighter and the prior pulls the scale down
     smooth_theta: np.ndarray = field(default_factory=_theta_smoothing_sigmas)
@@ -103,6 +103,7 @@ class ProblemConfig:
             raise InputError(f"config cameras: 'variable' or 'frozen', got {self.cameras!r}")
         if self.per_frame:
             self.temporal = False
+            self.cameras = "frozen"
 
 
 @dataclass
@@ -115,94 +116,101 @@ class Problem:
     blocks: dict[tuple[int, int], ReprojectionBlock]  # (h, t) → keypoint block
     projectors: dict[int, PersonProjector]
     w_T_c_fixed: np.ndarray            # (C,4,4) cameras used when frozen (the initial ones)
+    active: np.ndarray                 # indices of the 69 θ entries that are variables
 
-    def shape_key(self, h: int, t: int) -> int:
-        return K.shape(h, t if self.config.per_frame else 0)
+    def theta_full(self, reduced: np.ndarray) -> np.ndarray:
+        """(…, 69) θ from the graph's reduced θ (…, n_active); inactive entries are 0."""
+        out = np.zeros(reduced.shape[:-1] + (N_THETA,))
+        out[..., self.active] = reduced
+        return out
 
 
 def build_problem(session, model: BodyModel, w_T_c0: np.ndarray, people_init: dict, config: ProblemConfig,
-                  camera_sigmas: tuple[float, float] = (0.026, 0.075), frames=None) -> Problem:
+                  camera_sigmas: tuple[float, float] = (0.026, 0.075), frames=None,
+                  camera_prior: np.ndarray | None = None) -> Problem:
     """Graph + initial values for ``session`` (all frames, or the session frame indices ``frames``).
 
-    ``w_T_c0`` (C,4,4): initial static camera poses (world). ``people_init``: h → dict with
-    ``w_T_root`` (T,4,4), ``theta`` (T,69), ``betas`` (B,) or (T,B), ``observed`` (T,) bool.
-    ``camera_sigmas``: (rotation rad, translation m) of the camera prior.
+    ``w_T_c0`` (C,4,4): initial static camera poses (world). ``camera_prior`` (C,4,4): the
+    measured poses the camera prior is centred on (default ``w_T_c0``), with ``camera_sigmas``
+    (rotation rad, translation m). ``people_init``: h → dict with ``w_T_root`` (T,4,4),
+    ``theta`` (T,69), ``betas`` (B,) or (T,B).
+
+    The θ variables hold only the entries that move some keypoint of the session's layout
+    (``active_theta``); the others would be held at their prior mean (0) by priors alone, so
+    leaving them out gives the same optimum with a smaller system to eliminate.
     """
     if not np.all(session.static):
         raise InputError("batch smoothing with moving cameras needs the alignment stage (issue 6); "
                          "every camera of this session must be static")
-    T, C = session.n_frames, session.n_cameras
-    if not config.keypoints:
-        raise InputError("config: a graph without keypoint factors observes no body")
+    T, C, B = session.n_frames, session.n_cameras, model.n_betas
+    camera_prior = np.asarray(w_T_c0 if camera_prior is None else camera_prior)
     intr = [cam.intrinsics for cam in session.cameras]
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     frames = np.arange(T) if frames is None else np.asarray(frames, dtype=np.int64)
+    if config.temporal and len(frames) != T:
+        raise InputError("temporal terms need every frame of the session in one problem")
     variable_cams = config.cameras == "variable"
-    # per_frame: every frame has its own copy of the cameras (frames are independent problems)
-    cam_frames = frames if config.per_frame else [0]
-    cam_key = (lambda i, t: K.camera(i, t)) if config.per_frame else (lambda i, t: K.camera(i))
+    per_frame = config.per_frame
+    active = active_theta(model, session.layout)
+    A = len(active)
     if variable_cams:
         s_rot, s_tr = camera_sigmas
         cam_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([s_rot] * 3 + [s_tr] * 3))
-        for t in cam_frames:
-            for i in range(C):
-                pose = gtsam.Pose3(np.asarray(w_T_c0[i]))
-                values.insert(cam_key(i, t), pose)
-                graph.add(gtsam.PriorFactorPose3(cam_key(i, t), pose, cam_noise))
-    theta_prior = gtsam.noiseModel.Diagonal.Sigmas(config.theta_sigmas)
+        for i in range(C):
+            values.insert(K.camera(i), gtsam.Pose3(np.asarray(w_T_c0[i])))
+            graph.add(gtsam.PriorFactorPose3(K.camera(i), gtsam.Pose3(camera_prior[i]), cam_noise))
+    theta_prior = gtsam.noiseModel.Diagonal.Sigmas(config.theta_sigmas[active])
     root_prior = gtsam.noiseModel.Diagonal.Sigmas(
         np.array([config.root_prior_rot] * 3 + [config.root_prior_trans] * 3))
+    shape_noise = gtsam.noiseModel.Isotropic.Sigma(B, config.shape_sigma)
     h_index, h_sign, h_bound = _hinge_spec()
+    pos = {int(a): n for n, a in enumerate(active)}
+    keep = [n for n, a in enumerate(h_index) if int(a) in pos]
+    h_index = np.array([pos[int(h_index[n])] for n in keep], dtype=np.int64)
+    h_sign, h_bound = h_sign[keep], h_bound[keep]
+    smooth_theta = np.broadcast_to(config.smooth_theta, (N_THETA,))[active]
+    shape_key = (lambda h, t: K.shape(h, t)) if per_frame else (lambda h, t: K.shape(h))
     blocks, projectors = {}, {}
     for h, init in people_init.items():
         betas = np.asarray(init["betas"], dtype=np.float64)
-        B = model.n_betas
-        shape_noise = gtsam.noiseModel.Isotropic.Sigma(B, config.shape_sigma)
-        if config.per_frame:
-            for t in frames:
-                b = betas[t] if betas.ndim == 2 else betas
-                values.insert(K.shape(h, t), b)
-                graph.add(gtsam.PriorFactorVector(K.shape(h, t), np.zeros(B), shape_noise))
-        else:
-            b = betas.mean(axis=0) if betas.ndim == 2 else betas
-            values.insert(K.shape(h), b)
-            graph.add(gtsam.PriorFactorVector(K.shape(h), np.zeros(B), shape_noise))
+        for t in (frames if per_frame else frames[:1]):
+            b = betas[t] if betas.ndim == 2 else (betas if per_frame or betas.ndim == 1 else betas.mean(0))
+            values.insert(shape_key(h, t), b)
+            graph.add(gtsam.PriorFactorVector(shape_key(h, t), np.zeros(B), shape_noise))
         for t in frames:
             root = gtsam.Pose3(np.asarray(init["w_T_root"][t]))
             values.insert(K.root(h, t), root)
-            values.insert(K.theta(h, t), np.asarray(init["theta"][t], dtype=np.float64))
+            values.insert(K.theta(h, t), np.asarray(init["theta"][t], dtype=np.float64)[active])
             graph.add(gtsam.PriorFactorPose3(K.root(h, t), root, root_prior))
-            graph.add(gtsam.PriorFactorVector(K.theta(h, t), np.zeros(N_THETA), theta_prior))
-            if config.joint_limits:
-                graph.add(hinge(K.theta(h, t), N_THETA, h_index, h_sign, h_bound, 0.02))
+            graph.add(gtsam.PriorFactorVector(K.theta(h, t), np.zeros(A), theta_prior))
+            if config.joint_limits and len(h_index):
+                graph.add(hinge(K.theta(h, t), A, h_index, h_sign, h_bound, 0.02))
         if config.temporal:
-            if len(frames) != T:
-                raise InputError("temporal terms need every frame of the session in one problem")
             for t in frames[1:-1]:
                 graph.add(pose_second_difference(K.root(h, t - 1), K.root(h, t), K.root(h, t + 1),
                                                  config.smooth_root_rot, config.smooth_root_trans))
                 graph.add(vector_second_difference(K.theta(h, t - 1), K.theta(h, t), K.theta(h, t + 1),
-                                                   config.smooth_theta, N_THETA))
-        per_frame = config.per_frame
+                                                   smooth_theta, A))
         proj = PersonProjector(
-            model, session.layout, intr, frames,
+            model, session.layout, intr, frames, active,
             root_key=lambda t, h=h: K.root(h, t), theta_key=lambda t, h=h: K.theta(h, t),
-            shape_key=(lambda t, h=h: K.shape(h, t)) if per_frame else (lambda t, h=h: K.shape(h)),
-            camera_keys=(lambda t: [cam_key(i, t) for i in range(C)]) if variable_cams else None,
+            shape_key=lambda t, h=h: shape_key(h, t),
+            camera_keys=(lambda t: [K.camera(i) for i in range(C)]) if variable_cams else None,
             fixed_w_T_c=None if variable_cams else np.asarray(w_T_c0), per_frame_shape=per_frame)
         projectors[h] = proj
         uv, conf = session.uv[:, :, h], session.conf[:, :, h]  # (C, T, K, 2), (C, T, K)
         for t in frames:
-            keys = [K.root(h, t), K.theta(h, t), K.shape(h, t) if per_frame else K.shape(h)]
-            dims = [6, N_THETA, B]
-            if variable_cams:
-                keys += [cam_key(i, t) for i in range(C)]
-                dims += [6] * C
             z, w = uv[:, t], conf[:, t]
             if not np.isfinite(z).any():
                 continue  # nobody seen in this frame: the priors (and smoothness) carry it
+            keys = [K.root(h, t), K.theta(h, t), shape_key(h, t)]
+            dims = [6, A, B]
+            if variable_cams:
+                keys += [K.camera(i) for i in range(C)]
+                dims += [6] * C
             block = ReprojectionBlock(keys, dims, proj, int(t), z, w, config.sigma_px, config.loss,
                                       config.loss_c, name=f"keypoints person {h} frame {t}")
             blocks[(h, int(t))] = block
             graph.add(block.factor())
-    return Problem(graph, values, config, frames, list(people_init), blocks, projectors, np.asarray(w_T_c0))
+    return Problem(graph, values, config, frames, list(people_init), blocks, projectors,
+                   np.asarray(w_T_c0), active)

@@ -6,18 +6,22 @@ Cameras are given (metric ``w_T_c``, camera → world, OpenCV axes; static (C,4,
 1. :func:`triangulate` — every keypoint in every frame from all cameras at once: every pair of
    views proposes a point (least-squares ray intersection on undistorted normalised
    coordinates), the proposal with the best truncated reprojection score (MSAC, threshold in
-   pixels) wins, then a confidence- and depth-weighted refit over its inliers (repeated twice).
-   Vectorised over frames × keypoints × pairs in numpy.
+   pixels) wins among those that are plausible (near the body, near the same keypoint in the
+   neighbouring frames), then confidence- and depth-weighted refits over its inliers. Inliers
+   are selected with cameras made mutually consistent by a small per-camera correction, so that
+   a rig calibration a degree off does not turn good detections into outliers. Vectorised over
+   frames × keypoints × pairs in numpy.
 2. :func:`fit_body` — inverse kinematics of the skeleton to those points: root by weighted Kabsch
    of the torso keypoints against the rest pose, limbs by aligning rest bones to the observed
-   bone directions (swing), then batched Levenberg–Marquardt over all frames at once (one 75×75
-   system per frame: root [ω, v] + θ) with a prior on θ towards 0 and robust (Huber → Cauchy)
-   reweighting, alternated with an exact linear solve of the shape β over all frames.
+   bone directions (swing), then batched Levenberg–Marquardt over all frames at once (one
+   root [ω, v] + θ system per frame, the shape β shared and eliminated by a Schur complement),
+   anatomical priors on the unobservable joints (spine, neck, collars) and robust
+   (Huber → Cauchy) reweighting.
 3. Gap filling — frames without a triangulated fit fall back to the session's per-view body
-   estimates (``session.body_init``, most confident view, mapped to the world by ``w_T_c``) and
-   are refined against that view's 2D keypoints when it has enough; frames with neither are
-   interpolated over time (slerp / linear root, linear θ) between good frames and held constant
-   before the first / after the last one.
+   estimates (``session.body_init``, most confident view, mapped to the world by ``w_T_c``) or
+   to interpolation over time (slerp / linear root, linear θ), whichever is more accurate there,
+   and are refined against one view's 2D keypoints when it has enough (MAP with a prior on the
+   root from that source); before the first / after the last good frame the nearest is held.
 4. :func:`initialize_people` — the entry point a problem builder calls; one :class:`InitResult`
    per person.
 
@@ -27,6 +31,8 @@ Frames: world right-handed z up; the root pose maps the canonical body frame (+y
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import time
 from dataclasses import dataclass, field
 from itertools import combinations
@@ -34,9 +40,9 @@ from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
-from trophies_graph.body.kinematics import prepare_body
+from trophies_graph.body.kinematics import active_theta, prepare_body
 from trophies_graph.body.model import BodyModel
-from trophies_graph.body.so3 import check_poses, exp_so3, log_so3
+from trophies_graph.body.so3 import as_pose_array, check_poses, exp_so3, log_so3
 from trophies_graph.camera import Intrinsics, undistort_pixels
 from trophies_graph.errors import InputError, check_array
 
@@ -77,6 +83,24 @@ def _col_index(cols: np.ndarray):
 # ============================================================================ small helpers
 
 
+def _one_blas_thread(fn):
+    """Run ``fn`` with BLAS limited to one thread when threadpoolctl is installed: the hot loops
+    are thousands of tiny (≈ 60×60) matrix products and solves, where OpenBLAS threads only add
+    overhead when the cores are busy (static4 T=300 on 2 cores shared with another process:
+    0.36–0.45 s with one thread against 0.6–0.67 s with two; no difference on an idle machine)."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:
+            ctx = contextlib.nullcontext()
+        else:
+            ctx = threadpool_limits(1, "blas")
+        with ctx:
+            return fn(*args, **kwargs)
+    return wrapper
+
+
 def _person_index(session, person) -> int:
     if isinstance(person, str):
         return session.person_index(person)
@@ -110,7 +134,7 @@ def camera_poses(session, source: str = "rig") -> np.ndarray:
 
 def _check_cameras(w_T_c, intrinsics, C: int, T: int) -> tuple[np.ndarray, list[Intrinsics]]:
     """(C, Tc, 4, 4) camera poses (Tc = 1 static or T) and the list of C intrinsics."""
-    a = np.asarray(getattr(w_T_c, "matrix", lambda: w_T_c)() if hasattr(w_T_c, "matrix") else w_T_c)
+    a = np.asarray(as_pose_array(w_T_c))
     if a.ndim == 3:
         cams = check_poses(a, "camera poses w_T_c (C×4×4 static)", (C,))[:, None]
     elif a.ndim == 4:
@@ -180,8 +204,7 @@ class Triangulation:
     - ``reproj_px`` (T,K) RMS reprojection error over the inliers (px, undistorted image; NaN
       without a point);
     - ``weights`` (T,K) fit weights: Σ of inlier conf² / 2 (≈ inverse variance; two confident
-      views ≈ 1),
-      0 without a point;
+      views ≈ 1), 0 without a point;
     - ``xy`` (C,T,K,2) undistorted normalised coordinates (x/z, y/z) of the observations, NaN
       where missing (reused by single-view refinement).
     """
@@ -215,9 +238,10 @@ def _undistort_all(uv: np.ndarray, obs: np.ndarray, intr: list[Intrinsics]) -> t
     return xy, ok
 
 
+@_one_blas_thread
 def triangulate(session, w_T_c, intrinsics, person, *, threshold_px: float = 15.0, min_views: int = 2,
                 self_calibrate: bool = True, min_angle_deg: float = 2.0, max_spread: float = 1.5,
-                max_pairs: int = 45) -> Triangulation:
+                max_jump: float = 0.15, max_pairs: int = 45) -> Triangulation:
     """Robust multi-view triangulation of every keypoint of ``person`` in every frame.
 
     ``session``: a :class:`~trophies_graph.session.Session` (uv (C,T,H,K,2) px, NaN = missing;
@@ -226,17 +250,20 @@ def triangulate(session, w_T_c, intrinsics, person, *, threshold_px: float = 15.
 
     Hypotheses from every pair of views (the first ``max_pairs`` pairs): the point minimising
     Σ‖(I − d dᵀ)(X − c)‖² over the two rays (d world direction, c camera centre), rejected if the
-    rays meet at less than ``min_angle_deg``, behind a camera, or farther than ``max_spread`` m
-    from the frame's body centre (median of its well-supported points). Score = Σ over observed
+    rays meet at less than ``min_angle_deg``, behind a camera, farther than ``max_spread`` m from
+    the frame's body centre (median of its well-supported points), or farther than ``max_jump`` m
+    from the same keypoint's median over frames t±1, t±2 (when ≥ 2 of them have a point: this
+    settles two-view ties such as a left/right swap seen by two cameras). Score = Σ over observed
     views of min(e², τ²), e the reprojection error (px, undistorted), τ = ``threshold_px``. The
     best hypothesis's inliers (e < τ) are refitted with weights conf²/depth² (≈ inverse-variance
-    weighted squared reprojection error), twice, re-selecting inliers. Points with fewer than ``min_views`` inliers
-    are NaN.
+    weighted squared reprojection error), twice, re-selecting inliers. Points with fewer than
+    ``min_views`` inliers are NaN.
 
     ``self_calibrate`` (static cameras, C ≥ 3): calibration errors of a few degrees / centimetres
     give every camera a systematic reprojection error larger than τ (the synthetic rig: 15–31 px).
-    A small pose correction per camera is then estimated by resection–intersection on up to 100
-    frames and used **only to select inliers**; the returned points are refitted over those inliers
+    A small pose correction per camera is then estimated by a bundle adjustment of the cameras on up
+    to 100 frames (points eliminated, a weak prior towards the given poses) and used **only to
+    select inliers**; the returned points are refitted over those inliers
     with the given cameras, and ``reproj_px`` is measured against the given cameras.
     """
     from trophies_graph.session import Session
@@ -251,7 +278,7 @@ def triangulate(session, w_T_c, intrinsics, person, *, threshold_px: float = 15.
     xy, obs = _undistort_all(uv, ~np.isnan(uv[..., 0]), intr)
     return _triangulate_xy(xy, obs, conf, cams, intr, threshold_px=threshold_px, min_views=min_views,
                            self_calibrate=self_calibrate, min_angle_deg=min_angle_deg, max_spread=max_spread,
-                           max_pairs=max_pairs)
+                           max_jump=max_jump, max_pairs=max_pairs)
 
 
 class _Views:
@@ -313,8 +340,30 @@ def _frame_centre(X, support):
     return _masked_median(X, use)
 
 
-def _ransac(V: _Views, w_obs, tau, min_ndet, max_pairs, max_spread, refits=2):
-    """Pair hypotheses → MSAC selection (with the body-spread check) → inlier refits.
+def _temporal_reference(X: np.ndarray, half: int = 2) -> np.ndarray:
+    """Per (t, k) the median (T,K,3) of the same keypoint in frames t−half…t+half without t itself,
+    NaN where fewer than two of them have a point."""
+    T = len(X)
+    offs = [o for o in range(-half, half + 1) if o != 0]
+    stack = np.full((len(offs),) + X.shape, np.nan)
+    for n, o in enumerate(offs):
+        if o < 0:
+            stack[n, -o:] = X[:T + o]
+        else:
+            stack[n, :T - o] = X[o:]
+    st = stack.transpose(1, 0, 2, 3).reshape(T, len(offs), -1)  # (T, W, K·3)
+    fin = np.isfinite(st[..., 0::3])  # (T, W, K)
+    fin = np.repeat(fin, 3, axis=-1)
+    srt = np.sort(np.where(fin, st, np.inf), axis=1)
+    n = fin.sum(1)  # (T, K·3)
+    lo = np.take_along_axis(srt, np.maximum((n - 1) // 2, 0)[:, None], 1)[:, 0]
+    hi = np.take_along_axis(srt, np.maximum(n // 2, 0)[:, None], 1)[:, 0]
+    med = np.where(n >= 2, 0.5 * (lo + hi), np.nan)
+    return med.reshape(X.shape)
+
+
+def _ransac(V: _Views, w_obs, tau, min_ndet, max_pairs, max_spread, max_jump=np.inf, refits=2):
+    """Pair hypotheses → MSAC selection (with the body-spread and temporal checks) → inlier refits.
 
     Returns X (T,K,3) (NaN without ≥ 2 inliers), inliers (C,T,K), errors e and depths z (C,T,K).
     """
@@ -343,7 +392,14 @@ def _ransac(V: _Views, w_obs, tau, min_ndet, max_pairs, max_spread, refits=2):
         centre = _frame_centre(np.where(have[..., None], Xb, np.nan), sup)
         with np.errstate(invalid="ignore"):
             far = np.linalg.norm(X_h - centre[None, :, None], axis=-1) > max_spread
-        best, have = select(ok_h & ~far)
+        ok_h &= ~far
+        best, have = select(ok_h)
+    if np.isfinite(max_jump) and len(V.obs[0]) > 2:
+        Xb = np.take_along_axis(X_h, best[None, ..., None], 0)[0]
+        ref = _temporal_reference(np.where(have[..., None], Xb, np.nan))
+        with np.errstate(invalid="ignore"):
+            jump = np.linalg.norm(X_h - ref[None], axis=-1) > max_jump  # False where no reference
+        best, have = select(ok_h & ~jump)
     X = np.take_along_axis(X_h, best[None, ..., None], 0)[0]
     e = np.take_along_axis(e_h, best[None, None], 0)[0]
     z = np.take_along_axis(z_h, best[None, None], 0)[0]
@@ -357,41 +413,78 @@ def _ransac(V: _Views, w_obs, tau, min_ndet, max_pairs, max_spread, refits=2):
     return X, inl, e, z
 
 
-def _correct_cameras(V: _Views, cams, X, inl, iters=3, huber_px=10.0, min_obs=20):
-    """Per static camera a pose correction w_T_c·Exp(ξ) fitting its inlier observations of
-    points that ≥ 2 other views support (Gauss–Newton, Huber). cams (C,1,4,4) → corrected."""
+def _consistent_cameras(V: _Views, cams, X, inl, w_obs, iters: int = 4, huber_px: float = 10.0,
+                        sigma_rot: float = 0.05, sigma_trans: float = 0.2):
+    """Small bundle adjustment: corrections w_T_c·Exp(ξ_c) of static cameras (C,1,4,4) that make
+    the inlier observations ``inl`` of the points X (T,K,3) consistent.
+
+    Gauss–Newton on the reprojection errors (px, Huber at ``huber_px``, weights ``w_obs``) over
+    the C camera corrections and every point with ≥ 2 inliers, points eliminated per point by a
+    Schur complement (3×3 blocks, one 6C×6C reduced system). A weak prior (σ ``sigma_rot`` rad,
+    ``sigma_trans`` m) towards the given poses fixes the gauge (a similarity of the whole rig) near
+    them. Returns the corrected cameras.
+    """
     C = cams.shape[0]
+    sel = (inl.sum(0) >= 2) & np.isfinite(X[..., 0])
+    if sel.sum() < 10:
+        return cams
+    P = X[sel].copy()  # (N,3)
+    obs = V.xy[:, sel].transpose(1, 0, 2)  # (N,C,2)
+    m = inl[:, sel].T  # (N,C)
+    w0 = np.where(m, w_obs[:, sel].T, 0.0)
+    fxy = V.f[:, 0, 0, :]  # (C,2)
+    R = cams[:, 0, :3, :3].copy()
+    t = cams[:, 0, :3, 3].copy()
+    prior = np.tile(np.r_[np.full(3, 1.0 / sigma_rot ** 2), np.full(3, 1.0 / sigma_trans ** 2)], C)
+    xi_tot = np.zeros((C, 6))
+    for _ in range(iters):
+        d = P[:, None, :] - t[None]  # (N,C,3)
+        pc = np.einsum("cji,ncj->nci", R, d)  # Rᵀ (X − t)
+        z = pc[..., 2]
+        front = z > 1e-3
+        iz = 1.0 / np.where(front, z, 1.0)
+        x, y = pc[..., 0] * iz, pc[..., 1] * iz
+        r = np.stack([(x - np.nan_to_num(obs[..., 0])) * fxy[:, 0], (y - np.nan_to_num(obs[..., 1])) * fxy[:, 1]], -1)
+        rn = np.linalg.norm(r, axis=-1)
+        w = np.where(front, w0 * np.where(rn <= huber_px, 1.0, huber_px / np.maximum(rn, 1e-12)), 0.0)
+        Dpi = np.zeros(pc.shape[:2] + (2, 3))
+        Dpi[..., 0, 0], Dpi[..., 0, 2] = fxy[:, 0] * iz, -fxy[:, 0] * x * iz
+        Dpi[..., 1, 1], Dpi[..., 1, 2] = fxy[:, 1] * iz, -fxy[:, 1] * y * iz
+        JX = Dpi @ R.transpose(0, 2, 1)[None]  # ∂uv/∂X = Dπ Rᵀ
+        Jc = np.concatenate([Dpi @ _hat(pc), -Dpi], axis=-1)  # ∂p_c/∂ω = [p_c]×, ∂p_c/∂v = −I
+        N = len(P)
+        sw = np.sqrt(w)[..., None, None]
+        JXw, Jcw = JX * sw, Jc * sw  # whitened rows
+        rw = r * sw[..., 0]
+        JXf = JXw.reshape(N, 2 * C, 3)
+        HXX = JXf.transpose(0, 2, 1) @ JXf + 1e-9 * np.eye(3)
+        HcX = Jcw.transpose(0, 1, 3, 2) @ JXw  # (N,C,6,3)
+        gX = (JXf.transpose(0, 2, 1) @ rw.reshape(N, 2 * C, 1))[..., 0]
+        gc = (Jcw.transpose(0, 1, 3, 2) @ rw[..., None])[..., 0].sum(0) + prior.reshape(C, 6) * xi_tot
+        Hinv = np.linalg.inv(HXX)
+        M = HcX @ Hinv[:, None]  # (N,C,6,3)
+        Mf = M.transpose(1, 2, 0, 3).reshape(6 * C, 3 * N)
+        Hf = HcX.transpose(1, 2, 0, 3).reshape(6 * C, 3 * N)
+        S = -(Mf @ Hf.T)
+        Jcf = Jcw.transpose(1, 0, 2, 3).reshape(C, 2 * N, 6)
+        Hcc = Jcf.transpose(0, 2, 1) @ Jcf  # (C,6,6)
+        for c in range(C):
+            S[6 * c:6 * c + 6, 6 * c:6 * c + 6] += Hcc[c]
+        S += np.diag(prior)
+        b = gc - (M @ gX[:, None, :, None])[..., 0].sum(0)
+        try:
+            dc = np.linalg.solve(S, -b.reshape(-1)).reshape(C, 6)
+        except np.linalg.LinAlgError:
+            break
+        dX = -(Hinv @ (gX + (HcX.transpose(0, 1, 3, 2) @ dc[None, :, :, None])[..., 0].sum(1))[..., None])[..., 0]
+        P += dX
+        t = t + np.einsum("cij,cj->ci", R, dc[:, 3:])
+        R = R @ exp_so3(dc[:, :3])
+        xi_tot += dc
+        if np.abs(dc).max() < 1e-7:
+            break
     out = cams.copy()
-    support = inl.sum(0)  # (T,K)
-    for c in range(C):
-        m = inl[c] & (support >= 3) & np.isfinite(X[..., 0])
-        if m.sum() < min_obs:
-            continue
-        P = X[m]
-        obs = V.xy[c][m]
-        fx, fy = V.f[c, 0, 0]
-        for _ in range(iters):
-            R, t = out[c, 0, :3, :3], out[c, 0, :3, 3]
-            pc = (P - t) @ R
-            z = pc[:, 2]
-            front = z > 1e-3
-            iz = 1.0 / np.where(front, z, 1.0)
-            x, y = pc[:, 0] * iz, pc[:, 1] * iz
-            r = np.stack([(x - obs[:, 0]) * fx, (y - obs[:, 1]) * fy], -1)
-            Dpi = np.zeros((len(P), 2, 3))
-            Dpi[:, 0, 0], Dpi[:, 0, 2] = fx * iz, -fx * x * iz
-            Dpi[:, 1, 1], Dpi[:, 1, 2] = fy * iz, -fy * y * iz
-            Jp = np.zeros((len(P), 3, 6))
-            Jp[:, :, :3] = _hat(pc)  # ∂p_c/∂ω = [p_c]×
-            Jp[:, :, 3:] = -np.eye(3)  # ∂p_c/∂v = −I
-            Jm = Dpi @ Jp
-            rn = np.linalg.norm(r, axis=-1)
-            w = np.where(front, np.where(rn <= huber_px, 1.0, huber_px / np.maximum(rn, 1e-12)), 0.0)
-            H = np.einsum("n,nai,naj->ij", w, Jm, Jm) + 1e-6 * np.eye(6)
-            g = np.einsum("n,nai,na->i", w, Jm, r)
-            xi = np.linalg.solve(H, -g)
-            out[c, 0, :3, :3] = R @ exp_so3(xi[:3])
-            out[c, 0, :3, 3] = t + R @ xi[3:]
+    out[:, 0, :3, :3], out[:, 0, :3, 3] = R, t
     return out
 
 
@@ -403,7 +496,7 @@ def _hat(w):
 
 
 def _triangulate_xy(xy, obs, conf, cams, intr, *, threshold_px=15.0, min_views=2, self_calibrate=True,
-                    min_angle_deg=2.0, max_spread=1.5, max_pairs=45) -> Triangulation:
+                    min_angle_deg=2.0, max_spread=1.5, max_jump=0.15, max_pairs=45) -> Triangulation:
     C, T, K = obs.shape
     tau = float(threshold_px)
     if not (np.isfinite(tau) and tau > 0):
@@ -421,19 +514,16 @@ def _triangulate_xy(xy, obs, conf, cams, intr, *, threshold_px=15.0, min_views=2
     sel_cams = cams
     if self_calibrate and cams.shape[1] == 1 and C >= 3:
         sub = np.unique(np.linspace(0, T - 1, min(T, 100)).round().astype(int))
-        Vs = _Views(xy[:, sub], obs[:, sub], cams, f)
-        X, inl, e0, _ = _ransac(Vs, w_obs[:, sub], 4.0 * tau, *args)
-        before = np.median(e0[inl]) if inl.any() else np.inf
-        cc = cams
-        for tau_k in (2.0 * tau, tau):
-            cc = _correct_cameras(Vs, cc, X, inl)
-            Vs = _Views(xy[:, sub], obs[:, sub], cc, f)
-            X, inl, e1, _ = _ransac(Vs, w_obs[:, sub], tau_k, *args)
-        after = np.median(e1[inl]) if inl.any() else np.inf
-        if after < before:  # keep the correction only if it made the views more consistent
+        xs, os_, ws = xy[:, sub], obs[:, sub], w_obs[:, sub]
+        V0 = _Views(xs, os_, cams, f)
+        before = int(_ransac(V0, ws, tau, *args)[1].sum())
+        X, inl, _, _ = _ransac(V0, ws, 4.0 * tau, *args)
+        cc = _consistent_cameras(V0, cams, X, inl, ws)
+        inl = _ransac(_Views(xs, os_, cc, f), ws, tau, *args)[1]
+        if int(inl.sum()) > before:  # keep the correction only if more detections agree at τ
             sel_cams = cc
     V = _Views(xy, obs, sel_cams, f)
-    X, inl, e, z = _ransac(V, w_obs, tau, *args)
+    X, inl, e, z = _ransac(V, w_obs, tau, *args, max_jump=float(max_jump))
     if sel_cams is not cams:  # final points with the given cameras over the selected inliers
         V = _Views(xy, obs, cams, f)
         for _ in range(2):
@@ -449,6 +539,59 @@ def _triangulate_xy(xy, obs, conf, cams, intr, *, threshold_px=15.0, min_views=2
     rms = np.where(good, np.sqrt(e2.sum(0) / np.maximum(n_inl, 1)), np.nan)
     weights = np.where(good, np.where(inl, w_obs, 0.0).sum(axis=0) / 2.0, 0.0)
     return Triangulation(X, inl, obs.sum(axis=0), inl.sum(axis=0), rms, weights, xy)
+
+
+@_one_blas_thread
+def refine_static_cameras(session, w_T_c, intrinsics, *, threshold_px: float = 15.0, max_frames: int = 100,
+                          sigma_rot: float = 0.05, sigma_trans: float = 0.2) -> tuple[np.ndarray, dict]:
+    """Make static cameras mutually consistent from the 2D keypoints of every person.
+
+    ``w_T_c`` (C,4,4) camera → world (m), C ≥ 3 recommended. Robust triangulation (as
+    :func:`triangulate`, on up to ``max_frames`` evenly spaced frames) selects inlier
+    observations; a bundle adjustment of the camera poses (points eliminated, Huber, a weak prior
+    σ ``sigma_rot`` rad / ``sigma_trans`` m towards the given poses that fixes the gauge near them)
+    makes them consistent; inliers are re-selected and the adjustment repeated once. Returns the
+    corrected (C,4,4) poses and ``info`` (per-camera rotation change ``rot_change_deg``,
+    ``trans_change_m``, median inlier reprojection error before / after, inlier counts).
+
+    On synth static4 (rig 1–2° / 5–10 cm off) the corrected cameras are 0.2–0.9° / 2–7 cm from
+    the truth and triangulated keypoints 40–45 mm instead of ≈ 94 mm. Metric scale comes from the
+    given poses (the prior), so it is only as good as their baseline.
+    """
+    from trophies_graph.session import Session
+
+    if not isinstance(session, Session):
+        raise InputError(f"session: expected a trophies_graph Session, got {type(session).__name__}")
+    C, T, H, K = session.n_cameras, session.n_frames, session.n_people, session.n_keypoints
+    cams, intr = _check_cameras(w_T_c, intrinsics, C, T)
+    if cams.shape[1] != 1:
+        raise InputError("refine_static_cameras: expected static cameras w_T_c (C×4×4)")
+    if C < 2:
+        raise InputError(f"refine_static_cameras: needs at least two cameras, the session has {C}")
+    sub = np.unique(np.linspace(0, T - 1, min(T, int(max_frames))).round().astype(int))
+    uv = session.uv[:, sub].reshape(C, len(sub), H * K, 2)  # people side by side as keypoints
+    conf = np.asarray(session.conf[:, sub]).reshape(C, len(sub), H * K)
+    xy, obs = _undistort_all(uv, ~np.isnan(uv[..., 0]), intr)
+    f = np.array([[k.fx, k.fy] for k in intr])[:, None, None, :]
+    w = np.where(obs, np.maximum(conf, 1e-3) ** 2, 0.0)
+    tau = float(threshold_px)
+    args = (0.5 * np.sin(np.radians(2.0)) ** 2, 45, np.inf)  # no body-spread check across people
+    V0 = _Views(xy, obs, cams, f)
+    X, inl, e, _ = _ransac(V0, w, 4.0 * tau, *args)
+    before = float(np.median(e[inl])) if inl.any() else float("nan")
+    cc = cams
+    for tau_k in (2.0 * tau, tau):
+        cc = _consistent_cameras(_Views(xy, obs, cc, f), cc, X, inl, w, sigma_rot=sigma_rot, sigma_trans=sigma_trans)
+        X, inl, e, _ = _ransac(_Views(xy, obs, cc, f), w, tau_k, *args)
+    dR = np.einsum("cji,cjk->cik", cams[:, 0, :3, :3], cc[:, 0, :3, :3])
+    info = {
+        "rot_change_deg": np.degrees(np.linalg.norm(log_so3(dR), axis=-1)).tolist(),
+        "trans_change_m": np.linalg.norm(cc[:, 0, :3, 3] - cams[:, 0, :3, 3], axis=-1).tolist(),
+        "median_reproj_px_before": before,
+        "median_reproj_px_after": float(np.median(e[inl])) if inl.any() else float("nan"),
+        "inliers": int(inl.sum()), "observations": int(obs.sum()), "frames_used": int(len(sub)),
+    }
+    return np.ascontiguousarray(cc[:, 0]), info
 
 
 # ============================================================================ robust LM core
@@ -482,12 +625,13 @@ Linearize = Callable[[np.ndarray, np.ndarray, np.ndarray, bool], tuple]
 
 
 def _lm(linearize: Linearize, roots, theta, beta, *, cols, prior_mean, prior_prec, robust, iters: int,
-        beta_prec=None, lam=None, tol: float = 1e-7):
+        beta_prec=None, root_prior=None, lam=None, tol: float = 1e-7):
     """Batched Levenberg–Marquardt over N frames (root [ω, v] and θ[cols] each), optionally with
     a shape β shared by all frames (``beta_prec`` not None: β is a variable with prior
     precision ``beta_prec`` (B,), eliminated by a Schur complement of the per-frame blocks).
 
-    Cost: Σ_frames [Σ_g w_g ρ(‖r_g‖²) + Σ_cols p (θ − θ₀)²] + Σ β² p_β, ρ = ``robust`` (kind,
+    Cost: Σ_frames [Σ_g w_g ρ(‖r_g‖²) + Σ_cols p (θ − θ₀)² + (t − t₀)ᵀ Λ (t − t₀)] + Σ β² p_β,
+    t the root translation, ``root_prior`` = (t₀ (N,3), Λ (N,3,3)) or None, ρ = ``robust`` (kind,
     scale) with IRLS weights ρ' in the Gauss–Newton matrix; Marquardt damping λ_t·diag per frame
     (accepted ×0.3, rejected ×10) and λ_β on the reduced β system. With β free a step is taken
     when the total cost drops; frames whose own cost rose keep their previous pose.
@@ -507,15 +651,19 @@ def _lm(linearize: Linearize, roots, theta, beta, *, cols, prior_mean, prior_pre
     pp = prior_prec[:, cols]
     dix = np.arange(P)
 
-    def cost_of(r, w, th, b):
+    def cost_of(r, w, th, b, R_):
         s_ = np.einsum("ngd,ngd->ng", r, r)
         rho, drho = _robust(s_, kind, c)
         dth = th - prior_mean
         cb = float(beta_prec @ (b * b)) if fit_beta else 0.0
-        return (w * rho).sum(1) + (prior_prec * dth * dth).sum(1), cb, drho
+        cf = (w * rho).sum(1) + (prior_prec * dth * dth).sum(1)
+        if root_prior is not None:
+            dt = R_[:, :3, 3] - root_prior[0]
+            cf = cf + np.einsum("ni,nij,nj->n", dt, root_prior[1], dt)
+        return cf, cb, drho
 
     r, Jx, Jb, w = linearize(roots, theta, beta, True)
-    cf, cb, drho = cost_of(r, w, theta, beta)
+    cf, cb, drho = cost_of(r, w, theta, beta, roots)
     it = 0
     while it < iters:
         it += 1
@@ -528,6 +676,10 @@ def _lm(linearize: Linearize, roots, theta, beta, *, cols, prior_mean, prior_pre
         g = np.einsum("nmp,nm->np", JW, rf)
         A[:, dix[_N_ROOT:], dix[_N_ROOT:]] += pp
         g[:, _N_ROOT:] += pp * (theta[:, cols] - prior_mean[:, cols])
+        if root_prior is not None:  # t(v) = t + R v: ∂t/∂v = R
+            Rt = roots[:, :3, :3]
+            A[:, 3:6, 3:6] += Rt.transpose(0, 2, 1) @ root_prior[1] @ Rt
+            g[:, 3:6] += np.einsum("nji,njk,nk->ni", Rt, root_prior[1], roots[:, :3, 3] - root_prior[0])
         A[:, dix, dix] += lam[:, None] * A[:, dix, dix] + 1e-9
         if fit_beta:
             Jbf = Jb.reshape(N, -1, Jb.shape[-1])
@@ -548,7 +700,7 @@ def _lm(linearize: Linearize, roots, theta, beta, *, cols, prior_mean, prior_pre
         roots_n, theta_n = _retract(roots, theta, delta)
         beta_n = beta + db
         r_n, _, _, w_n = linearize(roots_n, theta_n, beta_n, False)
-        cf_n, cb_n, _ = cost_of(r_n, w_n, theta_n, beta_n)
+        cf_n, cb_n, _ = cost_of(r_n, w_n, theta_n, beta_n, roots_n)
         better = cf_n < cf
         if fit_beta:
             total_ok = cf_n.sum() + cb_n < cf.sum() + cb
@@ -565,7 +717,7 @@ def _lm(linearize: Linearize, roots, theta, beta, *, cols, prior_mean, prior_pre
         if total_ok and rel.max() < tol:
             break
         r, Jx, Jb, w = linearize(roots, theta, beta, it < iters)
-        cf, cb, drho = cost_of(r, w, theta, beta)
+        cf, cb, drho = cost_of(r, w, theta, beta, roots)
     return roots, theta, beta, lam, cf, it
 
 
@@ -701,26 +853,18 @@ def _init_pose(model, layout, betas, sk: _Skeleton, y, w, theta0):
     return roots, theta, ok
 
 
-def _active_theta(model, layout) -> np.ndarray:
-    """Indices of the θ entries that move some keypoint of ``layout`` (structural non-zeros of
-    ∂points/∂θ, found at a random pose); the others (e.g. wrist and hand twists for COCO) stay at
-    their prior mean."""
-    kern = prepare_body(model, layout, np.zeros(model.n_betas))
-    th = np.random.default_rng(0).normal(0.0, 0.3, (1, kern.n_theta))
-    fk = kern.forward_kinematics(np.eye(4)[None], th, jacobians=True)
-    return np.flatnonzero(np.abs(fk.d_theta[0]).max(axis=(0, 1)) > 1e-12)
-
-
-def theta_observed(model: BodyModel, layout: str, weights) -> np.ndarray:
+def theta_observed(model: BodyModel, layout: str, weights, min_lever: float = 0.05) -> np.ndarray:
     """(T, 3(J−1)) bool: θ entries that move some keypoint with weight > 0 in that frame
-    (``weights`` (T,K)); the others are fixed by priors alone."""
+    (``weights`` (T,K)) by at least ``min_lever`` m/rad (a keypoint a few cm from its joint, like
+    COCO's hips, does not fix the joint's rotation); the others are fixed by priors alone."""
     kern = prepare_body(model, layout, np.zeros(model.n_betas))
     th = np.random.default_rng(0).normal(0.0, 0.3, (1, kern.n_theta))
     fk = kern.forward_kinematics(np.eye(4)[None], th, jacobians=True)
-    dep = (np.abs(fk.d_theta[0]).max(axis=1) > 1e-12).astype(np.float64)  # (K, 69)
+    dep = (np.linalg.norm(fk.d_theta[0], axis=1) > min_lever).astype(np.float64)  # (K, 69)
     return (np.asarray(weights) > 0).astype(np.float64) @ dep > 0
 
 
+@_one_blas_thread
 def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, betas=None,
              fit_betas: bool = True, sigma_point: float = 0.02, sigma_theta=None, theta_mean=None,
              sigma_beta: float = 1.0, robust_scale: float = 0.05, rounds: int = 3,
@@ -795,7 +939,7 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
     if len(idx) == 0:
         return BodyFit(out_roots, out_theta, beta, valid, resid, 0)
     base = wv / sigma_point ** 2
-    cols = _active_theta(model, layout)
+    cols = active_theta(model, layout)
     beta_prec = np.full(B, 1.0 / sigma_beta ** 2) if (fit_betas and B) else None
     schedule = [("huber", 4.0 * robust_scale), ("cauchy", 2.0 * robust_scale), ("cauchy", robust_scale)]
     if rounds == 1:
@@ -866,14 +1010,16 @@ def _slerp_fill(roots: np.ndarray, theta: np.ndarray, good: np.ndarray) -> tuple
     return roots, theta, kind
 
 
-def _refine_single_view(model, layout, betas, roots, theta, theta_prec, cam_R, cam_t, f, xy, conf,
+def _refine_single_view(model, layout, betas, roots, theta, theta_prec, root_prec, cam_R, cam_t, f, xy, conf,
                         iters: int = 6, robust_px: float = 10.0, sigma_px: float = 3.0):
-    """Refine root and θ of N frames against one view each (2D keypoints), β fixed.
+    """MAP refinement of root and θ of N frames against one view each (2D keypoints), β fixed.
 
     cam_R (N,3,3), cam_t (N,3) that view's w_T_c; f (N,2) focal lengths (px); xy (N,K,2)
-    undistorted normalised observations (NaN missing), conf (N,K). θ has a prior towards its
-    start with per-component precision ``theta_prec`` (N,69) (rad⁻²). Cost: Σ conf/σ² ρ(e²), e the
-    reprojection error (px), Cauchy at ``robust_px``.
+    undistorted normalised observations (NaN missing), conf (N,K). Priors towards the start:
+    θ with per-component precision ``theta_prec`` (N,69) (rad⁻²), the root translation with
+    precision matrix ``root_prec`` (N,3,3) (m⁻², world frame; a single view fixes depth only
+    through the body's size). Cost: Σ conf/σ² ρ(e²), e the reprojection error (px), Cauchy at
+    ``robust_px``.
     """
     kern = prepare_body(model, layout, betas)
     seen = np.isfinite(xy).all(-1)
@@ -883,7 +1029,7 @@ def _refine_single_view(model, layout, betas, roots, theta, theta_prec, cam_R, c
     tc = cam_t[:, None]
     fx, fy = f[:, None, 0], f[:, None, 1]
 
-    cols = _active_theta(model, layout)
+    cols = active_theta(model, layout)
 
     def linearize(R_, th_, b_, jac):
         fk = kern.forward_kinematics(R_, th_, jacobians=jac)
@@ -909,7 +1055,7 @@ def _refine_single_view(model, layout, betas, roots, theta, theta_prec, cam_R, c
         return r, Jm, None, base
 
     out = _lm(linearize, roots, theta, betas, cols=cols, prior_mean=theta.copy(), prior_prec=theta_prec,
-              robust=("cauchy", robust_px), iters=iters)
+              robust=("cauchy", robust_px), iters=iters, root_prior=(roots[:, :3, 3].copy(), root_prec))
     return out[0], out[1]
 
 
@@ -930,7 +1076,10 @@ class InitResult:
     - ``view`` (T,) camera index the body_init frames came from (−1 elsewhere);
     - ``refined`` (T,) bool: body_init / interpolated frames refined against one view's 2D
       keypoints (root and θ, β fixed);
-    - ``summary``: counts per source, triangulation and fit statistics, timings (s).
+    - ``w_T_c``: the cameras the bodies were fitted in, (C,4,4) or (T,C,4,4) — the given ones,
+      or the consistent ones with ``refine_cameras=True``;
+    - ``summary``: counts per source, triangulation and fit statistics, timings (s), and with
+      ``refine_cameras`` the camera corrections (``cameras_refined``).
     """
 
     person_id: str
@@ -943,6 +1092,7 @@ class InitResult:
     source: np.ndarray
     view: np.ndarray
     refined: np.ndarray
+    w_T_c: np.ndarray
     summary: dict = field(default_factory=dict)
 
     @property
@@ -981,15 +1131,29 @@ def _gaps(good: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return length, bounded
 
 
+def _distance_to(good: np.ndarray) -> np.ndarray:
+    """(T,) number of frames to the nearest frame where ``good`` (inf if none)."""
+    gi = np.flatnonzero(good)
+    t = np.arange(len(good))
+    if len(gi) == 0:
+        return np.full(len(good), np.inf)
+    n = np.searchsorted(gi, t)
+    d_next = np.where(n < len(gi), gi[np.minimum(n, len(gi) - 1)] - t, np.inf)
+    d_prev = np.where(n > 0, t - gi[np.maximum(n - 1, 0)], np.inf)
+    return np.minimum(d_next, d_prev)
+
+
 def _median_residual(res: np.ndarray) -> np.ndarray:
     """Per-frame median of the finite entries of res (T,K); inf for a frame without any."""
     med = _masked_median(res, np.isfinite(res))
     return np.where(np.isfinite(med), med, np.inf)
 
 
+@_one_blas_thread
 def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *, pose_source: str = "rig",
                       threshold_px: float = 15.0, min_points: int = 6, max_residual: float = 0.08,
-                      refine_min_keypoints: int = 8, max_interp_gap: int = 30,
+                      refine_min_keypoints: int = 8, max_interp_gap: int = 30, fill_weight: float = 0.3,
+                      interp_sigma: tuple[float, float] = (0.02, 0.015), refine_cameras: bool = False,
                       fit_options: dict | None = None) -> list[InitResult]:
     """Initial w_T_root, θ, β of every person of ``session`` for the batch solver.
 
@@ -998,23 +1162,37 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
     :class:`Intrinsics` (None: the session's). Per person:
 
     1. :func:`triangulate` (``threshold_px``) and :func:`fit_body` (``fit_options`` passed on);
-       a frame is "triangulated" with ≥ ``min_points`` points and a median fit residual
-       ≤ ``max_residual`` m.
+       a keypoint missing in a frame with ≥ ``min_points`` triangulated keypoints, but triangulated
+       in ≥ 2 of frames t±1, t±2, enters the fit as their median with weight ``fill_weight``
+       (0 disables; ≈ ⅓ of a two-view point). A frame
+       is "triangulated" with ≥ ``min_points`` points and a median fit residual ≤
+       ``max_residual`` m. θ entries no observed keypoint constrains (:func:`theta_observed`, e.g.
+       legs never in view) take the per-view estimate's θ as prior mean.
     2. Other frames take the most confident per-view body estimate (``session.body_init``,
        mapped to the world by that view's ``w_T_c``) — except frames where no view has
        ≥ ``refine_min_keypoints`` detections *and* that lie in a gap of at most
        ``max_interp_gap`` frames between triangulated frames: a regressor's root depth
        (≈ 10 % of the distance) is worse there than interpolation (measured on static4, a
-       10-frame gap: 417 mm vs 43 mm MPJPE), so they are interpolated.
+       10-frame gap: 417 mm vs 43 mm MPJPE), so they are interpolated. Inside a gap the
+       body_init root translation is fused (inverse variance) with the interpolated one: its
+       stated camera-frame ``trans_sigma`` against σ_int = ``interp_sigma[0]`` +
+       ``interp_sigma[1]``·(frames to the nearest triangulated frame) (m).
     3. The remaining frames are interpolated (slerp / linear root, linear θ) between the frames
        of 1–2, or hold the nearest one before the first / after the last ("none").
     4. body_init and interpolated frames with ≥ ``refine_min_keypoints`` detections in one view
-       are refined against that view's 2D keypoints (root and θ, β fixed; ``refined``).
+       are refined against that view's 2D keypoints (root and θ, β fixed; ``refined``): a MAP
+       estimate with the root-translation prior of 2 (a single view fixes depth only through the
+       body's size) and a θ prior (body_init's ``theta_sigma``, else 0.5 rad).
+
+    ``refine_cameras`` (static cameras): first make the cameras consistent with
+    :func:`refine_static_cameras` and initialise the bodies in those cameras (returned as
+    ``InitResult.w_T_c``); otherwise the bodies fit the given cameras (default).
 
     Raises :class:`InputError` for bad shapes, and naming the person when it can be initialised in
     no frame at all (never triangulated — fewer than two cameras see it consistently — and no
-    per-view body estimate). With no triangulated frame but some body_init, β is the median of
-    the per-view estimates if they belong to this model (else 0): a documented fallback.
+    per-view body estimate). Documented fallback: a person never triangulated (or a one-camera
+    session) but with per-view estimates is initialised from body_init alone, β the median of the
+    per-view estimates if they belong to this model (else 0); ``summary["frames"]`` shows it.
     """
     from trophies_graph.session import Session
 
@@ -1028,15 +1206,20 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
     if intrinsics is None:
         intrinsics = [c.intrinsics for c in session.cameras]
     cams, intr = _check_cameras(w_T_c, intrinsics, C, T)
+    cam_info = None
+    if refine_cameras:
+        if cams.shape[1] != 1:
+            raise InputError("refine_cameras: only static cameras (C×4×4) can be refined here")
+        refined_cams, cam_info = refine_static_cameras(session, cams[:, 0], intr, threshold_px=threshold_px)
+        cams = refined_cams[:, None]
+    cams_out = cams[:, 0].copy() if cams.shape[1] == 1 else cams.transpose(1, 0, 2, 3).copy()
     layout = session.layout
     kmap = model.keypoints(layout)
     if kmap.n_keypoints != K:
         raise InputError(f"session has {K} keypoints per person but layout {layout!r} on model "
                          f"{model.name!r} has {kmap.n_keypoints}")
-    if C < 2:
-        raise InputError(f"initialize_people: triangulation needs at least two cameras, the session has {C} "
-                         "(single-view initialisation from body_init alone is not supported here)")
     opts = dict(fit_options or {})
+    opts.setdefault("min_points", min_points)
     cams_t = np.broadcast_to(cams, (C, T, 4, 4))
     f_all = np.array([[k.fx, k.fy] for k in intr])
     body_init = session.body_init
@@ -1047,19 +1230,31 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
         uv = session.uv[:, :, h]
         conf = np.asarray(session.conf[:, :, h])
         xy, obs = _undistort_all(uv, ~np.isnan(uv[..., 0]), intr)
-        tri = _triangulate_xy(xy, obs, conf, cams, intr, threshold_px=threshold_px)
+        if C >= 2:
+            tri = _triangulate_xy(xy, obs, conf, cams, intr, threshold_px=threshold_px)
+        else:  # one camera: nothing to triangulate, body_init and interpolation only
+            tri = Triangulation(np.full((T, K, 3), np.nan), np.zeros((C, T, K), bool), obs.sum(0),
+                                np.zeros((T, K), int), np.full((T, K), np.nan), np.zeros((T, K)), xy)
         t1 = time.perf_counter()
         best = _best_views(session, h, body_init) if body_init is not None else np.full(T, -1)
         fopts = dict(opts)
         if best.max() >= 0 and "sigma_theta" not in fopts and "theta_mean" not in fopts:
             # θ that no observed keypoint constrains: the per-view regressor's θ as prior mean
-            free = ~theta_observed(model, layout, tri.weights) & (best >= 0)[:, None]
+            free = ~theta_observed(model, layout, tri.weights) & (best >= 0)[:, None]  # before filling
             tb = np.maximum(best, 0)
             th_bi = np.nan_to_num(body_init.theta[tb, np.arange(T), h])
             sig_bi = np.nan_to_num(body_init.theta_sigma[tb, np.arange(T), h], nan=1.0)
             fopts["theta_mean"] = np.where(free, th_bi, 0.0)
             fopts["sigma_theta"] = np.where(free, np.maximum(sig_bi, 0.1)[:, None], theta_prior_sigma(model)[None])
-        fit = fit_body(model, tri.points, layout, tri.weights, min_points=min_points, **fopts)
+        # a keypoint missing in a frame but present around it: the temporal median, at low weight
+        pts, wts = tri.points, tri.weights
+        if fill_weight > 0 and T > 2:
+            ref = _temporal_reference(tri.points)
+            real = np.isfinite(tri.points[..., 0])
+            miss = ~real & np.isfinite(ref[..., 0]) & (real.sum(1) >= fopts["min_points"])[:, None]
+            pts = np.where(miss[..., None], ref, tri.points)
+            wts = np.where(miss, fill_weight, tri.weights)
+        fit = fit_body(model, pts, layout, wts, **fopts)
         t2 = time.perf_counter()
         good = fit.valid & (_median_residual(fit.residual) <= max_residual)
         roots = np.where(good[:, None, None], fit.w_T_root, 0.0)
@@ -1070,8 +1265,16 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
         betas = fit.betas
         n_det = obs.sum(-1)  # (C,T) detections per view
         supported = n_det.max(0) >= refine_min_keypoints
+        # ---- interpolation over triangulated frames: a root-translation prior elsewhere
+        eye = np.eye(3)
+        t_int = None
+        if good.any():
+            r_int, _, _ = _slerp_fill(roots, theta, good)
+            t_int = r_int[:, :3, 3]
+            L_int = eye / (interp_sigma[0] + interp_sigma[1] * _distance_to(good))[:, None, None] ** 2
         # ---- per-view body estimates where not triangulated
         use_bi = np.zeros(T, bool)
+        L_prior = np.zeros((T, 3, 3))
         if body_init is not None:
             gap_len, bounded = _gaps(good)
             short = bounded & (gap_len <= max_interp_gap)
@@ -1088,6 +1291,16 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
                 rb = cams_t[cb, tb] @ body_init.c_T_root[cb, tb, h]
                 U, _, Vt = np.linalg.svd(rb[:, :3, :3])  # re-orthonormalise the product
                 rb[:, :3, :3] = U @ Vt
+                # stated camera-frame translation sigmas → world precision; fuse with interpolation
+                Rc = cams_t[cb, tb, :3, :3]
+                sig = np.maximum(body_init.trans_sigma[cb, tb, h], 1e-3)
+                L_bi = Rc @ (np.eye(3) / sig[:, None, :] ** 2) @ Rc.transpose(0, 2, 1)
+                if t_int is not None:
+                    L = L_bi + L_int[tb]
+                    rhs = L_bi @ rb[:, :3, 3, None] + L_int[tb] @ t_int[tb, :, None]
+                    rb[:, :3, 3] = np.linalg.solve(L, rhs)[..., 0]
+                    L_bi = L
+                L_prior[tb] = L_bi
                 roots[tb] = rb
                 th = body_init.theta[cb, tb, h]
                 theta[tb] = th if th.shape[-1] == n_th else 0.0
@@ -1104,7 +1317,9 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
         roots, theta, kind = _slerp_fill(roots, theta, anchors)
         source[kind == 1] = "interpolated"
         source[kind == 2] = "none"
-        # ---- refine single-view frames against their 2D keypoints
+        rest = kind > 0
+        L_prior[rest] = eye / (interp_sigma[0] + interp_sigma[1] * _distance_to(anchors)[rest])[:, None, None] ** 2
+        # ---- refine single-view frames against their 2D keypoints (MAP with the priors above)
         refined = np.zeros(T, bool)
         cand = ((source == "body_init") | (source == "interpolated")) & supported
         if cand.any():
@@ -1118,8 +1333,8 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
                 ths = np.where((source[tr] == "body_init") & np.isfinite(sig), sig, ths)
             prec = np.broadcast_to((1.0 / np.maximum(ths, 1e-3) ** 2)[:, None], (len(tr), n_th))
             r_new, th_new = _refine_single_view(
-                model, layout, betas, roots[tr], theta[tr], prec, cams_t[cv, tr, :3, :3], cams_t[cv, tr, :3, 3],
-                f_all[cv], xy[cv, tr], conf[cv, tr])
+                model, layout, betas, roots[tr], theta[tr], prec, L_prior[tr], cams_t[cv, tr, :3, :3],
+                cams_t[cv, tr, :3, 3], f_all[cv], xy[cv, tr], conf[cv, tr])
             roots[tr], theta[tr] = r_new, th_new
             refined[tr] = True
         t3 = time.perf_counter()
@@ -1137,11 +1352,13 @@ def initialize_people(session, model: BodyModel, w_T_c=None, intrinsics=None, *,
             "fit_iterations": int(fit.iterations),
             "single_view_refined": int(refined.sum()),
             "time_s": {"triangulate": t1 - t0, "fit": t2 - t1, "fill": t3 - t2, "total": t3 - t0},
+            "cameras_refined": cam_info,
         }
         results.append(InitResult(pid, roots, theta, np.asarray(betas, dtype=np.float64), tri.points, tri.weights,
-                                  tri.inliers, source, view, refined, summary))
+                                  tri.inliers, source, view, refined, cams_out, summary))
     return results
 
 
 __all__ = ["BodyFit", "InitResult", "SOURCES", "THETA_PRIOR_SIGMA", "TORSO_JOINTS", "Triangulation", "camera_poses",
-           "fit_body", "initialize_people", "theta_observed", "theta_prior_sigma", "triangulate"]
+           "fit_body", "initialize_people", "refine_static_cameras", "theta_observed", "theta_prior_sigma",
+           "triangulate"]

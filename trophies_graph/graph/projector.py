@@ -27,6 +27,7 @@ from trophies_graph.camera import Intrinsics, intrinsics_array
 class PersonProjector:
     """Projects one person's keypoints into all cameras for the frames ``frames``.
 
+    ``active``: indices of the 69 θ entries held by the θ variables (the rest are 0);
     ``root_key(t)``, ``theta_key(t)``, ``shape_key(t)`` give the person's keys of frame t;
     ``camera_keys(t)`` the keys of the C cameras in frame t when cameras are variables, or None;
     then ``fixed_w_T_c`` ((C,4,4) or (T,C,4,4)) holds the frozen cameras. ``per_frame_shape``:
@@ -34,7 +35,7 @@ class PersonProjector:
     """
 
     def __init__(self, model, layout: str, intrinsics: Sequence[Intrinsics], frames: Sequence[int],
-                 root_key: Callable[[int], int], theta_key: Callable[[int], int],
+                 active: np.ndarray, root_key: Callable[[int], int], theta_key: Callable[[int], int],
                  shape_key: Callable[[int], int], camera_keys: Callable[[int], list[int]] | None = None,
                  fixed_w_T_c: np.ndarray | None = None, per_frame_shape: bool = False):
         if camera_keys is None and fixed_w_T_c is None:
@@ -43,8 +44,14 @@ class PersonProjector:
         self.intr = intrinsics_array(intrinsics)
         self.C = len(intrinsics)
         self.frames = np.asarray(frames, dtype=np.int64)
+        self.active = np.asarray(active, dtype=np.int64)
+        self.n_theta = 3 * (len(model.joint_names) - 1)
         self.slot = {int(t): n for n, t in enumerate(self.frames)}
-        self.root_key, self.theta_key, self.shape_key = root_key, theta_key, shape_key
+        # keys per slot, computed once (key construction is not free on the hot path)
+        self.root_keys = [root_key(int(t)) for t in self.frames]
+        self.theta_keys = [theta_key(int(t)) for t in self.frames]
+        self.shape_keys = [shape_key(int(t)) for t in self.frames]
+        self.cam_keys = None if camera_keys is None else [camera_keys(int(t)) for t in self.frames]
         self.camera_keys = camera_keys
         self.fixed = None if fixed_w_T_c is None else np.ascontiguousarray(fixed_w_T_c, dtype=np.float64)
         self.per_frame_shape = per_frame_shape
@@ -54,17 +61,17 @@ class PersonProjector:
         self.kernel_calls = 0
 
     # ------------------------------------------------------------------ reading Values
-    def _read_frame(self, values: gtsam.Values, t: int):
-        root = values.atPose3(self.root_key(t)).matrix()
-        theta = values.atVector(self.theta_key(t))
-        beta = values.atVector(self.shape_key(t))
+    def _read_frame(self, values: gtsam.Values, n: int):
+        root = values.atPose3(self.root_keys[n]).matrix()
+        theta = values.atVector(self.theta_keys[n])
+        beta = values.atVector(self.shape_keys[n])
         cams = None
-        if self.camera_keys is not None:
-            cams = np.stack([values.atPose3(k).matrix() for k in self.camera_keys(t)])
+        if self.cam_keys is not None:
+            cams = np.array([values.atPose3(k).matrix() for k in self.cam_keys[n]])
         return root, theta, beta, cams
 
     def _read_all(self, values: gtsam.Values):
-        rows = [self._read_frame(values, int(t)) for t in self.frames]
+        rows = [self._read_frame(values, n) for n in range(len(self.frames))]
         roots = np.ascontiguousarray(np.stack([r[0] for r in rows]))
         thetas = np.ascontiguousarray(np.stack([r[1] for r in rows]))
         betas = np.stack([r[2] for r in rows])
@@ -88,7 +95,9 @@ class PersonProjector:
         return np.ascontiguousarray(self.fixed[self.frames[idx]])
 
     def _compute(self, inputs, jacobians: bool):
-        roots, thetas, betas, cams = inputs
+        roots, reduced, betas, cams = inputs
+        thetas = np.zeros((len(reduced), self.n_theta))
+        thetas[:, self.active] = reduced
         self.kernel_calls += 1
         if not self.per_frame_shape:
             body = prepare_body(self.model, self.layout, betas[0])
@@ -118,7 +127,7 @@ class PersonProjector:
     def __call__(self, values: gtsam.Values, t: int, jacobians: bool):
         """(uv (C·K, 2), valid (C·K,), ∂uv/∂[root, θ, β, cam_0 … cam_C−1] (C·K, 2, D)) of frame t."""
         n = self.slot[int(t)]
-        if not self._cached(n, self._read_frame(values, int(t)), jacobians):
+        if not self._cached(n, self._read_frame(values, n), jacobians):
             inputs = self._read_all(values)
             self._proj = self._compute(inputs, jacobians)
             self._inputs, self._has_jac = inputs, jacobians
@@ -128,11 +137,11 @@ class PersonProjector:
         valid = p.valid[n].reshape(C * K)
         if not jacobians:
             return uv, valid, None
-        nt, nb = p.d_theta.shape[-1], p.d_beta.shape[-1]
+        nt, nb = len(self.active), p.d_beta.shape[-1]
         ncam = 6 * C if self.camera_keys is not None else 0
         J = np.zeros((C, K, 2, 6 + nt + nb + ncam))
         J[..., :6] = p.d_root[n]
-        J[..., 6:6 + nt] = p.d_theta[n]
+        J[..., 6:6 + nt] = p.d_theta[n][..., self.active]
         J[..., 6 + nt:6 + nt + nb] = p.d_beta[n]
         if ncam:
             base = 6 + nt + nb

@@ -29,7 +29,7 @@ class SolverConfig:
     problem: ProblemConfig = field(default_factory=ProblemConfig)
     optimizer: str = "lm"          # "lm" | "dogleg"
     max_iterations: int = 30
-    relative_tol: float = 1e-5
+    relative_tol: float = 1e-3      # stop when an iteration lowers the cost by less than 0.1 %
     progress: bool = True
 
 
@@ -61,15 +61,37 @@ def initial_cameras(session, source: str = "rig") -> tuple[np.ndarray, tuple[flo
     return np.stack(poses), (float(np.median(s_rot)), float(np.median(s_tr)))
 
 
+def elimination_ordering(problem: Problem) -> gtsam.Ordering:
+    """Frames in time order (each person's root and θ), then the global variables (shapes,
+    cameras): the chain is banded, so eliminating along it keeps cliques small (measured ~15 %
+    faster than COLAMD on static4)."""
+    ordering, seen = gtsam.Ordering(), set()
+    frame_keys = []
+    for t in problem.frames:
+        for h in problem.people:
+            frame_keys += [K.root(h, int(t)), K.theta(h, int(t))]
+            if problem.config.per_frame:
+                frame_keys.append(K.shape(h, int(t)))
+    for k in frame_keys:
+        ordering.push_back(k)
+        seen.add(k)
+    for k in problem.values.keys():
+        if k not in seen:
+            ordering.push_back(k)
+    return ordering
+
+
 def _optimizer(problem: Problem, cfg: SolverConfig):
     if cfg.optimizer == "lm":
         params = gtsam.LevenbergMarquardtParams()
+        params.setOrdering(elimination_ordering(problem))
         params.setMaxIterations(cfg.max_iterations)
         params.setRelativeErrorTol(cfg.relative_tol)
         params.setAbsoluteErrorTol(0.0)
         return gtsam.LevenbergMarquardtOptimizer(problem.graph, problem.values, params)
     if cfg.optimizer == "dogleg":
         params = gtsam.DoglegParams()
+        params.setOrdering(elimination_ordering(problem))
         params.setMaxIterations(cfg.max_iterations)
         params.setRelativeErrorTol(cfg.relative_tol)
         params.setAbsoluteErrorTol(0.0)
@@ -96,16 +118,14 @@ def optimize(problem: Problem, cfg: SolverConfig) -> tuple[gtsam.Values, int, fl
 
 def to_estimate(problem: Problem, values: gtsam.Values, session, model: BodyModel) -> Estimate:
     T, C = session.n_frames, session.n_cameras
-    if problem.config.cameras == "variable" and problem.config.per_frame:
-        cams = np.stack([[values.atPose3(K.camera(i, t)).matrix() for i in range(C)] for t in range(T)])
-    elif problem.config.cameras == "variable":
+    if problem.config.cameras == "variable":
         cams = np.repeat(np.stack([values.atPose3(K.camera(i)).matrix() for i in range(C)])[None], T, axis=0)
     else:
         cams = np.repeat(problem.w_T_c_fixed[None], T, axis=0)
     people = []
     for h in problem.people:
         roots = np.stack([values.atPose3(K.root(h, t)).matrix() for t in range(T)])
-        theta = np.stack([values.atVector(K.theta(h, t)) for t in range(T)])
+        theta = problem.theta_full(np.stack([values.atVector(K.theta(h, t)) for t in range(T)]))
         if problem.config.per_frame:
             betas_t = np.stack([values.atVector(K.shape(h, t)) for t in range(T)])
             joints = np.concatenate([forward_kinematics(model, roots[t:t + 1], theta[t:t + 1], betas_t[t]).joints
@@ -156,13 +176,52 @@ def residual_stats(problem: Problem, values: gtsam.Values, session) -> dict:
     }
 
 
-def _solve_frames(session, model, w_T_c0, people_init, cfg: SolverConfig, cam_sigmas):
+def initialize(session, model: BodyModel, source: str = "rig"):
+    """Initial cameras, the measured ones with their stated σ, and the initial bodies.
+
+    Returns (w_T_c_init (C,4,4), w_T_c_measured (C,4,4), (σ_rot, σ_trans), people: h → arrays).
+    The initial cameras are the measured ones made consistent with the people by the
+    initialisation's small bundle adjustment (``refine_cameras``); the graph's camera prior stays
+    centred on the measured poses.
+    """
+    from trophies_graph.graph.init import initialize_people
+
+    measured, cam_sigmas = initial_cameras(session, source)
+    inits = initialize_people(session, model, measured, [c.intrinsics for c in session.cameras],
+                              refine_cameras=True)
+    people = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
+    w_T_c = np.asarray(inits[0].w_T_c) if inits else measured
+    if w_T_c.ndim == 4:
+        w_T_c = w_T_c[0]
+    return w_T_c, measured, cam_sigmas, people
+
+
+def initial_estimate(session, model: BodyModel | None = None, source: str = "rig") -> Estimate:
+    """What the front-ends and the initialisation give before any optimisation, as an Estimate."""
+    from trophies_graph.body.builtin import BuiltinBody
+
+    model = model or BuiltinBody()
+    w_T_c0, _, _, people_init = initialize(session, model, source)
+    T = session.n_frames
+    people = []
+    for h, init in people_init.items():
+        joints = forward_kinematics(model, init["w_T_root"], init["theta"], init["betas"]).joints
+        present = np.isfinite(session.uv[:, :, h, :, 0]).any(axis=(0, 2))
+        people.append(PersonTrack(session.people[h], model.name, init["w_T_root"], init["theta"],
+                                  init["betas"], joints, present))
+    times = session.times if session.times is not None else np.arange(T, dtype=float)
+    return Estimate(session.camera_names, np.repeat(w_T_c0[None], T, axis=0),
+                    np.ones(session.n_cameras, bool), people, np.asarray(times, dtype=float))
+
+
+def _solve_frames(session, model, w_T_c0, people_init, cfg: SolverConfig, cam_sigmas, measured):
     """Every frame its own problem and its own LM run (the per-frame baseline); merged result."""
     quiet = SolverConfig(cfg.problem, cfg.optimizer, cfg.max_iterations, cfg.relative_tol, progress=False)
     values, merged = gtsam.Values(), None
     iters, e0, e1 = [], 0.0, 0.0
     for t in range(session.n_frames):
-        prob = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas, frames=[t])
+        prob = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas, frames=[t],
+                             camera_prior=measured)
         v, n, a, b = optimize(prob, quiet)
         values.insert(v)
         iters.append(n)
@@ -188,18 +247,18 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
     model = model or BuiltinBody()
     cfg = config or SolverConfig()
     t0 = time.perf_counter()
-    w_T_c0, cam_sigmas = initial_cameras(session, cfg.problem.camera_source)
     if people_init is None:
-        from trophies_graph.graph.init import initialize_people
-
-        intr = [c.intrinsics for c in session.cameras]
-        inits = initialize_people(session, model, w_T_c0, intr)
-        people_init = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
+        w_T_c0, measured, cam_sigmas, people_init = initialize(session, model, cfg.problem.camera_source)
+    else:
+        measured, cam_sigmas = initial_cameras(session, cfg.problem.camera_source)
+        w_T_c0 = measured
     t_init = time.perf_counter() - t0
     if cfg.problem.per_frame:
-        problem, values, iters, e0, e1 = _solve_frames(session, model, w_T_c0, people_init, cfg, cam_sigmas)
+        problem, values, iters, e0, e1 = _solve_frames(session, model, w_T_c0, people_init, cfg, cam_sigmas,
+                                                       measured)
     else:
-        problem = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas)
+        problem = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas,
+                                camera_prior=measured)
         values, iters, e0, e1 = optimize(problem, cfg)
     estimate = to_estimate(problem, values, session, model)
     wall = time.perf_counter() - t0

@@ -133,10 +133,11 @@ class _Wanderer:
         return [self.next() for _ in range(n)]
 
 
-def _script(rng, start, heading, radius):
-    """A random action script: walks on curves, a stand, a squat, a jump, more walking."""
+def _script(rng, start, heading, radius, duration):
+    """A random action script: walks on curves, a stand, a squat, a jump, more walking; longer
+    sessions (``duration`` s) continue with walks and pauses."""
     w = _Wanderer(rng, start, heading, radius)
-    return [
+    script = [
         ("walk", {"path": w.path(2), "speed": rng.uniform(0.9, 1.2)}),
         ("stand", {"duration": rng.uniform(0.4, 0.8)}),
         ("squat", {"duration": rng.uniform(1.6, 2.2), "depth": rng.uniform(0.25, 0.38)}),
@@ -144,16 +145,27 @@ def _script(rng, start, heading, radius):
         ("jump", {"height": rng.uniform(0.1, 0.18)}),
         ("walk", {"path": w.path(3), "speed": rng.uniform(0.9, 1.2)}),
     ]
+    return _extend(script, rng, w, duration, 11.0)
 
 
-def _ego_script(rng, start, heading, radius):
+def _ego_script(rng, start, heading, radius, duration):
     """Walks around a ring of the capture area (people watch each other across it)."""
     w = _Wanderer(rng, start, heading, radius, ring=True)
-    return [
+    script = [
         ("walk", {"path": w.path(3), "speed": rng.uniform(0.8, 1.1)}),
         ("stand", {"duration": rng.uniform(0.5, 1.0)}),
         ("walk", {"path": w.path(3), "speed": rng.uniform(0.8, 1.1)}),
     ]
+    return _extend(script, rng, w, duration, 10.0)
+
+
+def _extend(script, rng, wanderer, duration, covered):
+    """Append walks and pauses (≈ 4.5 s each pair) until the script covers ``duration`` s."""
+    while covered < duration:
+        script += [("walk", {"path": wanderer.path(2), "speed": rng.uniform(0.9, 1.2)}),
+                   ("stand", {"duration": rng.uniform(0.4, 1.0)})]
+        covered += 4.5
+    return script
 
 
 def contact_labels(joints, floor: Floor, fps, sole_points, height_tol=0.02, speed_tol=0.1):
@@ -209,7 +221,7 @@ def generate(preset: str, seed: int = 0, frames: int | None = None, **overrides)
         a0 = 2 * np.pi * h / H + rng.uniform(-0.4, 0.4)
         start = cfg.area_radius * 0.6 * np.array([np.cos(a0), np.sin(a0)])
         heading = a0 + np.pi / 2 + rng.uniform(-0.5, 0.5)  # roughly tangential to start with
-        script = (_ego_script if cfg.ego else _script)(rng, start, heading, cfg.area_radius)
+        script = (_ego_script if cfg.ego else _script)(rng, start, heading, cfg.area_radius, T / fps)
         w_T_root, theta, _ = synthesize(model, betas, script, T, fps, start_xy=start,
                                         start_heading=heading, floor=floor,
                                         seed=int(rng.integers(1 << 31)),

@@ -1,0 +1,1 @@
+"""Plots of estimates (matplotlib, headless): trajectories, errors, scenes."""
