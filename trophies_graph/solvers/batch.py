@@ -22,6 +22,7 @@ from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack
 from trophies_graph.graph import keys as K
 from trophies_graph.graph.builder import Problem, ProblemConfig, build_problem
+from trophies_graph.solvers.lm import levenberg_marquardt
 
 
 @dataclass
@@ -81,30 +82,27 @@ def elimination_ordering(problem: Problem) -> gtsam.Ordering:
     return ordering
 
 
-def _optimizer(problem: Problem, cfg: SolverConfig):
-    if cfg.optimizer == "lm":
-        params = gtsam.LevenbergMarquardtParams()
-        params.setOrdering(elimination_ordering(problem))
-        params.setMaxIterations(cfg.max_iterations)
-        params.setRelativeErrorTol(cfg.relative_tol)
-        params.setAbsoluteErrorTol(0.0)
-        return gtsam.LevenbergMarquardtOptimizer(problem.graph, problem.values, params)
-    if cfg.optimizer == "dogleg":
-        params = gtsam.DoglegParams()
-        params.setOrdering(elimination_ordering(problem))
-        params.setMaxIterations(cfg.max_iterations)
-        params.setRelativeErrorTol(cfg.relative_tol)
-        params.setAbsoluteErrorTol(0.0)
-        return gtsam.DoglegOptimizer(problem.graph, problem.values, params)
-    raise InputError(f"optimizer: 'lm' or 'dogleg', got {cfg.optimizer!r}")
-
-
 def optimize(problem: Problem, cfg: SolverConfig) -> tuple[gtsam.Values, int, float, float]:
-    """Run the optimiser, one line of progress per iteration on stderr when ``cfg.progress``."""
-    opt = _optimizer(problem, cfg)
+    """Run the optimiser (one line of progress per iteration on stderr when ``cfg.progress``).
+
+    ``lm``: :func:`trophies_graph.solvers.lm.levenberg_marquardt` (linear cost per iteration);
+    ``dogleg``: gtsam's ``DoglegOptimizer``.
+    """
+    ordering = elimination_ordering(problem)
+    if cfg.optimizer == "lm":
+        values, rep = levenberg_marquardt(problem.graph, problem.values, ordering, cfg.max_iterations,
+                                          cfg.relative_tol, progress=cfg.progress)
+        return values, rep.iterations, rep.initial_error, rep.final_error
+    if cfg.optimizer != "dogleg":
+        raise InputError(f"optimizer: 'lm' or 'dogleg', got {cfg.optimizer!r}")
+    params = gtsam.DoglegParams()
+    params.setOrdering(ordering)
+    params.setMaxIterations(cfg.max_iterations)
+    params.setRelativeErrorTol(cfg.relative_tol)
+    params.setAbsoluteErrorTol(0.0)
+    opt = gtsam.DoglegOptimizer(problem.graph, problem.values, params)
     e0 = prev = opt.error()
-    it = 0
-    t0 = time.perf_counter()
+    t0, it = time.perf_counter(), 0
     for it in range(1, cfg.max_iterations + 1):
         opt.iterate()
         e = opt.error()
