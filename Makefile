@@ -25,7 +25,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	mkdir -p bench-results
-	$(VENV)/bin/trophies-graph bench fk --json bench-results/fk.json
+	$(VENV)/bin/trophies-graph bench all --json bench-results/all.json
 
 clean:
 	rm -rf $(VENV) out bench-results

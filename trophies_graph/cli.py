@@ -48,6 +48,10 @@ def _cmd_synth(args) -> None:
     scene.save(out)
     print(f"wrote {args.preset} (seed {args.seed}, {scene.session.n_frames} frames, "
           f"{scene.session.n_cameras} cameras, {scene.session.n_people} people) to {out}")
+    if args.png:
+        from trophies_graph.viz.plots import scene_figure
+
+        print(f"wrote {scene_figure(scene, args.png)}")
 
 
 def _cmd_eval(args) -> None:
@@ -111,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=None, help="override the preset's frame count")
     p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--png", metavar="PATH", help="also draw the scene (cameras, people, floor)")
     p.set_defaults(func=_cmd_synth)
 
     p = sub.add_parser("eval", help="score an estimate against ground truth")

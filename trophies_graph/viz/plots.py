@@ -65,3 +65,60 @@ def trajectories_and_errors(estimates: dict, truth, path, title: str = "") -> Pa
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def _frustum(ax, w_T_c, intr, depth=0.5, color="k"):
+    """Draw a camera as a small pyramid (apex at the centre, base at ``depth`` m)."""
+    w, h = intr.width, intr.height
+    corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=float)
+    rays = np.column_stack([(corners[:, 0] - intr.cx) / intr.fx, (corners[:, 1] - intr.cy) / intr.fy, np.ones(4)])
+    pts = (rays * depth) @ w_T_c[:3, :3].T + w_T_c[:3, 3]
+    c = w_T_c[:3, 3]
+    for p in pts:
+        ax.plot(*zip(c, p), color=color, lw=0.8)
+    loop = np.vstack([pts, pts[:1]])
+    ax.plot(loop[:, 0], loop[:, 1], loop[:, 2], color=color, lw=0.8)
+
+
+def scene_figure(scene, path, frames=None, title: str = "") -> Path:
+    """A synthetic scene as a person sees it: cameras (frusta), floor grid and scene points,
+    each person's path and skeleton at a few frames (world frame, metres, z up)."""
+    truth, session = scene.truth, scene.session
+    T = truth.n_frames
+    frames = list(range(0, T, max(1, T // 6))) if frames is None else frames
+    fig = plt.figure(figsize=(11, 8))
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    pts = scene.extras.get("scene_points")
+    if pts is not None:
+        near = np.abs(pts[:, :2]).max(axis=1) < 5.5
+        ax.scatter(pts[near, 0], pts[near, 1], pts[near, 2], s=1, color="0.6", alpha=0.5)
+    g = np.linspace(-5, 5, 11)
+    for v in g:
+        ax.plot([v, v], [-5, 5], [0, 0], color="0.85", lw=0.6)
+        ax.plot([-5, 5], [v, v], [0, 0], color="0.85", lw=0.6)
+    colors = plt.cm.tab10.colors
+    for h, p in enumerate(truth.people):
+        col = colors[h % 10]
+        ax.plot(p.joints[:, 0, 0], p.joints[:, 0, 1], np.zeros(T), color=col, lw=1, alpha=0.7)
+        for t in frames:
+            _skeleton(ax, p.joints[t], col, lw=1.6)
+    for i, cam in enumerate(session.cameras):
+        poses = truth.w_T_c[:, i] if not cam.static else truth.w_T_c[:1, i]
+        for pose in poses[:: max(1, len(poses) // 8)]:
+            _frustum(ax, pose, cam.intrinsics, color="k")
+        ax.text(*poses[0][:3, 3], f" {cam.name}", fontsize=8)
+    ax.set_xlim(-5, 5)
+    ax.set_ylim(-5, 5)
+    ax.set_zlim(0, 4)
+    ax.set_box_aspect((10, 10, 4))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.view_init(28, -60)
+    ax.set_title(title or f"{scene.preset}, seed {scene.seed}: cameras, people (every {max(1, T // 6)} frames), floor")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
