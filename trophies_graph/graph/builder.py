@@ -78,6 +78,15 @@ def _hinge_spec():
     return np.array(index), np.array(sign), np.full(len(index), -0.05)
 
 
+def reduced_hinge_spec(active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hinge limits of :func:`_hinge_spec` on the reduced θ vector (entries ``active``):
+    (index into the reduced vector, sign, bound rad); limits on inactive entries are dropped."""
+    h_index, h_sign, h_bound = _hinge_spec()
+    pos = {int(a): n for n, a in enumerate(active)}
+    keep = [n for n, a in enumerate(h_index) if int(a) in pos]
+    return (np.array([pos[int(h_index[n])] for n in keep], dtype=np.int64), h_sign[keep], h_bound[keep])
+
+
 @dataclass
 class ProblemConfig:
     """What the graph contains. Units: pixels, metres, radians (per frame² for the smoothness σ)."""
@@ -163,11 +172,7 @@ def build_problem(session, model: BodyModel, w_T_c0: np.ndarray, people_init: di
     root_prior = gtsam.noiseModel.Diagonal.Sigmas(
         np.array([config.root_prior_rot] * 3 + [config.root_prior_trans] * 3))
     shape_noise = gtsam.noiseModel.Isotropic.Sigma(B, config.shape_sigma)
-    h_index, h_sign, h_bound = _hinge_spec()
-    pos = {int(a): n for n, a in enumerate(active)}
-    keep = [n for n, a in enumerate(h_index) if int(a) in pos]
-    h_index = np.array([pos[int(h_index[n])] for n in keep], dtype=np.int64)
-    h_sign, h_bound = h_sign[keep], h_bound[keep]
+    h_index, h_sign, h_bound = reduced_hinge_spec(active)
     smooth_theta = np.broadcast_to(config.smooth_theta, (N_THETA,))[active]
     shape_key = (lambda h, t: K.shape(h, t)) if per_frame else (lambda h, t: K.shape(h))
     blocks, projectors = {}, {}
