@@ -127,7 +127,7 @@ def nees_of(result, truth, root_stride: int = ROOT_STRIDE) -> dict:
         cam.append(float(e @ np.linalg.solve(cov.camera_center(i), e)) / 3.0)
     e_all = (est.w_T_c[0, :, :3, 3] - truth.w_T_c[0, :, :3, 3]).reshape(-1)
     joint = float(e_all @ np.linalg.solve(cov.camera_centers(), e_all)) / (3.0 * C)
-    rel = []
+    rel, in_cam = [], []
     c_est, c_true = est.w_T_c[0, :, :3, 3].mean(0), truth.w_T_c[0, :, :3, 3].mean(0)
     R_c = [cov.values.atPose3(K.camera(i)).rotation().matrix() for i in range(C)]
     for h in result.problem.people:
@@ -142,7 +142,28 @@ def nees_of(result, truth, root_stride: int = ROOT_STRIDE) -> dict:
                 J[:, 6 * (i + 1) + 3:6 * (i + 2)] = -R_c[i] / C
             e_rel = e - (c_est - c_true)
             rel.append(float(e_rel @ np.linalg.solve(J @ S @ J.T, e_rel)) / 3.0)
-    return {"cam": cam, "root": root, "root_rel": rel, "cam_joint": joint, "build_s": cov.build_s, "cov": cov}
+            # root in each camera's frame: translation and rotation gauge cancel, what is left is
+            # set by the detections (and the scale by the rig and β prior)
+            for i in range(C):
+                in_cam.append(_nees_in_camera(cov, est, truth, h, t, i))
+    return {"cam": cam, "root": root, "root_rel": rel, "root_in_cam": in_cam, "cam_joint": joint, "build_s": cov.build_s, "cov": cov}
+
+
+def _nees_in_camera(cov, est, truth, h, t, i) -> float:
+    """NEES ÷ 3 of the root position in camera i's frame, p_c = R_cᵀ(p − c); joint marginal of
+    (root, camera): ∂p_c/∂ξ_root = [0, R_cᵀR_root], ∂p_c/∂ξ_cam = [[p_c]×, −I]."""
+    def in_cam(w_T_c, p):
+        return w_T_c[:3, :3].T @ (p - w_T_c[:3, 3])
+
+    pe = in_cam(est.w_T_c[0, i], est.people[h].w_T_root[t, :3, 3])
+    e = pe - in_cam(truth.w_T_c[0, i], truth.people[h].w_T_root[t, :3, 3])
+    R_c = est.w_T_c[0, i, :3, :3]
+    J = np.zeros((3, 12))
+    J[:, 3:6] = R_c.T @ est.people[h].w_T_root[t, :3, :3]
+    J[:, 6:9] = np.array([[0, -pe[2], pe[1]], [pe[2], 0, -pe[0]], [-pe[1], pe[0], 0]])
+    J[:, 9:12] = -np.eye(3)
+    S = cov.joint([K.root(h, t), K.camera(i)])
+    return float(e @ np.linalg.solve(J @ S @ J.T, e)) / 3.0
 
 
 def _summary(per_seed: list[dict]) -> dict:
@@ -150,11 +171,14 @@ def _summary(per_seed: list[dict]) -> dict:
     root = np.array([np.mean(s["root"]) for s in per_seed])
     joint = np.array([s["cam_joint"] for s in per_seed])
     rel = np.array([np.mean(s["root_rel"]) for s in per_seed])
+    inc = np.array([np.mean(s["root_in_cam"]) for s in per_seed])
     n = len(per_seed)
     return {"nees_cam_mean": float(cam.mean()), "nees_cam_sem": float(cam.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0,
             "nees_root_mean": float(root.mean()), "nees_root_sem": float(root.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0,
             "nees_cam_joint_mean": float(joint.mean()), "nees_root_rel_mean": float(rel.mean()),
-            "nees_root_rel_sem": float(rel.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0}
+            "nees_root_rel_sem": float(rel.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0,
+            "nees_root_in_cam_mean": float(inc.mean()),
+            "nees_root_in_cam_sem": float(inc.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0}
 
 
 def newest_query_ms(result, cov: BatchCovariances) -> float:
@@ -213,13 +237,15 @@ def format_table(r: dict) -> str:
     b = r["baseline"]
     rows = [
         f"NEES ÷ dof, static4, {r['seeds']} seeds × {r['frames']} frames, Gaussian noise only",
-        f"{'model':<34}{'cam centre':>12}{'root pos':>12}{'cams joint':>12}{'root−cams':>12}",
+        f"{'model':<34}{'cam centre':>12}{'root pos':>12}{'cams joint':>12}{'root−cams':>12}{'root in cam':>12}",
         f"{'calibrated (l2, conf map, β σ .7)':<34}{r['nees_cam_mean']:>12.2f}{r['nees_root_mean']:>12.2f}"
-        f"{r['nees_cam_joint_mean']:>12.2f}{r['nees_root_rel_mean']:>12.2f}",
+        f"{r['nees_cam_joint_mean']:>12.2f}{r['nees_root_rel_mean']:>12.2f}"
+        f"{r['nees_root_in_cam_mean']:>12.2f}",
         f"{'  ± sem over seeds':<34}{r['nees_cam_sem']:>12.2f}{r['nees_root_sem']:>12.2f}{'':>12}"
-        f"{r['nees_root_rel_sem']:>12.2f}",
+        f"{r['nees_root_rel_sem']:>12.2f}{r['nees_root_in_cam_sem']:>12.2f}",
         f"{'default model (' + str(b['seeds']) + ' seeds)':<34}{b['nees_cam_mean']:>12.2f}"
-        f"{b['nees_root_mean']:>12.2f}{b['nees_cam_joint_mean']:>12.2f}{b['nees_root_rel_mean']:>12.2f}",
+        f"{b['nees_root_mean']:>12.2f}{b['nees_cam_joint_mean']:>12.2f}{b['nees_root_rel_mean']:>12.2f}"
+        f"{b['nees_root_in_cam_mean']:>12.2f}",
         f"whitened e² mean: calibrated {r['whitened_e2_calibrated']['mean']:.2f} "
         f"(by conf quartile {', '.join(f'{x:.2f}' for x in r['whitened_e2_calibrated']['by_conf_quartile'])}); "
         f"default {r['whitened_e2_default']['mean']:.2f} "

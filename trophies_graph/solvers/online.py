@@ -85,17 +85,25 @@ class OnlineConfig:
     the batch graph; ``warmup`` frames solved in batch; ``cameras`` after warm-up: "frozen" or
     "variable"; iSAM2 ``relinearize_threshold`` (tangent units) and ``relinearize_skip``;
     ``extra_updates`` empty iSAM2 updates per frame; ``lag`` (frames) for a fixed-lag smoother
-    or None (full iSAM2)."""
+    or None (full iSAM2); ``relinearize``: let iSAM2 relinearise (off by default: measured on
+    static4 T=200, relinearising at threshold 0.1 costs 5.4 ms median / 16 ms p95 per frame for
+    no accuracy gain, 0.01 costs 30 ms, because re-eliminating an old frame's clique re-eliminates
+    every clique up to the newest); ``prefit_iterations``: Gauss–Newton steps on the new frame
+    alone before the update (measured: +2.2 ms, −0.1 mm).
+
+    With relinearisation off every factor stays linearised where it was added (the batch optimum
+    for the warm-up, the constant-velocity prediction for later frames): the returned estimates
+    are one Gauss–Newton step of the whole history; ``finalize(batch=True)`` relinearises."""
 
     problem: ProblemConfig = field(default_factory=ProblemConfig)
     warmup: int = 30
     warmup_iterations: int = 30
     cameras: str = "frozen"
-    relinearize_threshold: float = 0.01
+    relinearize_threshold: float = 0.1
     relinearize_skip: int = 1
-    extra_updates: int = 1
+    extra_updates: int = 0
     lag: int | None = None
-    relinearize: bool = True
+    relinearize: bool = False
     prefit_iterations: int = 0
 
     def __post_init__(self):
@@ -490,9 +498,11 @@ class OnlineEstimator:
             for _ in range(self.cfg.extra_updates):
                 self.isam.update()
         else:
-            self.isam.update(graph, values)
+            res = self.isam.update(graph, values)
+            n = res.getVariablesReeliminated()
             for _ in range(self.cfg.extra_updates):
-                self.isam.update()
+                n += self.isam.update().getVariablesReeliminated()
+            self.counter["reeliminated_last"] = n
         self.counter["updates"] += 1
 
     def _record(self, t, roots, thetas_reduced) -> FrameEstimate:

@@ -13,6 +13,15 @@ import numpy as np  # noqa: E402
 from trophies_graph.body.model import SMPL24_PARENTS  # noqa: E402
 
 
+def _save(fig, path) -> Path:
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def _skeleton(ax, joints, color, lw=1.5, alpha=1.0):
     for j in range(1, len(joints)):
         p = SMPL24_PARENTS[j]
@@ -59,12 +68,7 @@ def trajectories_and_errors(estimates: dict, truth, path, title: str = "") -> Pa
     ax_err.set_yscale("log")
     ax_err.legend(fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _frustum(ax, w_T_c, intr, depth=0.5, color="k"):
@@ -116,9 +120,4 @@ def scene_figure(scene, path, frames=None, title: str = "") -> Path:
     ax.set_zlabel("z (m)")
     ax.view_init(28, -60)
     ax.set_title(title or f"{scene.preset}, seed {scene.seed}: cameras, people (every {max(1, T // 6)} frames), floor")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
