@@ -126,3 +126,13 @@ def test_bad_sessions_get_clear_errors_or_documented_skips(scene, model):
         solve(s, model, _quiet(camera_source="nope"))
     with pytest.raises(InputError, match="cameras"):
         ProblemConfig(cameras="sometimes")
+
+
+def test_a_person_seen_by_one_camera_only_is_still_well_posed(model):
+    """mono: nobody is seen by two cameras; the per-view bodies start it, priors keep it posed."""
+    mono = synth.generate("mono", seed=1, frames=30)
+    res = solve(mono.session, model, _quiet())
+    m = evaluate(res.estimate, mono.truth)
+    assert np.all(np.isfinite(res.estimate.people[0].joints))
+    assert m["pa_mpjpe_mm"] < 60.0  # depth along the ray is weakly observed from one view
+    gtsam.GaussNewtonOptimizer(res.problem.graph, res.problem.values, gtsam.GaussNewtonParams()).iterate()

@@ -152,7 +152,7 @@ def test_faults_are_handled(scene, model, caplog):
     with caplog.at_level(logging.WARNING, logger="trophies_graph.solvers.online"):
         for t in list(range(36)) + [35, 20] + list(range(36, 70)) + [73, 74]:   # repeat, out of order, skip 70–72
             out.setdefault(t, []).append(est.add_frame(t, uv[:, t], conf[:, t]))
-        rejected = out[35][1], out[20][0]
+        rejected = out[35][1], out[20][1]
         assert not rejected[0].accepted and not rejected[1].accepted and rejected[1].t == 35
         for t in range(75, T):
             out[t] = [est.add_frame(t, uv[:, t], conf[:, t])]

@@ -186,7 +186,7 @@ def initialize(session, model: BodyModel, source: str = "rig"):
 
     measured, cam_sigmas = initial_cameras(session, source)
     inits = initialize_people(session, model, measured, [c.intrinsics for c in session.cameras],
-                              refine_cameras=True)
+                              refine_cameras=session.n_cameras >= 2)
     people = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
     w_T_c = np.asarray(inits[0].w_T_c) if inits else measured
     if w_T_c.ndim == 4:

@@ -272,9 +272,9 @@ class OnlineEstimator:
             return dataclasses.replace(self._latest, accepted=False, update_ms=1e3 * (time.perf_counter() - t0))
         empty_uv = np.full_like(uv, np.nan)
         empty_conf = np.zeros_like(conf)
-        for s in range(self.last + 1, t):
-            if s == self.last + 1:
-                log.warning("online: frames %d–%d missing; inserted with no detections", s, t - 1)
+        if t > self.last + 1 and self.last >= 0:
+            log.warning("online: frames %d–%d missing; inserted with no detections", self.last + 1, t - 1)
+        for s in range(self.last + 1 if self.last >= 0 else t, t):
             self._ingest(s, empty_uv, empty_conf)
         est = self._ingest(t, uv, conf)
         if est is not None:
