@@ -336,7 +336,7 @@ def test_te_s_te_cca_hand_square():
     assert M.cca(pred, gt, 10) == 0.5  # 0.283 m > 0.141 m for cameras 0 and 2
     assert M.cca(pred, gt, 10, with_scale=True) == 1.0  # 0.116, 0.139 < 0.141
     assert M.cca(pred, gt, 9, with_scale=True) == 0.5  # threshold 0.127: only cameras 0, 2 pass
-    assert M.scale_error_pct(pred[:, :3, 3], gt[:, :3, 3]) == pytest.approx(abs(s - 1) * 100)
+    assert M.scale_error_pct(pred[:, :3, 3], gt[:, :3, 3]) == pytest.approx(abs(1 / s - 1) * 100)
 
 
 def rotz(deg):
@@ -421,7 +421,7 @@ def test_direction_error_hand():
 
 def test_scale_error_hand():
     c = ring(4)[:, :3, 3]
-    assert M.scale_error_pct(1.1 * c + 3.0, c) == pytest.approx(100 * (1 - 1 / 1.1))
+    assert M.scale_error_pct(1.1 * c + 3.0, c) == pytest.approx(10.0)  # 10 % too big
     assert M.scale_error_pct(c, c) == pytest.approx(0.0, abs=1e-9)
 
 
@@ -531,7 +531,7 @@ def test_evaluate_scale_error_and_metric_scale():
     truth = make_estimate()
     big = transform(truth, M.Similarity(1.2, np.eye(3), np.zeros(3)))
     r = evaluate(big, truth)
-    assert r["scale_err_pct"] == pytest.approx(100 * (1 - 1 / 1.2))
+    assert r["scale_err_pct"] == pytest.approx(20.0)
     assert r["meta"]["scale_source"] == "cameras"
     assert r["s_te_m"] == pytest.approx(0, abs=1e-9) and r["pa_mpjpe_mm"] == pytest.approx(0, abs=1e-6)
     assert r["te_m"] > 0.1 and r["w_mpjpe_se3_mm"] > 10  # HSfM W-MPJPE sees the scale error
@@ -546,7 +546,7 @@ def test_evaluate_single_camera_scale_from_people():
     assert r["te_m"] == pytest.approx(0, abs=1e-9)
     assert r["meta"]["scale_source"] == "people"
     big = transform(truth, M.Similarity(0.8, np.eye(3), np.zeros(3)))
-    assert evaluate(big, truth)["scale_err_pct"] == pytest.approx(25.0)
+    assert evaluate(big, truth)["scale_err_pct"] == pytest.approx(20.0)  # 20 % too small
 
 
 def test_evaluate_no_cameras_aligns_on_people():

@@ -58,7 +58,7 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     "foot_skate_mm": ("mm/frame", "horizontal motion in GT contact"),
     "gravity_err_deg": ("deg", "gravity after the camera SE(3)"),
     "floor_normal_err_deg": ("deg", "floor normal after the camera SE(3)"),
-    "scale_err_pct": ("%", "|s−1|·100, Sim(3) of camera centres (of joints without cameras)"),
+    "scale_err_pct": ("%", "|1/s−1|·100, s: Sim(3) pred→true of camera centres (joints without cameras)"),
 }
 #: metrics reported per person under ``people`` (besides ``n_frames`` and ``coverage``).
 PERSON_METRICS = (
@@ -160,7 +160,7 @@ def evaluate(estimate: Estimate, truth: Estimate, person_map: dict[str, str] | N
         cp, cg = P[..., :3, 3].reshape(-1, 3), G[..., :3, 3].reshape(-1, 3)
         spread = min(np.ptp(cp, axis=0).max(), np.ptp(cg, axis=0).max())
         if spread > 1e-9:
-            out["scale_err_pct"] = abs(M.align_cameras(P, G, with_scale=True).s - 1.0) * 100.0
+            out["scale_err_pct"] = M.scale_pct(M.align_cameras(P, G, with_scale=True).s)
             meta["scale_source"] = "cameras"
     elif len(pe):
         A = M.umeyama(pe, pg, with_scale=False)

@@ -520,16 +520,23 @@ def direction_error_deg(pred, gt, rotation=None):
 
 
 def scale_error_pct(pred_points, gt_points, mask=None) -> float:
-    """Metric scale error (%): |s − 1|·100, s the scale of the Umeyama Sim(3) aligning predicted
-    points (..., 3) onto true ones (camera centres, or joints when there are no cameras). For
-    cameras with the HSfM pose fallback use ``abs(align_cameras(..., with_scale=True).s − 1)·100``."""
+    """Metric scale error (%): |1/s − 1|·100, s the scale of the Umeyama Sim(3) aligning predicted
+    points (..., 3) onto true ones (camera centres, or joints when there are no cameras), so a
+    prediction 20 % too big scores 20. For cameras with the HSfM pose fallback use
+    ``scale_pct(align_cameras(..., with_scale=True).s)``."""
     p = _points(pred_points, "pred points")
     g = _same_shape(gt_points, "gt points", p)
     m = _mask(mask, "mask", p.shape[:-1])
     if not m.any():
         return float("nan")
     A = umeyama(p.reshape(-1, 3), g.reshape(-1, 3), m.ravel().astype(float), with_scale=True)
-    return abs(A.s - 1.0) * 100.0
+    return scale_pct(A.s)
+
+
+def scale_pct(s: float) -> float:
+    """|1/s − 1|·100 for the scale s of an alignment predicted → true: how much too big (or
+    small) the prediction is, in %."""
+    return abs(1.0 / s - 1.0) * 100.0
 
 
 # =============================================================================== 2-D
