@@ -195,3 +195,25 @@ def test_moving_cameras_and_bad_config_are_refused(model):
         OnlineEstimator.from_session(ego, model)
     with pytest.raises(InputError, match="cameras"):
         OnlineConfig(cameras="sometimes")
+
+
+def test_resume_through_faults_and_recovery(scene, model, tmp_path):
+    """Checkpoint in the middle of a burst / re-acquisition: the replay reproduces rejected
+    frames, inserted gaps, re-fits and the forced relinearisations after them."""
+    s = scene.session
+    uv, conf = s.uv.copy(), s.conf.copy()
+    uv[:, 50:58], conf[:, 50:58] = np.nan, 0.0
+    seq = list(range(50)) + [49] + list(range(50, 62)) + [65] + list(range(66, T))
+    ref = OnlineEstimator.from_session(s, model)
+    ref_out = [ref.add_frame(t, uv[:, t], conf[:, t]) for t in seq]
+    assert ref.counter.get("reinit", 0) >= 1
+    cut = seq.index(60)
+    est = OnlineEstimator.from_session(s, model)
+    for t in seq[:cut]:
+        est.add_frame(t, uv[:, t], conf[:, t])
+    est.save_checkpoint(tmp_path / "c.npz")
+    again = OnlineEstimator.resume(tmp_path / "c.npz", s.cameras, model)
+    out = [again.add_frame(t, uv[:, t], conf[:, t]) for t in seq[cut:]]
+    for r, q in zip(out, ref_out[cut:]):
+        np.testing.assert_allclose(r.joints, q.joints, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(again.history()["joints"], ref.history()["joints"], atol=1e-6, rtol=0)

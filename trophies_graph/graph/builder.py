@@ -60,8 +60,8 @@ def _theta_sigmas() -> np.ndarray:
 
 def _theta_smoothing_sigmas() -> np.ndarray:
     """Constant-velocity σ (rad/frame²) per θ component: legs swing fast in gait (0.03), the
-    rest of the body moves more slowly (0.01)."""
-    s = np.full((23, 3), 0.01)
+    rest of the body moves more slowly (0.005; arm swing at walking pace is ≈ 0.006)."""
+    s = np.full((23, 3), 0.005)
     for i, n in enumerate(SMPL24_JOINTS[1:]):
         if n.endswith(("_hip", "_knee", "_ankle")):
             s[i] = 0.03

@@ -89,7 +89,14 @@ class OnlineConfig:
     static4 T=200, relinearising at threshold 0.1 costs 5.4 ms median / 16 ms p95 per frame for
     no accuracy gain, 0.01 costs 30 ms, because re-eliminating an old frame's clique re-eliminates
     every clique up to the newest); ``prefit_iterations``: Gauss–Newton steps on the new frame
-    alone before the update (measured: +2.2 ms, −0.1 mm).
+    alone before the update (measured: +2.2 ms, −0.1 mm); ``reinit_px``: when the prediction's
+    median reprojection error exceeds it (pixels) and ≥ 2 views see ≥ 6 keypoints, the frame is
+    first re-fitted to its own detections (Huber loss, ``reinit_iterations`` LM steps; 0 disables):
+    after a gap the coasting prediction can be so far off that the robust loss, linearised there,
+    would reject every detection and the track would never come back. For ``recover_frames``
+    frames after a re-fit each update is followed by one with ``force_relinearize`` (variables
+    whose Δ exceeds ``relinearize_threshold`` are relinearised, even with ``relinearize`` off),
+    so the robust weights of the frames around the gap are recomputed.
 
     With relinearisation off every factor stays linearised where it was added (the batch optimum
     for the warm-up, the constant-velocity prediction for later frames): the returned estimates
@@ -105,6 +112,9 @@ class OnlineConfig:
     lag: int | None = None
     relinearize: bool = False
     prefit_iterations: int = 0
+    reinit_px: float = 15.0
+    reinit_iterations: int = 8
+    recover_frames: int = 10
 
     def __post_init__(self):
         if self.cameras not in ("frozen", "variable"):
@@ -243,6 +253,7 @@ class OnlineEstimator:
         self.isam = None
         self.graph_all = None
         self._latest: FrameEstimate | None = None
+        self._recover = 0
 
     @classmethod
     def from_session(cls, session, model: BodyModel | None = None, config: OnlineConfig | None = None):
@@ -426,7 +437,10 @@ class OnlineEstimator:
             block = ReprojectionBlock(keys, dims, proj, t, z, wts, pc.sigma_px, pc.loss, pc.loss_c,
                                       name=f"keypoints person {h} frame {t}")
             graph.add(block.factor())
+            self.counter["factors_added"] += graph.size() - n0
+            return proj
         self.counter["factors_added"] += graph.size() - n0
+        return None
 
     def _estimate_pose(self, key) -> gtsam.Pose3:
         return self.isam.calculateEstimatePose3(key)
@@ -447,6 +461,48 @@ class OnlineEstimator:
         T[:3, :3] = gtsam.Rot3.ClosestTo(R1 @ R2.T @ R1).matrix()
         T[:3, 3] = 2.0 * p1[:3, 3] - p2[:3, 3]
         return T, 2.0 * q1 - q2
+
+    def _maybe_reinit(self, proj, h, t, root, theta, z, w):
+        """Re-fit frame t of person h to its own detections when the prediction is far off
+        (see ``OnlineConfig.reinit_px``); returns (root (4,4), reduced θ (A,))."""
+        vals = gtsam.Values()
+        vals.insert(K.root(h, t), gtsam.Pose3(root))
+        vals.insert(K.theta(h, t), theta)
+        cams = None
+        if self.cam_keys:
+            for k in self.cam_keys:
+                vals.insert(k, self._estimate_pose(k))
+        uvp, valid, _ = proj(vals, t, True)  # with Jacobians: the cache then serves the linearisation
+        zz, ww = z.reshape(-1, 2), w.reshape(-1)
+        seen = np.isfinite(zz).all(-1) & (ww > 0) & np.asarray(valid, bool)
+        views = (seen.reshape(self.C, self.Kp).sum(1) >= 6).sum()
+        if views < 2 or np.median(np.linalg.norm(uvp[seen] - zz[seen], axis=1)) <= self.cfg.reinit_px:
+            return root, theta
+        from trophies_graph.solvers.lm import levenberg_marquardt
+
+        pc = self.cfg.problem
+        xk, qk = K.root(h, t), K.theta(h, t)
+        cams = self.frozen_cameras() if self.cam_keys else np.ascontiguousarray(self.warm["cams"])
+        fit_proj = _FrameProjector(self.bodies[h], self.intr, self.active, self.n_theta, xk, qk,
+                                   fixed_w_T_c=np.ascontiguousarray(cams), counter=self.counter)
+        g = gtsam.NonlinearFactorGraph()
+        g.add(ReprojectionBlock([xk, qk], [6, self.A], fit_proj, t, z, w, pc.sigma_px, "huber", pc.loss_c).factor())
+        g.add(gtsam.PriorFactorPose3(xk, gtsam.Pose3(root), self._root_prior))
+        g.add(gtsam.PriorFactorVector(qk, np.zeros(self.A), self._theta_prior))
+        h_index, h_sign, h_bound = self._hinge
+        if pc.joint_limits and len(h_index):
+            g.add(hinge(qk, self.A, h_index, h_sign, h_bound, 0.02))
+        v0 = gtsam.Values()
+        v0.insert(xk, gtsam.Pose3(root))
+        v0.insert(qk, theta)
+        order = gtsam.Ordering()
+        order.push_back(xk)
+        order.push_back(qk)
+        fit, _ = levenberg_marquardt(g, v0, order, self.cfg.reinit_iterations, 1e-4)
+        self.counter["reinit"] = self.counter.get("reinit", 0) + 1
+        self._recover = self.cfg.recover_frames
+        log.info("online: frame %d person %d re-fitted to its detections (prediction off)", t, h)
+        return fit.atPose3(xk).matrix(), np.asarray(fit.atVector(qk))
 
     def _prefit(self, graph, values, t: int):
         """Gauss–Newton on frame t's variables alone (frames t−1, t−2 held at their returned
@@ -480,7 +536,9 @@ class OnlineEstimator:
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
         for h in range(self.H):
             root, theta = self._predict(h, t)
-            self._frame_factors(graph, h, t, root, uv[:, h], conf[:, h])
+            proj = self._frame_factors(graph, h, t, root, uv[:, h], conf[:, h])
+            if proj is not None and self.cfg.reinit_px > 0:
+                root, theta = self._maybe_reinit(proj, h, t, root, theta, uv[:, h], conf[:, h])
             values.insert(K.root(h, t), gtsam.Pose3(root))
             values.insert(K.theta(h, t), theta)
             stamps[K.root(h, t)] = stamps[K.theta(h, t)] = float(t)
@@ -502,6 +560,11 @@ class OnlineEstimator:
             n = res.getVariablesReeliminated()
             for _ in range(self.cfg.extra_updates):
                 n += self.isam.update().getVariablesReeliminated()
+            if self._recover > 0:
+                self._recover -= 1
+                p = gtsam.ISAM2UpdateParams()
+                p.force_relinearize = True
+                n += self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), p).getVariablesReeliminated()
             self.counter["reeliminated_last"] = n
         self.counter["updates"] += 1
 
