@@ -4,7 +4,7 @@
 convergence information and residual statistics per camera and keypoint (median pixel error of
 the detections the robust loss kept, fraction it rejected). ``config.per_frame`` is the
 HSfM-style ablation: every frame solved on its own (no temporal terms, per-frame shape) against
-the initial cameras.
+the initial cameras, frozen.
 """
 
 from __future__ import annotations
@@ -225,11 +225,9 @@ def _solve_frames(session, model, w_T_c0, people_init, cfg: SolverConfig, cam_si
         iters.append(n)
         e0, e1 = e0 + a, e1 + b
         if merged is None:
-            merged = prob
+            merged = prob  # the first frame's problem carries the merged blocks (residual stats)
         else:
             merged.blocks.update(prob.blocks)
-            for h, proj in prob.projectors.items():
-                merged.projectors.setdefault(("frames", h), []).append(proj)
     if cfg.progress:
         print(f"  per-frame: {session.n_frames} problems, {np.median(iters):.0f} iterations (median), "
               f"cost {e0:.1f} → {e1:.1f}", file=sys.stderr)
