@@ -27,7 +27,7 @@ def _scene(seed, frames=T):
 
 @pytest.fixture(scope="module")
 def calib():
-    return bench.fit_confidence_model([_scene(1000)])
+    return bench.fit_calibration([_scene(1000, frames=50)])
 
 
 @pytest.fixture(scope="module")
@@ -217,3 +217,35 @@ def test_nees_small(calib):
     # 3 seeds share few independent gauge draws: a loose bound (the 20-seed figure is the benchmark)
     assert 0.25 < np.mean(cams) < 3.0, cams
     assert 0.25 < np.mean(roots) < 3.0, roots
+
+
+def test_covariance_arrays_persist(solved, tmp_path):
+    from trophies_graph.estimate import Estimate
+    from trophies_graph.solvers.marginals import covariance_arrays
+
+    _, session, _, _, res, cov = solved
+    arrays = covariance_arrays(cov)
+    assert arrays["camera_pose"].shape == (session.n_cameras, 6, 6)
+    assert arrays["person0/points"].shape == (T, 24, 3, 3)
+    np.testing.assert_allclose(arrays["person0/root_position"][5], cov.root_position(0, 5))
+    est = res.estimate
+    est.covariances.update(arrays)
+    back = Estimate.load(est.save(tmp_path / "est.npz"))
+    np.testing.assert_array_equal(back.covariances["person0/points"], arrays["person0/points"])
+
+
+def test_online_estimator_newest_marginal_matches_its_graph():
+    online = pytest.importorskip("trophies_graph.solvers.online")
+    sc = _scene(5, frames=26)
+    est = online.OnlineEstimator.from_session(sc.session, config=online.OnlineConfig(warmup=20))
+    for t in range(26):
+        est.add_frame(t, sc.session.uv[:, t], sc.session.conf[:, t])
+    keys = newest_frame_keys(0, 25)
+    got, ms = online_marginals(est.isam, keys)
+    assert ms < 50
+    # batch Marginals of iSAM2's own factors at its linearisation point: the same system
+    M = gtsam.Marginals(est.isam.getFactorsUnsafe(), est.isam.getLinearizationPoint())
+    for k in keys:
+        ref = np.asarray(M.marginalCovariance(k))
+        _assert_spd(got[k], "online")
+        np.testing.assert_allclose(got[k], ref, rtol=1e-6, atol=1e-9 * np.abs(ref).max())

@@ -19,6 +19,7 @@ BENCHMARKS = {
     "fk": "trophies_graph.bench.fk",
     "synth": "trophies_graph.bench.synth",
     "batch": "trophies_graph.bench.batch",
+    "covariance": "trophies_graph.bench.covariance",
 }
 
 

@@ -5,8 +5,9 @@ Protocol. ``static4`` sessions with Gaussian keypoint noise only (``outlier_rate
 with the *calibrated* measurement model (:func:`calibrated_config`, :func:`calibrated_session`):
 plain least squares (``loss="l2"``: a robust loss is the right choice with outliers, but its
 down-weighting of large Gaussian residuals makes the Laplace covariance optimistic and is not
-what NEES tests), keypoint weights from a confidence → pixel-variance map fitted on separate
-calibration seeds, and the shape prior σ equal to the generator's β spread. Then
+what NEES tests), keypoint weights from a confidence → pixel-variance map and θ prior σ from
+the joint-angle statistics, both fitted on separate calibration seeds (:func:`fit_calibration`),
+and the shape prior σ equal to the generator's β spread. Then
 
     NEES = eᵀ Σ⁻¹ e,   e = estimated − true position (world, m),   Σ from ``BatchCovariances``
 
@@ -15,15 +16,22 @@ reported as mean NEES ÷ dof over all samples of all seeds (consistent ⇔ ≈ 1
 the true world frame with no alignment: the rig prior defines the world, and the covariances are
 absolute (they include that gauge uncertainty), so the two are comparable. All samples of a seed
 share the gauge error (the rig), so the seed is the independent unit; ``*_sem`` is the standard
-error of the seed means.
+error of the seed means. Also reported, each ÷ dof: the joint NEES of all camera centres (3C dof,
+cross-covariances), the root relative to the camera centroid, the root in each camera's frame
+(3 dof) and the shape β (B dof).
 
-``baseline`` in the output repeats the NEES with the default model (confidence as weight,
-σ = 2 px, shape σ 1, geman_mcclure) on the first seeds, to show which term miscalibrates.
+``ablations`` repeat the NEES on the first seeds with the default model (confidence as weight,
+σ = 2 px, shape σ 1, default θ prior, geman_mcclure) and with only the θ prior left at its
+default, to show which term miscalibrates. The absolute NEES is dominated by the rig gauge (it
+barely sees the measurement model); ``root in cam`` (root position in each camera's frame,
+translation and rotation gauge cancelled) and the shape β are what expose the body-side terms.
 
-Timings: ``marginals_build_s`` (gtsam.Marginals of a whole session), ``marginal_newest_ms``
-(median over frames of the newest frame's root + θ covariance query from an ISAM2 fed frame by
-frame, right after each update, cameras frozen as in the online estimator after warm-up),
-``marginal_newest_ms_cams_variable`` (cameras kept as variables: they sit in the root clique).
+Timings: ``marginals_build_s`` (gtsam.Marginals of a whole session), ``marginal_newest_ms`` /
+``_p95`` (over frames, the newest frame's root + θ covariance query on the online estimator right
+after each ``add_frame``, cameras frozen after warm-up: its default), and
+``marginal_newest_ms_cams_variable`` (cameras kept as variables: they sit in the root clique, so
+the query inverts a bigger clique). Without ``solvers.online`` the same is measured on an ISAM2
+fed the batch graph frame by frame (:func:`~trophies_graph.solvers.marginals.isam_replay`).
 """
 
 from __future__ import annotations
@@ -85,6 +93,38 @@ def fit_confidence_model(scenes) -> ConfidenceModel:
     return ConfidenceModel(a, float(b))
 
 
+POSE_PRIOR_FLOOR = 0.05   # rad: no θ component's prior σ below this
+
+
+def fit_pose_prior(scenes, floor: float = POSE_PRIOR_FLOOR) -> np.ndarray:
+    """(69,) θ prior σ per component: the rms about 0 of the true joint angles of ``scenes`` (the
+    zero-mean Gaussian matching the motion data's second moment; the builder's θ prior has mean
+    0), floored at ``floor`` rad so components the data never moves are not clamped."""
+    q = np.concatenate([p.theta for sc in scenes for p in sc.truth.people])
+    return np.maximum(np.sqrt((q ** 2).mean(0)), floor)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What the NEES protocol calibrates on its calibration seeds: the detector's confidence →
+    variance map and the pose prior σ."""
+
+    confidence: ConfidenceModel
+    theta_sigmas: np.ndarray
+
+    @property
+    def a(self) -> float:
+        return self.confidence.a
+
+    def weights(self, conf) -> np.ndarray:
+        return self.confidence.weights(conf)
+
+
+def fit_calibration(scenes) -> Calibration:
+    """:func:`fit_confidence_model` and :func:`fit_pose_prior` on the same (calibration) scenes."""
+    return Calibration(fit_confidence_model(scenes), fit_pose_prior(scenes))
+
+
 def whitened_stats(scene, sigma_px: float, weights) -> dict:
     """Mean and 95th percentile of the squared whitened true error per coordinate, w·e²/σ²
     (calibrated ⇔ mean ≈ 1), overall and in confidence quartiles."""
@@ -99,14 +139,18 @@ def whitened_stats(scene, sigma_px: float, weights) -> dict:
             "by_conf_quartile": [float(z[bins == k].mean()) for k in range(4)]}
 
 
-def calibrated_session(session, model: ConfidenceModel):
-    """``session`` with its confidences replaced by the calibrated weights a/σ²(c) (in [0, 1])."""
-    return replace(session, conf=model.weights(session.conf))
+def calibrated_session(session, cal):
+    """``session`` with its confidences replaced by the calibrated weights a/σ²(c) (in [0, 1]);
+    ``cal`` a :class:`Calibration` or a :class:`ConfidenceModel`."""
+    return replace(session, conf=cal.weights(session.conf))
 
 
-def calibrated_config(model: ConfidenceModel, **kw) -> SolverConfig:
-    """Solver config of the NEES protocol: l2, σ_px = √a, shape σ = 0.7, converged LM."""
-    prob = ProblemConfig(loss="l2", sigma_px=float(np.sqrt(model.a)), shape_sigma=SHAPE_SIGMA, **kw)
+def calibrated_config(cal: Calibration, **kw) -> SolverConfig:
+    """Solver config of the NEES protocol: l2, σ_px = √a, shape σ = 0.7, θ prior σ fitted
+    (:func:`fit_pose_prior`), converged LM. ``kw`` override ProblemConfig fields."""
+    kw = {"loss": "l2", "sigma_px": float(np.sqrt(cal.a)), "shape_sigma": SHAPE_SIGMA,
+          "theta_sigmas": np.asarray(cal.theta_sigmas), **kw}
+    prob = ProblemConfig(**kw)
     return SolverConfig(problem=prob, progress=False, relative_tol=1e-6, max_iterations=50)
 
 
@@ -146,7 +190,11 @@ def nees_of(result, truth, root_stride: int = ROOT_STRIDE) -> dict:
             # set by the detections (and the scale by the rig and β prior)
             for i in range(C):
                 in_cam.append(_nees_in_camera(cov, est, truth, h, t, i))
-    return {"cam": cam, "root": root, "root_rel": rel, "root_in_cam": in_cam, "cam_joint": joint, "build_s": cov.build_s, "cov": cov}
+    shape = []
+    for h in result.problem.people:
+        e = est.people[h].betas - truth.people[h].betas
+        shape.append(float(e @ np.linalg.solve(cov.shape(h), e)) / len(e))
+    return {"cam": cam, "root": root, "root_rel": rel, "shape": shape, "root_in_cam": in_cam, "cam_joint": joint, "build_s": cov.build_s, "cov": cov}
 
 
 def _nees_in_camera(cov, est, truth, h, t, i) -> float:
@@ -172,12 +220,13 @@ def _summary(per_seed: list[dict]) -> dict:
     joint = np.array([s["cam_joint"] for s in per_seed])
     rel = np.array([np.mean(s["root_rel"]) for s in per_seed])
     inc = np.array([np.mean(s["root_in_cam"]) for s in per_seed])
+    shp = np.array([np.mean(s["shape"]) for s in per_seed])
     n = len(per_seed)
     return {"nees_cam_mean": float(cam.mean()), "nees_cam_sem": float(cam.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0,
             "nees_root_mean": float(root.mean()), "nees_root_sem": float(root.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0,
             "nees_cam_joint_mean": float(joint.mean()), "nees_root_rel_mean": float(rel.mean()),
             "nees_root_rel_sem": float(rel.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0,
-            "nees_root_in_cam_mean": float(inc.mean()),
+            "nees_root_in_cam_mean": float(inc.mean()), "nees_shape_mean": float(shp.mean()),
             "nees_root_in_cam_sem": float(inc.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0}
 
 
@@ -198,15 +247,35 @@ def newest_query_ms(result, cov: BatchCovariances) -> float:
     return float(np.median(times))
 
 
+def online_newest_ms(frames: int = 100, cameras: str = "frozen", seed: int = 0) -> tuple[float, float]:
+    """(median, p95) ms of the newest frame's root + θ covariance query on the online estimator
+    (``OnlineEstimator``, warm-up 30 frames), right after each ``add_frame``; static4, ``frames``."""
+    from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator
+
+    sc = synth.generate("static4", seed, frames=frames, outlier_rate=0.0, miss_rate=0.0)
+    est = OnlineEstimator.from_session(sc.session, config=OnlineConfig(cameras=cameras))
+    ms = []
+    for t in range(frames):
+        est.add_frame(t, sc.session.uv[:, t], sc.session.conf[:, t])
+        if est.warmed_up and t > 32:
+            t0 = time.perf_counter()
+            for h in range(len(sc.session.people)):
+                est.isam.marginalCovariance(K.root(h, t))
+                est.isam.marginalCovariance(K.theta(h, t))
+            ms.append(1e3 * (time.perf_counter() - t0))
+    return float(np.median(ms)), float(np.percentile(ms, 95))
+
+
 def run(quick: bool = False) -> dict:
     seeds = SEEDS[:4] if quick else SEEDS
     frames = 40 if quick else FRAMES
     t_start = time.perf_counter()
     calib = [synth.generate("static4", s, frames=frames, outlier_rate=0.0, miss_rate=0.0)
              for s in CALIBRATION_SEEDS[: 1 if quick else 3]]
-    cm = fit_confidence_model(calib)
+    cm = fit_calibration(calib)
     cfg = calibrated_config(cm)
-    per_seed, base, builds = [], [], []
+    per_seed, builds = [], []
+    ablations = {"default": [], "default_pose_prior": []}
     last = None
     for n, seed in enumerate(seeds):
         sc = synth.generate("static4", seed, frames=frames, outlier_rate=0.0, miss_rate=0.0)
@@ -215,47 +284,67 @@ def run(quick: bool = False) -> dict:
         per_seed.append(r)
         builds.append(r["build_s"])
         if n < (2 if quick else 10):
-            base.append(nees_of(solve(sc.session, config=default_config()), sc.truth))
+            ablations["default"].append(nees_of(solve(sc.session, config=default_config()), sc.truth))
+            ablations["default_pose_prior"].append(nees_of(
+                solve(calibrated_session(sc.session, cm),
+                      config=calibrated_config(cm, theta_sigmas=ProblemConfig().theta_sigmas)), sc.truth))
         last = (sc, res, r["cov"])
     out = _summary(per_seed)
     sc, res, cov = last
     out["whitened_e2_calibrated"] = whitened_stats(sc, np.sqrt(cm.a), cm.weights(sc.session.conf))
     out["whitened_e2_default"] = whitened_stats(sc, 2.0, sc.session.conf)
-    out["confidence_model"] = {"a_px2": cm.a, "b_px2": cm.b}
-    out["baseline"] = {k: v for k, v in _summary(base).items()}
-    out["baseline"]["seeds"] = len(base)
+    out["confidence_model"] = {"a_px2": cm.confidence.a, "b_px2": cm.confidence.b}
+    out["ablations"] = {k: {**_summary(v), "seeds": len(v)} for k, v in ablations.items()}
     out["marginals_build_s"] = float(np.median(builds))
-    out["marginal_newest_ms_cams_variable"] = newest_query_ms(res, cov)
-    frozen = solve(calibrated_session(sc.session, cm), config=calibrated_config(cm, cameras="frozen"))
-    out["marginal_newest_ms"] = newest_query_ms(frozen, BatchCovariances(frozen))
+    try:
+        n_online = 60 if quick else 200
+        out["marginal_newest_ms"], out["marginal_newest_ms_p95"] = online_newest_ms(n_online)
+        out["marginal_newest_ms_cams_variable"], _ = online_newest_ms(n_online, cameras="variable")
+        out["marginal_newest_source"] = f"OnlineEstimator, static4 T={n_online}"
+    except ImportError:   # no online estimator: an ISAM2 fed the batch graph frame by frame
+        out["marginal_newest_ms_cams_variable"] = newest_query_ms(res, cov)
+        frozen = solve(calibrated_session(sc.session, cm), config=calibrated_config(cm, cameras="frozen"))
+        out["marginal_newest_ms"] = newest_query_ms(frozen, BatchCovariances(frozen))
+        out["marginal_newest_ms_p95"] = float("nan")
+        out["marginal_newest_source"] = "isam_replay of the batch graph"
+    if not quick:   # the size DESIGN.md quotes: T = 300
+        big = synth.generate("static4", 0, frames=300, outlier_rate=0.0, miss_rate=0.0)
+        cov300 = BatchCovariances(solve(calibrated_session(big.session, cm), config=cfg))
+        cov300.marginals
+        out["marginals_build_s_T300"] = cov300.build_s
     out["seeds"], out["frames"] = len(seeds), frames
     out["wall_s"] = time.perf_counter() - t_start
     return out
 
 
 def format_table(r: dict) -> str:
-    b = r["baseline"]
+    def row(label, d):
+        return (f"{label:<40}{d['nees_cam_mean']:>12.2f}{d['nees_root_mean']:>12.2f}"
+                f"{d['nees_cam_joint_mean']:>12.2f}{d['nees_root_rel_mean']:>12.2f}{d['nees_root_in_cam_mean']:>12.2f}"
+                f"{d['nees_shape_mean']:>12.2f}")
+
+    ab = r["ablations"]
+    wc, wd = r["whitened_e2_calibrated"], r["whitened_e2_default"]
     rows = [
-        f"NEES ÷ dof, static4, {r['seeds']} seeds × {r['frames']} frames, Gaussian noise only",
-        f"{'model':<34}{'cam centre':>12}{'root pos':>12}{'cams joint':>12}{'root−cams':>12}{'root in cam':>12}",
-        f"{'calibrated (l2, conf map, β σ .7)':<34}{r['nees_cam_mean']:>12.2f}{r['nees_root_mean']:>12.2f}"
-        f"{r['nees_cam_joint_mean']:>12.2f}{r['nees_root_rel_mean']:>12.2f}"
-        f"{r['nees_root_in_cam_mean']:>12.2f}",
-        f"{'  ± sem over seeds':<34}{r['nees_cam_sem']:>12.2f}{r['nees_root_sem']:>12.2f}{'':>12}"
+        f"NEES ÷ dof, static4, {r['seeds']} seeds × {r['frames']} frames, Gaussian noise only (no alignment)",
+        f"{'model':<40}{'cam centre':>12}{'root pos':>12}{'cams joint':>12}{'root−cams':>12}{'root in cam':>12}{'shape β':>12}",
+        row("calibrated (l2, conf map, θ/β priors)", r),
+        f"{'  ± sem over seeds':<40}{r['nees_cam_sem']:>12.2f}{r['nees_root_sem']:>12.2f}{'':>12}"
         f"{r['nees_root_rel_sem']:>12.2f}{r['nees_root_in_cam_sem']:>12.2f}",
-        f"{'default model (' + str(b['seeds']) + ' seeds)':<34}{b['nees_cam_mean']:>12.2f}"
-        f"{b['nees_root_mean']:>12.2f}{b['nees_cam_joint_mean']:>12.2f}{b['nees_root_rel_mean']:>12.2f}"
-        f"{b['nees_root_in_cam_mean']:>12.2f}",
-        f"whitened e² mean: calibrated {r['whitened_e2_calibrated']['mean']:.2f} "
-        f"(by conf quartile {', '.join(f'{x:.2f}' for x in r['whitened_e2_calibrated']['by_conf_quartile'])}); "
-        f"default {r['whitened_e2_default']['mean']:.2f} "
-        f"({', '.join(f'{x:.2f}' for x in r['whitened_e2_default']['by_conf_quartile'])})",
+        row(f"  … default θ prior ({ab['default_pose_prior']['seeds']} seeds)", ab["default_pose_prior"]),
+        row(f"default model ({ab['default']['seeds']} seeds)", ab["default"]),
+        f"whitened true e² per coordinate: calibrated {wc['mean']:.2f} (conf quartiles "
+        f"{', '.join(f'{x:.2f}' for x in wc['by_conf_quartile'])}); default {wd['mean']:.2f} "
+        f"({', '.join(f'{x:.2f}' for x in wd['by_conf_quartile'])})",
         f"confidence model σ²(c) = {r['confidence_model']['a_px2']:.2f} + {r['confidence_model']['b_px2']:.2f}·(1/c − 1) px²",
-        f"Marginals build {r['marginals_build_s'] * 1e3:.0f} ms; newest-frame query {r['marginal_newest_ms']:.2f} ms "
-        f"(cameras frozen), {r['marginal_newest_ms_cams_variable']:.2f} ms (cameras variable); wall {r['wall_s']:.0f} s",
+        f"Marginals build {r['marginals_build_s'] * 1e3:.0f} ms (T={r['frames']}); newest-frame root+θ query "
+        f"{r['marginal_newest_ms']:.2f} ms median, {r['marginal_newest_ms_p95']:.2f} ms p95 (cameras frozen), "
+        f"{r['marginal_newest_ms_cams_variable']:.2f} ms (cameras variable) [{r['marginal_newest_source']}]",
+        (f"Marginals build T=300: {r['marginals_build_s_T300']:.2f} s; " if "marginals_build_s_T300" in r else "")
+        + f"wall {r['wall_s']:.0f} s",
     ]
     return "\n".join(rows)
 
 
-__all__ = ["ConfidenceModel", "calibrated_config", "calibrated_session", "fit_confidence_model", "format_table",
+__all__ = ["Calibration", "ConfidenceModel", "fit_calibration", "fit_pose_prior", "calibrated_config", "calibrated_session", "fit_confidence_model", "format_table",
            "nees_of", "run", "whitened_stats"]

@@ -14,7 +14,13 @@ Tangent conventions (``docs/ARCHITECTURE.md``): a Pose3 ``w_T_x`` is perturbed o
 Positions (camera centre, root, joints) are in world coordinates, metres. θ in rad, β unitless.
 
 The covariances are those of the Gauss–Newton linearisation at the estimate (Laplace
-approximation); with a robust loss the robust weights at the estimate enter as fixed weights.
+approximation, first order). With a robust loss they are those of the robustified residuals
+linearised at the estimate (down-weighted detections count less), which is optimistic for Gaussian
+noise: calibrated covariances want ``loss="l2"`` on outlier-free data, and keypoint weights and
+σ_px that match the detector (``trophies_graph.bench.covariance`` measures this: NEES).
+
+Cost: one ``gtsam.Marginals`` (a full elimination, ≈ 50 ms at T = 50, see ``bench covariance``)
+per :class:`BatchCovariances`, then one (joint) marginal query per accessor call.
 """
 
 from __future__ import annotations
@@ -225,6 +231,38 @@ class BatchCovariances:
         return propagate(fk.points[0], J, S, full)
 
 
+def covariance_arrays(cov: BatchCovariances, joints: bool = True, layout: str = "joints") -> dict[str, np.ndarray]:
+    """Plain arrays for ``Estimate.covariances`` (persisted with the estimate), all absolute in the
+    rig-prior world frame: ``camera_pose`` (C,6,6) [ω, v] right perturbation, ``camera_center``
+    (C,3,3) m²; per person h ``person{h}/root_pose`` (T,6,6), ``person{h}/root_position``
+    (T,3,3), ``person{h}/shape`` (B,B) and, with ``joints``, ``person{h}/points`` (T,K,3,3) m²
+    of ``layout``. Frames outside the problem are NaN."""
+    out: dict[str, np.ndarray] = {}
+    if cov.problem.config.cameras == "variable":
+        C = sum(1 for k in cov.values.keys() if K.describe(k)[0] == "camera")
+        out["camera_pose"] = np.stack([cov.camera_pose(i) for i in range(C)])
+        out["camera_center"] = np.stack([cov.camera_center(i) for i in range(C)])
+    T = int(np.max(cov.problem.frames)) + 1
+    for h in cov.problem.people:
+        rp, rc = np.full((T, 6, 6), np.nan), np.full((T, 3, 3), np.nan)
+        pts = None
+        for t in cov.problem.frames:
+            t = int(t)
+            rp[t] = cov.root_pose(h, t)
+            rc[t] = cov.root_position(h, t)
+            if joints:
+                pc = cov.points(h, t, layout).cov
+                if pts is None:
+                    pts = np.full((T,) + pc.shape, np.nan)
+                pts[t] = pc
+        out[f"person{h}/root_pose"], out[f"person{h}/root_position"] = rp, rc
+        if not cov.problem.config.per_frame:
+            out[f"person{h}/shape"] = cov.shape(h)
+        if pts is not None:
+            out[f"person{h}/points"] = pts
+    return out
+
+
 @dataclass
 class PointCovariances:
     """World points (K,3) m, per-point covariances ``cov`` (K,3,3) m², optional ``full``
@@ -250,9 +288,12 @@ def propagate(points: np.ndarray, J: np.ndarray, S: np.ndarray, full: bool = Fal
 
 
 # ---------------------------------------------------------------------- online (iSAM2)
-def online_marginals(isam: gtsam.ISAM2, keys) -> tuple[dict[int, np.ndarray], float]:
+def online_marginals(isam, keys) -> tuple[dict[int, np.ndarray], float]:
     """``isam.marginalCovariance(key)`` for each key (e.g. the newest frame's root and θ) and the
-    wall time in ms of the whole query. Same gauge and tangent conventions as the batch
+    wall time in ms of the whole query. ``isam``: a ``gtsam.ISAM2`` or an
+    ``IncrementalFixedLagSmoother`` (e.g. ``OnlineEstimator.isam``); the covariance is that of
+    iSAM2's Bayes tree, i.e. linearised at its linearisation point (which, with relinearisation
+    off, is not the returned estimate: the two differ by one pending Gauss–Newton step). Same gauge and tangent conventions as the batch
     covariances (absolute, rig-prior gauge when the cameras carry priors; right perturbation)."""
     t0 = time.perf_counter()
     out = {int(k): _sym(np.asarray(isam.marginalCovariance(int(k)))) for k in keys}
@@ -324,5 +365,5 @@ def _insert(dst: gtsam.Values, k: int, src: gtsam.Values):
         dst.insert(k, src.atVector(k))
 
 
-__all__ = ["BatchCovariances", "PointCovariances", "isam_from_problem", "isam_replay", "newest_frame_keys",
+__all__ = ["BatchCovariances", "PointCovariances", "covariance_arrays", "isam_from_problem", "isam_replay", "newest_frame_keys",
            "online_marginals", "optimized_values", "propagate"]
