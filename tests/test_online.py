@@ -60,17 +60,23 @@ def test_online_close_to_batch(scene, model, online):
 
 
 def test_update_structure_does_not_grow_with_t(online):
-    """Per frame after warm-up: one projector kernel call, the same factors, and the same number
-    of re-eliminated variables early and late (no relinearisation path back to old frames)."""
+    """Per frame after warm-up: two projector kernel calls of one frame (at the prediction for
+    the pre-fit, at the pre-fitted point for the linearisation), the same factors, and the same
+    number of re-eliminated variables early and late (no relinearisation path back to old
+    frames); iSAM2 holds no Python factor of an online frame (it would copy all Values per call)."""
     est, _, counters = online
     W = est.cfg.warmup
     d = lambda a, b, k: counters[b][k] - counters[a][k]  # noqa: E731
     early, late = (W + 5, W + 15), (T - 11, T - 1)
-    assert d(*early, "kernel_calls") == d(*late, "kernel_calls") == 10
+    assert d(*early, "kernel_calls") == d(*late, "kernel_calls") == 20
     assert d(*early, "factors_added") == d(*late, "factors_added") == 10 * 6
     re_early = [c["reeliminated_last"] for c in counters[early[0]:early[1]]]
     re_late = [c["reeliminated_last"] for c in counters[late[0]:late[1]]]
     assert max(re_late) <= max(re_early) <= 16  # a few frames near the top of the tree, never the history
+    factors = est.isam.getFactorsUnsafe()
+    custom = [i for i in range(factors.size()) if isinstance(factors.at(i), gtsam.CustomFactor)]
+    n_warm = len([i for i in range(est.graph_all.size()) if isinstance(est.graph_all.at(i), gtsam.CustomFactor)])
+    assert 0 < len(custom) < n_warm  # only the warm-up frames' factors stay nonlinear
 
 
 def test_graph_is_well_posed(online):

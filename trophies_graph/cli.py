@@ -20,6 +20,7 @@ BENCHMARKS = {
     "synth": "trophies_graph.bench.synth",
     "batch": "trophies_graph.bench.batch",
     "covariance": "trophies_graph.bench.covariance",
+    "online": "trophies_graph.bench.online",
 }
 
 

@@ -38,15 +38,32 @@ def run(quick: bool = False) -> dict:
     run_session(warm.session)  # compile kernels outside the timed runs
     out = {"frames": T}
     scene = synth.generate("static4", seed=0, frames=T)
+    scene2 = synth.generate("static4-2p", seed=0, frames=T)
+    # timed runs first, before any large batch solve (whose multi-threaded BLAS calls leave
+    # OpenBLAS threads competing for the 2 cores)
     t0 = time.perf_counter()
     est, res = run_session(scene.session)
     out["wall_s_online"] = time.perf_counter() - t0
     tm = _timings(res, T)
     out.update({f"update_ms_{k}": v for k, v in tm.items()})
     out["kernel_calls_per_frame"] = est.counter["kernel_calls"] / T
+    parts = np.array(est.timing)[70:] * 1e3
+    for n, name in enumerate(("predict_factors", "prefit", "isam2_update", "estimate")):
+        out[f"ms_median_{name}"] = float(np.median(parts[:, n]))
+    _, res_v = run_session(scene.session, config=OnlineConfig(cameras="variable"))
+    tv = _timings(res_v, T)
+    out["update_ms_median_cams_variable"] = tv["median"]
+    out["update_ms_p95_cams_variable"] = tv["p95"]
+    est2, res2 = run_session(scene2.session)
+    t2 = _timings(res2, T)
+    out.update({f"update_ms_{k}_2p": v for k, v in t2.items()})
+    out["growth_p95_last_over_first"] = out["update_ms_p95_last"] / out["update_ms_p95_first"]
+    # accuracy
     times = scene.session.times
     out["w_mpjpe_se3_mm_online"] = float(evaluate(est.online_estimate(times), scene.truth)["w_mpjpe_se3_mm"])
     out["w_mpjpe_se3_mm_online_smoothed"] = float(evaluate(est.finalize(times=times), scene.truth)["w_mpjpe_se3_mm"])
+    out["w_mpjpe_se3_mm_online_2p"] = float(evaluate(est2.online_estimate(scene2.session.times),
+                                                     scene2.truth)["w_mpjpe_se3_mm"])
     t0 = time.perf_counter()
     out["w_mpjpe_se3_mm_online_lm"] = float(evaluate(est.finalize(batch=True, times=times),
                                                      scene.truth)["w_mpjpe_se3_mm"])
@@ -56,19 +73,6 @@ def run(quick: bool = False) -> dict:
     out["wall_s_batch"] = time.perf_counter() - t0
     out["w_mpjpe_se3_mm_batch"] = float(evaluate(batch.estimate, scene.truth)["w_mpjpe_se3_mm"])
     out["online_over_batch"] = out["w_mpjpe_se3_mm_online"] / out["w_mpjpe_se3_mm_batch"]
-    # cameras kept as variables after warm-up
-    _, res_v = run_session(scene.session, config=OnlineConfig(cameras="variable"))
-    tv = _timings(res_v, T)
-    out["update_ms_median_cams_variable"] = tv["median"]
-    out["update_ms_p95_cams_variable"] = tv["p95"]
-    # two people
-    scene2 = synth.generate("static4-2p", seed=0, frames=T)
-    est2, res2 = run_session(scene2.session)
-    t2 = _timings(res2, T)
-    out.update({f"update_ms_{k}_2p": v for k, v in t2.items()})
-    out["w_mpjpe_se3_mm_online_2p"] = float(evaluate(est2.online_estimate(scene2.session.times),
-                                                     scene2.truth)["w_mpjpe_se3_mm"])
-    out["growth_p95_last_over_first"] = out["update_ms_p95_last"] / out["update_ms_p95_first"]
     return out
 
 
@@ -85,7 +89,8 @@ def format_table(result: dict) -> str:
     for k in ("update_ms_p95_first", "update_ms_p95_last", "update_ms_max", "update_ms_median_cams_variable",
               "kernel_calls_per_frame", "w_mpjpe_se3_mm_online", "w_mpjpe_se3_mm_online_smoothed",
               "w_mpjpe_se3_mm_online_lm", "w_mpjpe_se3_mm_batch", "w_mpjpe_se3_mm_online_2p",
-              "wall_s_online", "wall_s_online_lm", "wall_s_batch"):
+              "wall_s_online", "wall_s_online_lm", "wall_s_batch", "ms_median_predict_factors",
+              "ms_median_prefit", "ms_median_isam2_update", "ms_median_estimate"):
         lines.append(f"  {k:<32} {result[k]:>9.3f}")
     return "\n".join(lines)
 

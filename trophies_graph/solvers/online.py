@@ -18,12 +18,24 @@ Life of a stream (:class:`OnlineEstimator`):
    The warm-up frames' factors are re-made with the frozen globals and inserted with the batch
    values in one iSAM2 update.
 3. **Per frame t** (one :meth:`OnlineEstimator.add_frame`): θ and root are predicted at constant
-   velocity from the current estimates of t−1 and t−2; the frame gets the batch graph's factors:
+   velocity from the returned estimates of t−1 and t−2; the frame gets the batch graph's factors:
    root prior (σ 0.5 m / 0.5 rad, centred on the prediction), θ prior, hinge limits, one
    keypoint block over all cameras (skipped when nobody is detected), second differences of
-   root and θ over (t−2, t−1, t); one ``ISAM2.update`` plus ``config.extra_updates`` empty ones
-   (each is one more Gauss–Newton step on the variables that moved beyond the relinearisation
-   threshold); the newest root, θ and world joints are returned (:class:`FrameEstimate`).
+   root and θ over (t−2, t−1, t). If the prediction's median reprojection error exceeds
+   ``reinit_px`` (re-acquisition after a gap) the frame is first re-fitted to its detections.
+   Then ``prefit_iterations`` Gauss–Newton steps on the new frame alone (t−1, t−2 held); the
+   Python factors are linearised there and handed to iSAM2 as native ``LinearContainerFactor``
+   (iSAM2 would otherwise call each ``CustomFactor`` with all its Values, which the binding
+   copies: cost ∝ T); one ``ISAM2.update`` without relinearisation; the newest root, θ and world
+   joints are returned (:class:`FrameEstimate`).
+4. **Accuracy policy**: every online frame is linearised once, at its pre-fitted point, and
+   never again (relinearising old frames re-eliminates the chain up to the newest frame: measured
+   5–40 ms per update). The returned estimates are therefore a filter with a one-step lag of
+   smoothing; ``finalize()`` gives iSAM2's smoothed values and ``finalize(batch=True)`` a batch
+   LM pass over the same (nonlinear) factors from them, with cameras and shapes still frozen.
+
+Where the time goes (static4, 1 person, T=1000, median ms per frame): prediction + factors 0.6,
+pre-fit 0.9, linearisation + iSAM2 update 2.0, newest estimate + joints 0.25.
 
 Faults (no exception escapes ``add_frame`` for these; measurement arrays of the wrong shape are
 an :class:`InputError`):
@@ -35,10 +47,12 @@ an :class:`InputError`):
   keypoint block; a frame with nobody has no block at all and is carried by priors and
   smoothness; one view only is just a block with one camera's rows.
 
-Memory: the iSAM2 tree and the replay log grow with T (≈ 3 kB of measurements per frame for
+Memory: the iSAM2 tree, the Python factor list kept for ``finalize(batch=True)`` and the replay
+log grow with T (≈ 3 kB of measurements per frame for
 4 cameras, 1 person). ``config.lag`` (frames) uses gtsam's ``IncrementalFixedLagSmoother``
-instead: variables older than the lag are marginalised, so the tree is bounded; the per-frame
-history (returned estimates) and the replay log are still kept (small, plain numpy).
+instead: variables older than the lag are marginalised, so the tree is bounded (measured: flat
+but ≈ 31 ms per update, the smoother's marginalisation dominates); the per-frame history
+(returned estimates) and the replay log are still kept (small, plain numpy).
 
 Checkpoints (:meth:`save_checkpoint` / :meth:`resume`) are plain numpy + JSON, written
 atomically: the warm-up result (frozen cameras and shapes, the batch values of the warm-up
@@ -46,7 +60,11 @@ frames), every frame's measurements since, the per-frame history and the current
 variables. iSAM2's state depends on the whole sequence of updates (relinearisation points,
 ordering), so resuming *replays* that sequence: the same factors and the same updates in the
 same order, which reproduces the uninterrupted run bit for bit (checked against the stored
-values on load). Cost of a resume: one update per frame seen (≈ 2–3 ms each).
+values on load). Cost of a resume: one update per frame seen (≈ 3–4 ms each).
+
+Not yet: moving cameras (InputError), people who enter after the warm-up (every person of the
+session must be seen in the warm-up window: its initialisation needs them), relinearising the
+frozen globals during the stream.
 """
 
 from __future__ import annotations
@@ -81,26 +99,34 @@ CHECKPOINT_VERSION = 1
 
 @dataclass
 class OnlineConfig:
-    """Online estimator settings. ``problem``: the factor settings (σ, loss, priors) shared with
-    the batch graph; ``warmup`` frames solved in batch; ``cameras`` after warm-up: "frozen" or
-    "variable"; iSAM2 ``relinearize_threshold`` (tangent units) and ``relinearize_skip``;
-    ``extra_updates`` empty iSAM2 updates per frame; ``lag`` (frames) for a fixed-lag smoother
-    or None (full iSAM2); ``relinearize``: let iSAM2 relinearise (off by default: measured on
-    static4 T=200, relinearising at threshold 0.1 costs 5.4 ms median / 16 ms p95 per frame for
-    no accuracy gain, 0.01 costs 30 ms, because re-eliminating an old frame's clique re-eliminates
-    every clique up to the newest); ``prefit_iterations``: Gauss–Newton steps on the new frame
-    alone before the update (measured: +2.2 ms, −0.1 mm); ``reinit_px``: when the prediction's
-    median reprojection error exceeds it (pixels) and ≥ 2 views see ≥ 6 keypoints, the frame is
-    first re-fitted to its own detections (Huber loss, ``reinit_iterations`` LM steps; 0 disables):
-    after a gap the coasting prediction can be so far off that the robust loss, linearised there,
-    would reject every detection and the track would never come back. For ``recover_frames``
-    frames after a re-fit each update is followed by one with ``force_relinearize`` (variables
-    whose Δ exceeds ``relinearize_threshold`` are relinearised, even with ``relinearize`` off),
-    so the robust weights of the frames around the gap are recomputed.
+    """Online estimator settings (defaults are the measured choice; see the module docstring).
 
-    With relinearisation off every factor stays linearised where it was added (the batch optimum
-    for the warm-up, the constant-velocity prediction for later frames): the returned estimates
-    are one Gauss–Newton step of the whole history; ``finalize(batch=True)`` relinearises."""
+    - ``problem``: the factor settings (σ, loss, priors) shared with the batch graph;
+    - ``warmup`` frames solved in batch (``warmup_iterations`` LM iterations at most);
+    - ``cameras`` after warm-up: "frozen" (constants) or "variable" (iSAM2 variables, rig prior);
+    - ``prefit_iterations``: Gauss–Newton steps on the new frame alone before the update (1;
+      without it the robust loss is linearised at the constant-velocity prediction, where a
+      typical 4–9 px error already down-weights good detections, and on static4 T=1000 the track
+      drifted to 150–200 mm; 2 steps cost ≈ 0.5 ms more for no gain);
+    - ``prefit_loss``: the keypoint loss of the pre-fit ("huber"; None: the graph's own);
+    - ``reinit_px``: when the prediction's median reprojection error exceeds it (pixels; normal
+      frames measured ≤ 9 px) and ≥ 2 views see ≥ 6 keypoints, the frame is first re-fitted to
+      its own detections (Huber loss, ``reinit_iterations`` LM steps; 0 disables): after a gap
+      the coasting prediction is so far off that the robust loss would reject every detection;
+    - ``linear_frames``: hand iSAM2 each online frame's Python factors already linearised
+      (native ``LinearContainerFactor``; flat cost in T);
+    - ``relinearize`` (off): let iSAM2 relinearise, with ``relinearize_threshold`` (tangent
+      units), ``relinearize_skip`` and ``extra_updates`` empty updates per frame; measured on
+      static4 T=200: threshold 0.1 costs 5.4 ms median / 16 ms p95 per frame, 0.01 costs 30 ms,
+      because relinearising an old frame re-eliminates every clique up to the newest;
+      implies nonlinear online factors;
+    - ``recover_frames``: after a re-fit, this many updates are followed by one with
+      ``force_relinearize`` (off by default: measured worse, and spikes of 0.5–2.7 s);
+    - ``wildfire_threshold``: iSAM2's back-substitution threshold (0.01: halves the newest
+      estimate's cost against gtsam's 0.001); ``cache_linearized``: iSAM2's cache (keep on);
+    - ``lag`` (frames): gtsam's ``IncrementalFixedLagSmoother`` instead of ISAM2 (bounded tree,
+      ≈ 31 ms per update), or None.
+    """
 
     problem: ProblemConfig = field(default_factory=ProblemConfig)
     warmup: int = 30
@@ -111,10 +137,14 @@ class OnlineConfig:
     extra_updates: int = 0
     lag: int | None = None
     relinearize: bool = False
-    prefit_iterations: int = 0
+    prefit_iterations: int = 1
     reinit_px: float = 15.0
     reinit_iterations: int = 8
-    recover_frames: int = 10
+    recover_frames: int = 0
+    wildfire_threshold: float = 0.01
+    cache_linearized: bool = True
+    linear_frames: bool = True
+    prefit_loss: str | None = "huber"
 
     def __post_init__(self):
         if self.cameras not in ("frozen", "variable"):
@@ -254,6 +284,9 @@ class OnlineEstimator:
         self.graph_all = None
         self._latest: FrameEstimate | None = None
         self._recover = 0
+        self._pending_blocks: list = []   # (index in the new graph, ReprojectionBlock) of the frame being added
+        # per frame after warm-up: seconds in (predict + factors, prefit, iSAM2 update, estimate)
+        self.timing: list[tuple[float, float, float, float]] = []
 
     @classmethod
     def from_session(cls, session, model: BodyModel | None = None, config: OnlineConfig | None = None):
@@ -380,6 +413,8 @@ class OnlineEstimator:
         params.relinearizeSkip = int(cfg.relinearize_skip)
         params.enablePartialRelinearizationCheck = True
         params.enableRelinearization = bool(cfg.relinearize)
+        params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(float(cfg.wildfire_threshold)))
+        params.cacheLinearizedFactors = bool(cfg.cache_linearized)
         if cfg.lag is not None:
             params.findUnusedFactorSlots = True
             self.isam = gtsam.IncrementalFixedLagSmoother(float(cfg.lag), params)
@@ -407,6 +442,7 @@ class OnlineEstimator:
                 values.insert(K.theta(h, t), np.asarray(w["thetas"][h, n]))
                 stamps[K.root(h, t)] = stamps[K.theta(h, t)] = float(t)
         self._update(graph, values, stamps)
+        self._pending_blocks = []
         self._hist_root, self._hist_theta, self._hist_joints = [], [], []
         for n in range(W):
             self._record(self.first + n, w["roots"][:, n], w["thetas"][:, n])
@@ -436,6 +472,7 @@ class OnlineEstimator:
                 dims += [6] * self.C
             block = ReprojectionBlock(keys, dims, proj, t, z, wts, pc.sigma_px, pc.loss, pc.loss_c,
                                       name=f"keypoints person {h} frame {t}")
+            self._pending_blocks.append((graph.size(), block))
             graph.add(block.factor())
             self.counter["factors_added"] += graph.size() - n0
             return proj
@@ -523,17 +560,49 @@ class OnlineEstimator:
             for i, k in enumerate(self.cam_keys):
                 work.insert(k, self._estimate_pose(k))
                 fixed.append((k, 6))
+        order = gtsam.Ordering()
+        for h in range(self.H):
+            order.push_back(K.root(h, t))
+            order.push_back(K.theta(h, t))
+        for k, _ in fixed:
+            order.push_back(k)
+        n = 6 + self.A
+        if self.cfg.prefit_loss:
+            # the keypoint blocks with a loss that does not vanish far out: at the prediction a
+            # limb may be 3σ off, where Geman–McClure would already ignore its keypoints
+            pre = gtsam.NonlinearFactorGraph()
+            swap = {i: b for i, b in self._pending_blocks}
+            for i in range(graph.size()):
+                b = swap.get(i)
+                if b is None:
+                    pre.add(graph.at(i))
+                else:
+                    blk = ReprojectionBlock(b.keys, b.dims, b.projector, t, np.zeros((len(b.z), 2)), np.ones(len(b.z)),
+                                            self.cfg.problem.sigma_px, self.cfg.prefit_loss, b.loss_c, name=b.name)
+                    blk.z, blk.sw = b.z, b.sw
+                    pre.add(blk.factor())
+            graph = pre
         for _ in range(self.cfg.prefit_iterations):
-            lin = graph.linearize(work)
-            for k, d in fixed:
-                lin.add(gtsam.JacobianFactor(k, 1e8 * np.eye(d), np.zeros(d), gtsam.noiseModel.Unit.Create(d)))
-            work = work.retract(lin.optimize())
+            # Gauss–Newton on the new keys with the others held: the diagonal blocks of the
+            # information matrix (Λ_h δ_h = η_h, dense, 6 + A unknowns per person; people share
+            # no factor). One small solve per person: a large LAPACK call would wake OpenBLAS's
+            # threads, whose spinning on a 2-core machine measured 120 ms per frame for 2 people.
+            Lam, eta = graph.linearize(work).hessian(order)
+            eta = np.asarray(eta).reshape(-1)
+            for h in range(self.H):
+                sl = slice(h * n, (h + 1) * n)
+                delta = np.linalg.solve(Lam[sl, sl], eta[sl])
+                xk, qk = K.root(h, t), K.theta(h, t)
+                work.update(xk, work.atPose3(xk).retract(delta[:6]))
+                work.update(qk, work.atVector(qk) + delta[6:])
         for h in range(self.H):
             values.update(K.root(h, t), work.atPose3(K.root(h, t)))
             values.update(K.theta(h, t), work.atVector(K.theta(h, t)))
 
     def _step(self, t: int, uv, conf) -> FrameEstimate:
+        c0 = time.perf_counter()
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        self._pending_blocks = []
         for h in range(self.H):
             root, theta = self._predict(h, t)
             proj = self._frame_factors(graph, h, t, root, uv[:, h], conf[:, h])
@@ -542,15 +611,52 @@ class OnlineEstimator:
             values.insert(K.root(h, t), gtsam.Pose3(root))
             values.insert(K.theta(h, t), theta)
             stamps[K.root(h, t)] = stamps[K.theta(h, t)] = float(t)
+        c1 = time.perf_counter()
         self._prefit(graph, values, t)
-        self._update(graph, values, stamps)
+        c2 = time.perf_counter()
+        self._update(graph, values, stamps, self._linearized(graph, values, t))
+        c3 = time.perf_counter()
         roots = np.stack([self._estimate_pose(K.root(h, t)).matrix() for h in range(self.H)])
         thetas = np.stack([self._estimate_vector(K.theta(h, t)) for h in range(self.H)])
-        return self._record(t, roots, thetas)
+        out = self._record(t, roots, thetas)
+        self.timing.append((c1 - c0, c2 - c1, c3 - c2, time.perf_counter() - c3))
+        return out
 
-    def _update(self, graph, values, stamps):
+    def _linearized(self, graph, values, t: int):
+        """``graph`` with every Python factor replaced by its linearisation (a native
+        ``LinearContainerFactor``) at the new frame's values and the returned estimates of
+        t−1, t−2: iSAM2 would call a ``CustomFactor`` with its *whole* Values, which the Python
+        binding copies (cost ∝ T; measured 1.9 → 4.5 ms per update from frame 150 to 1000).
+        None when frames stay nonlinear (``linear_frames`` off, or relinearisation on)."""
+        if not self.cfg.linear_frames or self.cfg.relinearize:
+            return None
+        lin = gtsam.Values(values)
+        for s in (t - 1, t - 2):
+            if s >= self.first:
+                row = s - self.first
+                for h in range(self.H):
+                    lin.insert(K.root(h, s), gtsam.Pose3(self._hist_root[row][h]))
+                    lin.insert(K.theta(h, s), self._hist_theta[row][h][self.active])
+        if self.cam_keys:
+            for k in self.cam_keys:
+                lin.insert(k, self._estimate_pose(k))
+        out = gtsam.NonlinearFactorGraph()
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if isinstance(f, gtsam.CustomFactor):
+                point = gtsam.Values()
+                for k in f.keys():
+                    point.insert(k, lin.atPose3(k) if gtsam.Symbol(k).chr() in (ord("x"), ord("c"))
+                                 else lin.atVector(k))
+                out.add(gtsam.LinearContainerFactor(f.linearize(point), point))
+            else:
+                out.add(f)
+        return out
+
+    def _update(self, graph, values, stamps, linear=None):
         if self.graph_all is not None:
             self.graph_all.push_back(graph)
+        graph = graph if linear is None else linear
         if self.cfg.lag is not None:
             self.isam.update(graph, values, stamps)
             for _ in range(self.cfg.extra_updates):
