@@ -136,3 +136,25 @@ def test_a_person_seen_by_one_camera_only_is_still_well_posed(model):
     assert np.all(np.isfinite(res.estimate.people[0].joints))
     assert m["pa_mpjpe_mm"] < 60.0  # depth along the ray is weakly observed from one view
     gtsam.GaussNewtonOptimizer(res.problem.graph, res.problem.values, gtsam.GaussNewtonParams()).iterate()
+
+
+def test_stationary_contact_factor_contract_and_effect(scene, model, init):
+    """The body-level contact factor passes the factor contract (FK Jacobians of two frames and
+    the shape), and with it planted feet slide less than without."""
+    from tests.factor_contract import check_factor
+    from trophies_graph.graph.contact import foot_keypoints, stationary_contact_blocks
+
+    w_T_c, measured, sig, people = init
+    prob = build_problem(scene.session, model, w_T_c, people, ProblemConfig(), sig)
+    blocks = stationary_contact_blocks(scene.session, model, 0, prob.frames, prob.active,
+                                       lambda t: (K.root(0, t), K.theta(0, t), K.shape(0)), model.n_betas)
+    assert len(blocks) > 10 and len(foot_keypoints(scene.session.keypoint_names)) == 8
+    check_factor(blocks[len(blocks) // 2].factor(), prob.values, rtol=1e-5, atol=1e-7)
+    slide = {}
+    for contact in (True, False):
+        est = solve(scene.session, model, _quiet(contact=contact)).estimate
+        J = est.people[0].joints
+        c = scene.truth.people[0].contact
+        both = c[1:] & c[:-1]
+        slide[contact] = np.linalg.norm(np.diff(J, axis=0), axis=-1)[both].mean()
+    assert slide[True] < 0.7 * slide[False]

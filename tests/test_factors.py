@@ -163,3 +163,27 @@ def test_assign_checks_every_jacobian():
         assign(H, [np.zeros((2, 3)), np.zeros((2, 3))], 2, (3,), "t")
     with pytest.raises(FactorShapeError, match=r"shape \(3,\)"):
         assign(H, [np.zeros(3)], 1, (3,), "t")
+
+
+def test_displacement_block_contract_and_zero_rows():
+    from factors.displacement import DisplacementBlock
+
+    def evaluator(values, jac):
+        p0, p1 = values.atPoint3(L(0)), values.atPoint3(L(1))
+        d = np.vstack([p1 - p0, 2.0 * (p1 - p0)])
+        J = np.zeros((2, 3, 6))
+        J[0, :, :3], J[0, :, 3:] = -np.eye(3), np.eye(3)
+        J[1] = 2.0 * J[0]
+        return d, J
+
+    vals = gtsam.Values()
+    vals.insert(L(0), np.array([0.1, 0.2, 0.3]))
+    vals.insert(L(1), np.array([0.4, -0.1, 0.0]))
+    block = DisplacementBlock([L(0), L(1)], [3, 3], evaluator, [1.0, 0.0], 0.01)
+    f = block.factor()
+    check_factor(f, vals)
+    r = np.asarray(f.whitenedError(vals))
+    np.testing.assert_allclose(r[:3], (np.array([0.4, -0.1, 0.0]) - [0.1, 0.2, 0.3]) / 0.01)
+    assert np.all(r[3:] == 0.0), "a zero weight is a zero row"
+    with pytest.raises(FactorShapeError, match="weights"):
+        DisplacementBlock([L(0), L(1)], [3, 3], evaluator, [1.0, -1.0], 0.01)

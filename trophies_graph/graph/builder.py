@@ -13,6 +13,8 @@ Factor groups (each switchable in :class:`ProblemConfig`):
   cameras, weights = detector confidence, pixel σ ``sigma_px``, robust loss per keypoint;
 - temporal: constant-velocity priors on roots (``pose_second_difference``) and on θ (native
   linear second differences);
+- contact: planted feet do not slide — foot keypoints whose contact probability (session) is
+  high in two consecutive frames keep their world position (``graph.contact``);
 - priors: β ~ N(0, σ_β² I); θ ~ N(0, diag σ_θ²) (keeps unobservable twists well posed: tight on
   the hinge joints' off-axis components); hinge limits against knee and elbow hyperextension; a
   weak prior on every root at its initial value (σ 0.5 m / 0.5 rad) so a frame nobody sees stays
@@ -37,6 +39,7 @@ from trophies_graph.body.kinematics import active_theta
 from trophies_graph.body.model import SMPL24_JOINTS, BodyModel
 from trophies_graph.errors import InputError
 from trophies_graph.graph import keys as K
+from trophies_graph.graph.contact import stationary_contact_blocks
 from trophies_graph.graph.projector import PersonProjector
 
 N_THETA = 69
@@ -92,6 +95,9 @@ class ProblemConfig:
     """What the graph contains. Units: pixels, metres, radians (per frame² for the smoothness σ)."""
 
     temporal: bool = True
+    contact: bool = True               # planted feet do not slide (session contact probabilities)
+    contact_sigma: float = 0.005       # m/frame
+    contact_threshold: float = 0.5
     per_frame: bool = False            # frames independent: own shape, cameras frozen, no temporal
     cameras: str = "variable"          # "variable" | "frozen"
     camera_source: str = "rig"
@@ -112,6 +118,7 @@ class ProblemConfig:
             raise InputError(f"config cameras: 'variable' or 'frozen', got {self.cameras!r}")
         if self.per_frame:
             self.temporal = False
+            self.contact = False
             self.cameras = "frozen"
 
 
@@ -196,6 +203,11 @@ def build_problem(session, model: BodyModel, w_T_c0: np.ndarray, people_init: di
                                                  config.smooth_root_rot, config.smooth_root_trans))
                 graph.add(vector_second_difference(K.theta(h, t - 1), K.theta(h, t), K.theta(h, t + 1),
                                                    smooth_theta, A))
+        if config.contact and len(frames) > 1:
+            for block in stationary_contact_blocks(
+                    session, model, h, frames, active, lambda t, h=h: (K.root(h, t), K.theta(h, t), shape_key(h, t)),
+                    B, config.contact_threshold, config.contact_sigma):
+                graph.add(block.factor())
         proj = PersonProjector(
             model, session.layout, intr, frames, active,
             root_key=lambda t, h=h: K.root(h, t), theta_key=lambda t, h=h: K.theta(h, t),
