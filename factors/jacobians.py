@@ -8,6 +8,7 @@ through :func:`assign`, which checks the shape against the factor's declared dim
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 
 
@@ -33,3 +34,18 @@ def assign(H, jacobians, rows: int, dims, name: str) -> None:
         if J.ndim != 2 or J.shape != (rows, d):
             raise FactorShapeError(f"{name}: Jacobian {i} has shape {J.shape}, expected ({rows}, {d})")
         H[i] = np.asfortranarray(J)  # a new array each call, never written in place
+
+
+def custom_factor(keys, rows: int, dims, evaluate, name: str) -> gtsam.CustomFactor:
+    """A ``CustomFactor`` under ``noiseModel.Unit(rows)`` whose callback is
+    ``evaluate(values, jacobians: bool) -> (r (rows,), [J_k (rows × dims[k])] or None)``, with
+    every residual and Jacobian shape-checked before gtsam sees it."""
+    dims = [int(d) for d in dims]
+
+    def callback(this, values, H):
+        r, J = evaluate(values, H is not None)
+        if H is not None:
+            assign(H, J, rows, dims, name)
+        return check_residual(r, rows, name)
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(rows), [int(k) for k in keys], callback)

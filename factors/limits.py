@@ -12,7 +12,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from factors.jacobians import assign, check_residual
+from factors.jacobians import custom_factor
 
 
 def hinge(key: int, dim: int, index, sign, bound, sigma: float) -> gtsam.CustomFactor:
@@ -25,15 +25,15 @@ def hinge(key: int, dim: int, index, sign, bound, sigma: float) -> gtsam.CustomF
     rows = np.arange(N)
     name = "hinge limits"
 
-    def callback(this, values, H):
+    def evaluate(values, jacobians):
         x = values.atVector(key)
         gap = bound - sign * x[index]
         active = gap > 0
         r = np.where(active, gap, 0.0) / sigma
-        if H is not None:
-            J = np.zeros((N, dim))
-            J[rows, index] = np.where(active, -sign / sigma, 0.0)
-            assign(H, [J], N, (dim,), name)
-        return check_residual(r, N, name)
+        if not jacobians:
+            return r, None
+        J = np.zeros((N, dim))
+        J[rows, index] = np.where(active, -sign / sigma, 0.0)
+        return r, [J]
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(N), [key], callback)
+    return custom_factor([key], N, (dim,), evaluate, name)

@@ -24,7 +24,7 @@ from typing import Callable, Sequence
 import gtsam
 import numpy as np
 
-from factors.jacobians import FactorShapeError, assign, check_residual
+from factors.jacobians import FactorShapeError, custom_factor
 from factors.robust import LOSSES, robustify
 
 Projector = Callable[[gtsam.Values, int, bool], tuple[np.ndarray, np.ndarray, np.ndarray | None]]
@@ -85,12 +85,4 @@ class ReprojectionBlock:
         return np.where(self.sw > 0, w, np.nan)
 
     def factor(self) -> gtsam.CustomFactor:
-        rows, dims, name = self.rows, self.dims, self.name
-
-        def callback(this, values, H):
-            r, J = self.evaluate(values, H is not None)
-            if H is not None:
-                assign(H, J, rows, dims, name)
-            return check_residual(r, rows, name)
-
-        return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(rows), self.keys, callback)
+        return custom_factor(self.keys, self.rows, self.dims, self.evaluate, self.name)

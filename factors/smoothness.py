@@ -20,7 +20,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from factors.jacobians import assign, check_residual
+from factors.jacobians import custom_factor
 
 
 def _log_and_jr_inv(R: gtsam.Rot3) -> tuple[np.ndarray, np.ndarray]:
@@ -34,23 +34,23 @@ def pose_second_difference(k0: int, k1: int, k2: int, sigma_rot: float, sigma_tr
     w = np.array([1.0 / sigma_rot] * 3 + [1.0 / sigma_trans] * 3)
     name = "pose second difference"
 
-    def callback(this, values, H):
+    def evaluate(values, jacobians):
         P0, P1, P2 = values.atPose3(k0), values.atPose3(k1), values.atPose3(k2)
         R0, R1, R2 = P0.rotation(), P1.rotation(), P2.rotation()
         fa, Jra = _log_and_jr_inv(R0.between(R1))
         fb, Jrb = _log_and_jr_inv(R1.between(R2))
         r = np.concatenate([fa - fb, P2.translation() - 2.0 * P1.translation() + P0.translation()]) * w
-        if H is not None:
-            J = [np.zeros((6, 6)) for _ in range(3)]
-            J[0][:3, :3] = -Jra.T
-            J[1][:3, :3] = Jra + Jrb.T
-            J[2][:3, :3] = -Jrb
-            for i, (c, P) in enumerate(((1.0, P0), (-2.0, P1), (1.0, P2))):
-                J[i][3:, 3:] = c * P.rotation().matrix()
-            assign(H, [w[:, None] * Ji for Ji in J], 6, (6, 6, 6), name)
-        return check_residual(r, 6, name)
+        if not jacobians:
+            return r, None
+        J = [np.zeros((6, 6)) for _ in range(3)]
+        J[0][:3, :3] = -Jra.T
+        J[1][:3, :3] = Jra + Jrb.T
+        J[2][:3, :3] = -Jrb
+        for i, (c, P) in enumerate(((1.0, P0), (-2.0, P1), (1.0, P2))):
+            J[i][3:, 3:] = c * P.rotation().matrix()
+        return r, [w[:, None] * Ji for Ji in J]
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(6), [k0, k1, k2], callback)
+    return custom_factor([k0, k1, k2], 6, (6, 6, 6), evaluate, name)
 
 
 def _sigmas(sigma, dim: int) -> np.ndarray:
