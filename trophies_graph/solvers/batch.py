@@ -46,17 +46,18 @@ class BatchResult:
     problem: Problem
 
 
-def initial_cameras(session, source: str = "rig") -> tuple[np.ndarray, tuple[float, float]]:
-    """(C,4,4) static camera poses of ``source`` and its stated (σ_rot rad, σ_trans m)."""
+def initial_cameras(cameras, source: str = "rig") -> tuple[np.ndarray, tuple[float, float]]:
+    """(C,4,4) static poses of ``source`` for ``cameras`` (a session's ``CameraInfo`` records)
+    and the source's stated (σ_rot rad, σ_trans m); metric sources only."""
     poses, s_rot, s_tr = [], [], []
-    for cam in session.cameras:
+    for cam in cameras:
         if not cam.has_pose(source):
             raise InputError(f"camera {cam.name!r} has no {source!r} pose; sources: {cam.pose_sources}")
         rec = cam.pose(source)
         if rec.up_to_scale:
-            raise InputError(f"camera {cam.name!r}: pose source {source!r} is up to scale; batch "
-                             "smoothing needs metric cameras (the Sim(3) alignment stage handles it)")
-        poses.append(np.asarray(rec.w_T_c))
+            raise InputError(f"camera {cam.name!r}: pose source {source!r} is up to scale; this "
+                             "estimator needs metric cameras (the Sim(3) alignment stage handles it)")
+        poses.append(np.asarray(rec.w_T_c, dtype=np.float64))
         s_rot.append(rec.sigma_rot)
         s_tr.append(rec.sigma_trans)
     return np.stack(poses), (float(np.median(s_rot)), float(np.median(s_tr)))
@@ -184,7 +185,7 @@ def initialize(session, model: BodyModel, source: str = "rig"):
     """
     from trophies_graph.graph.init import initialize_people
 
-    measured, cam_sigmas = initial_cameras(session, source)
+    measured, cam_sigmas = initial_cameras(session.cameras, source)
     inits = initialize_people(session, model, measured, [c.intrinsics for c in session.cameras],
                               refine_cameras=session.n_cameras >= 2)
     people = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
@@ -246,7 +247,7 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
     if people_init is None:
         w_T_c0, measured, cam_sigmas, people_init = initialize(session, model, cfg.problem.camera_source)
     else:
-        measured, cam_sigmas = initial_cameras(session, cfg.problem.camera_source)
+        measured, cam_sigmas = initial_cameras(session.cameras, cfg.problem.camera_source)
         w_T_c0 = measured
     t_init = time.perf_counter() - t0
     if cfg.problem.per_frame:

@@ -90,6 +90,7 @@ from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack
 from trophies_graph.graph import keys as K
 from trophies_graph.graph.builder import N_THETA, ProblemConfig, build_problem, reduced_hinge_spec
+from trophies_graph.solvers.batch import initial_cameras
 from trophies_graph.storage import load_npz, save_npz
 
 log = logging.getLogger(__name__)
@@ -226,21 +227,6 @@ class _FrameProjector:
         return uv, valid, J.reshape(C * Kp, 2, -1)
 
 
-def _measured_cameras(cameras, source: str):
-    poses, s_rot, s_tr = [], [], []
-    for cam in cameras:
-        if not cam.has_pose(source):
-            raise InputError(f"camera {cam.name!r} has no {source!r} pose; sources: {cam.pose_sources}")
-        rec = cam.pose(source)
-        if rec.up_to_scale:
-            raise InputError(f"camera {cam.name!r}: pose source {source!r} is up to scale; online "
-                             "estimation needs metric cameras")
-        poses.append(np.asarray(rec.w_T_c, dtype=np.float64))
-        s_rot.append(rec.sigma_rot)
-        s_tr.append(rec.sigma_trans)
-    return np.stack(poses), (float(np.median(s_rot)), float(np.median(s_tr)))
-
-
 class OnlineEstimator:
     """iSAM2 estimate of H people seen by C static cameras, one frame at a time (module docstring).
 
@@ -266,7 +252,7 @@ class OnlineEstimator:
         self.active = active_theta(self.model, layout)
         self.A = len(self.active)
         self.n_theta = 3 * (len(self.model.joint_names) - 1)
-        self.measured, self.cam_sigmas = _measured_cameras(self.cameras, self.cfg.problem.camera_source)
+        self.measured, self.cam_sigmas = initial_cameras(self.cameras, self.cfg.problem.camera_source)
         pc = self.cfg.problem
         self._theta_prior = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(pc.theta_sigmas)[self.active])
         self._root_prior = gtsam.noiseModel.Diagonal.Sigmas(

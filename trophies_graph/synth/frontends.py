@@ -136,7 +136,7 @@ def build_session(truth, extras, m) -> Session:
             gh, gw = d.shape
             cols, rows = np.meshgrid(np.arange(gw), np.arange(gh))
             uv = np.stack([cols, rows], -1).reshape(-1, 2) @ affine[:, :2].T + affine[:, 2]
-            rays = render._pixel_rays(intr[i], uv).reshape(gh, gw, 3)
+            rays = render.pixel_rays(intr[i], uv).reshape(gh, gw, 3)
             noisy = d * (1.0 + rng.normal(0.0, 0.01, d.shape))
             pts = rays * noisy[..., None] * s_view[n]
             pts[~ok] = np.nan

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from trophies_graph.camera import Intrinsics, project
+from trophies_graph.camera import Intrinsics, project, undistort_pixels
 
 
 def world_to_camera(w_T_c, points) -> np.ndarray:
@@ -20,18 +20,10 @@ def world_to_camera(w_T_c, points) -> np.ndarray:
 
 def project_visible(intr: Intrinsics, w_T_c, points, min_depth=0.1):
     """Pixels (N, 2) of world points and a mask of those in front of the camera and in the image."""
-    pc = world_to_camera(w_T_c, points)
-    front = pc[:, 2] > min_depth
-    uv = np.full((len(points), 2), np.nan)
-    if front.any():
-        uv[front] = _project_uv(intr, w_T_c, points[front])
+    front = world_to_camera(w_T_c, points)[:, 2] > min_depth
+    uv = np.where(front[:, None], project(intr, w_T_c, points).uv, np.nan)
     inside = front & (uv[:, 0] >= 0) & (uv[:, 0] < intr.width) & (uv[:, 1] >= 0) & (uv[:, 1] < intr.height)
     return uv, inside
-
-
-def _project_uv(intr, w_T_c, points):
-    out = project(intr, w_T_c, points)
-    return out[0] if isinstance(out, tuple) else getattr(out, "uv", out)
 
 
 def render_keypoints(rng, uv_clean, visible, sigma_px, outlier_rate, miss_rate, mirror, sizes):
@@ -107,7 +99,7 @@ def depth_map(scene, intr: Intrinsics, w_T_c, grid=(48, 27)):
     cols, rows = np.meshgrid(np.arange(gw), np.arange(gh))
     u = (cols + 0.5) * sx - 0.5
     v = (rows + 0.5) * sy - 0.5
-    rays = _pixel_rays(intr, np.column_stack([u.ravel(), v.ravel()]))
+    rays = pixel_rays(intr, np.column_stack([u.ravel(), v.ravel()]))
     R, c = w_T_c[:3, :3], w_T_c[:3, 3]
     dirs_w = rays @ R.T
     norms = np.linalg.norm(dirs_w, axis=1)
@@ -118,13 +110,10 @@ def depth_map(scene, intr: Intrinsics, w_T_c, grid=(48, 27)):
     return depth, affine
 
 
-def _pixel_rays(intr: Intrinsics, uv):
+def pixel_rays(intr: Intrinsics, uv):
     """Camera-frame rays (N, 3) with z = 1 through distorted pixels ``uv`` (N, 2)."""
-    import cv2
-
-    pts = cv2.undistortPoints(uv.reshape(-1, 1, 2).astype(np.float64), intr.K, np.array(intr.dist))
-    xy = pts.reshape(-1, 2)
-    return np.column_stack([xy, np.ones(len(xy))])
+    rays = undistort_pixels(intr, uv).rays
+    return rays / rays[:, 2:3]
 
 
 def person_mask(intr: Intrinsics, w_T_c, joints, parents, grid=(48, 27), radius=0.11):
@@ -140,8 +129,7 @@ def person_mask(intr: Intrinsics, w_T_c, joints, parents, grid=(48, 27), radius=
     ok = front[child] & front[par]
     if not ok.any():
         return mask.astype(bool)
-    uv = np.full((len(joints), 2), np.nan)
-    uv[front] = _project_uv(intr, w_T_c, joints[front])
+    uv = project(intr, w_T_c, joints).uv
     grid_uv = (uv + 0.5) / np.array([sx, sy]) - 0.5  # image pixels → grid pixels
     for a, b in zip(child[ok], par[ok]):
         r = intr.fx * radius / (0.5 * (pc[a, 2] + pc[b, 2])) / sx
