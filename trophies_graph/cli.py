@@ -21,6 +21,7 @@ BENCHMARKS = {
     "batch": "trophies_graph.bench.batch",
     "covariance": "trophies_graph.bench.covariance",
     "online": "trophies_graph.bench.online",
+    "real-pose2sim": "trophies_graph.bench.real_pose2sim",
 }
 
 
@@ -125,6 +126,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("ground_truth", metavar="GROUND_TRUTH")
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=_cmd_eval)
+
+    from trophies_graph.frontends import cli as frontends_cli  # trophies-graph import (logic in frontends)
+
+    p = sub.add_parser("import", help="front-end outputs (ViTPose, HMR2, DUSt3R, DROID, ...) into a session")
+    frontends_cli.add_arguments(p)
+    p.set_defaults(func=lambda a: print(frontends_cli.run_import(a)))
+
+    from trophies_graph.detect.command import add_parser as add_detect_parser  # trophies-graph detect
+
+    add_detect_parser(sub)
     return parser
 
 

@@ -1006,6 +1006,13 @@ class Session(_Record):
         return files, manifest
 
     @classmethod
+    def from_frontends(cls, cameras, **records) -> "Session":
+        """A session from front-end outputs; see :func:`trophies_graph.frontends.from_frontends`."""
+        from trophies_graph.frontends import from_frontends
+
+        return from_frontends(cameras, **records)
+
+    @classmethod
     def load(cls, folder) -> "Session":
         """Read and validate a session folder; any problem raises :class:`InputError` naming the
         file and the field."""
