@@ -7,10 +7,11 @@ c = 0 means "not detected" (x = y = 0 then). Layouts: ``body25`` (K = 25), ``bod
 
 We keep every detection: :class:`OpenPoseDetections.keypoints` (C, T, P, K, 3) = [u, v, c] with
 P the most people seen in any (camera, frame), NaN for a missing keypoint or an unused person slot
-(c = 0 is read as missing); a detection whose keypoints are all zero is dropped. Choosing which
-detection is the tracked person is a later step; :func:`to_session` offers the simple policy
-(a fixed index or the highest total confidence per camera and frame) used until multi-view
-association exists.
+(c = 0 is read as missing); a detection whose keypoints are all zero is dropped. Which detection
+is the tracked person: :func:`to_session` takes a fixed index, the highest total confidence per
+camera and frame (``"best"``), or the multi-view, temporally consistent association of
+:mod:`trophies_graph.graph.association` (``"associate"``, or a precomputed ``Association`` for
+one or several people).
 """
 
 from __future__ import annotations
@@ -75,7 +76,8 @@ class OpenPoseDetections:
         ``person`` an int: that detection index (as OpenPose ordered them; −1 where there are
         fewer). ``"best"``: the detection with the highest summed confidence. This is a simple,
         documented policy, not an association: with bystanders in view it can pick the wrong
-        person in some views (multi-view association is a later step).
+        person in some views (the multi-view association is
+        :func:`trophies_graph.graph.association.associate`, ``to_session(person="associate")``).
         """
         C, T, P = self.keypoints.shape[:3]
         if isinstance(person, str):
@@ -198,19 +200,24 @@ def read_openpose_folders(folders: Sequence, layout: str = "body25b", *, camera_
 
 
 # ============================================================================ to a Session
-def to_session(dets: OpenPoseDetections, calibration, *, person: int | str = "best", person_id: str = "p0",
+def to_session(dets: OpenPoseDetections, calibration, *, person="best", person_id="p0",
                fps: float | None = None, min_confidence: float = 0.0, info: dict | None = None):
-    """A :class:`~trophies_graph.session.Session` of one person from ``dets``.
+    """A :class:`~trophies_graph.session.Session` of the tracked person(s) in ``dets``.
 
     ``calibration``: a :class:`~trophies_graph.io.calibration.Calibration` (paired with the
     detection cameras by name or camera number, see ``match_cameras``; a camera on one side only
     raises :class:`InputError`) or a sequence of ``CameraInfo`` in the detections' camera order.
-    ``person``: which detection per camera and frame (:meth:`OpenPoseDetections.select`: an index
-    or ``"best"`` = highest summed confidence). Keypoints with confidence ≤ ``min_confidence``
-    become missing. ``fps`` gives ``times = frame_numbers / fps`` (s).
+    ``person``: which detection per camera and frame — an index or ``"best"`` (highest summed
+    confidence, :meth:`OpenPoseDetections.select`), ``"associate"`` (one person by multi-view
+    geometry and temporal continuity, :func:`trophies_graph.graph.association.associate` with
+    the calibration's cameras; needs ≥ 2 cameras), or an ``Association`` computed beforehand
+    (one Session person per associated person; ``person_id`` then a sequence of ids, default
+    ``p0, p1, …``). Keypoints with confidence ≤ ``min_confidence`` become missing. ``fps`` gives
+    ``times = frame_numbers / fps`` (s).
     A detected keypoint outside the calibrated image (by more than 1 px) raises
     :class:`InputError`: the detections were made on images of another size.
     """
+    from trophies_graph.graph.association import Association, associate
     from trophies_graph.io.calibration import Calibration, match_cameras
     from trophies_graph.session import Session
 
@@ -224,13 +231,36 @@ def to_session(dets: OpenPoseDetections, calibration, *, person: int | str = "be
         if names != dets.camera_names:
             raise InputError(f"cameras {list(names)} do not match the detections' cameras {list(dets.camera_names)}")
         src = "cameras"
-    idx = dets.select(person)  # (C, T)
-    C, T = idx.shape
-    K = dets.keypoints.shape[3]
-    kp = np.full((C, T, K, 3), np.nan)
-    ok = idx >= 0
-    ci, ti = np.nonzero(ok)
-    kp[ci, ti] = dets.keypoints[ci, ti, idx[ok]]
+    C, T, _, K, _ = dets.keypoints.shape
+    if isinstance(person, str) and person == "associate":
+        for cam in cameras:
+            if not cam.static or not cam.poses or cam.poses[0].w_T_c.ndim != 2:
+                raise InputError(f"person='associate': camera {cam.name!r} needs a static calibrated pose")
+        person = associate(dets, [c.intrinsics for c in cameras], np.stack([c.poses[0].w_T_c for c in cameras]),
+                           n_people=1, min_confidence=min_confidence)
+        policy = "associate"
+    elif isinstance(person, Association):
+        policy = "association"
+    else:
+        policy = str(person)
+    if isinstance(person, Association):
+        if person.uv.shape[:2] != (C, T) or person.uv.shape[3] != K:
+            raise InputError(f"person: an Association of shape {person.uv.shape[:4]} does not fit detections of "
+                             f"{C} cameras × {T} frames × {K} keypoints")
+        kp = np.concatenate([person.uv, np.where(person.conf > 0, person.conf, np.nan)[..., None]], axis=-1)
+    else:
+        idx = dets.select(person)  # (C, T)
+        kp = np.full((C, T, 1, K, 3), np.nan)
+        ok = idx >= 0
+        ci, ti = np.nonzero(ok)
+        kp[ci, ti, 0] = dets.keypoints[ci, ti, idx[ok]]
+    H = kp.shape[2]
+    if isinstance(person_id, str):
+        ids = (person_id,) if H == 1 else tuple(f"p{h}" for h in range(H))
+    else:
+        ids = tuple(person_id)
+    if len(ids) != H:
+        raise InputError(f"person_id: {len(ids)} ids for {H} associated people")
     conf = np.nan_to_num(kp[..., 2], nan=0.0)
     missing = ~(conf > min_confidence) | np.isnan(kp[..., :2]).any(axis=-1)
     uv = kp[..., :2].copy()
@@ -242,12 +272,12 @@ def to_session(dets: OpenPoseDetections, calibration, *, person: int | str = "be
         with np.errstate(invalid="ignore"):
             out = (u < -1) | (v < -1) | (u > k.width) | (v > k.height)
         if out.any():
-            t, j = (int(x) for x in np.argwhere(out)[0])
-            raise InputError(f"{dets.files[i][t]}: keypoint {j} at ({u[t, j]:.1f}, {v[t, j]:.1f}) px lies outside "
-                             f"the {k.width}×{k.height} px image of camera {cam.name!r} in {src}: image size "
+            t, h, j = (int(x) for x in np.argwhere(out)[0])
+            raise InputError(f"{dets.files[i][t]}: keypoint {j} at ({u[t, h, j]:.1f}, {v[t, h, j]:.1f}) px lies "
+                             f"outside the {k.width}×{k.height} px image of camera {cam.name!r} in {src}: image size "
                              "disagrees with the calibration")
     times = None if fps is None else dets.frame_numbers / float(fps)
-    meta = {"source": "openpose", "person_policy": str(person), "layout": dets.layout,
+    meta = {"source": "openpose", "person_policy": policy, "layout": dets.layout,
             "calibration": str(src)}
     meta.update(info or {})
-    return Session(cameras, (person_id,), dets.layout, uv[:, :, None], conf[:, :, None], times=times, info=meta)
+    return Session(cameras, ids, dets.layout, uv, conf, times=times, info=meta)
