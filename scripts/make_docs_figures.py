@@ -1,0 +1,102 @@
+"""Regenerate the documentation pictures (run from the repository root):
+
+    .venv/bin/python scripts/make_docs_figures.py            # both
+    .venv/bin/python scripts/make_docs_figures.py real       # docs/real_pose2sim.png only
+    .venv/bin/python scripts/make_docs_figures.py before-after   # docs/before_after_static4.png only
+
+- ``docs/real_pose2sim.png`` (issue 8): the vendored Pose2Sim balancing trial solved by
+  :func:`trophies_graph.bench.real_pose2sim.solve_ours` (calibration given, cameras frozen), in
+  ``Calib_scene.toml``'s world (z up, floor z = 0), and cam01's first video frame with the
+  associated detections and our reprojection.
+- ``docs/before_after_static4.png`` (issue 6): ``static4`` (seed 0, 100 frames) from the DUSt3R-like
+  up-to-scale cameras: the initial estimate (front-ends + closed-form alignment) and the batch
+  solve, each SE(3)-aligned to the truth by its cameras.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+
+
+def real_pose2sim(path=DOCS / "real_pose2sim.png", camera: int = 0, frame: int = 0) -> Path:
+    """The balancing trial: cameras, floor, body every 20 frames; ``camera``'s video ``frame``."""
+    import cv2
+
+    from trophies_graph.bench import real_pose2sim as rp
+    from trophies_graph.camera import project
+    from trophies_graph.detect.video import image_map, open_videos
+    from trophies_graph.viz.plots import ImageOverlay, reconstruction_figure
+
+    trial = rp.load_trial()
+    s, cal = trial.session, trial.calibration
+    ours = rp.solve_ours(s, cal)
+    joints = ours.estimate.people[0].joints
+    intr = [c.intrinsics for c in s.cameras]
+    median, _ = rp.reprojection(ours.points, trial.uv, intr, cal.w_T_c, rp.observation_mask(trial.uv))
+
+    name = s.camera_names[camera]
+    videos = open_videos([rp.VIDEOS / f"{name}.mp4"], frames=[frame])
+    info = videos.infos[0]
+    _, (bgr,) = next(videos.read([frame]))
+    A = image_map(info, cal, name, "letterbox", videos.first_frames[0])  # video px → calibrated px
+    M, b = A[:, :2], A[:, 2]
+
+    def to_video(uv):
+        return (np.asarray(uv, float) - b) @ np.linalg.inv(M).T
+
+    def projected(points):
+        pr = project(intr[camera], cal.w_T_c[camera], np.nan_to_num(points))
+        return np.where((pr.valid & np.isfinite(points).all(1))[:, None], pr.uv, np.nan)
+
+    overlay = ImageOverlay(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), to_video(trial.uv[camera, frame]),
+                           to_video(projected(ours.points[frame])), to_video(projected(joints[frame])),
+                           camera=f"{name} (video {info.width}×{info.height}, letterbox map)", frame=frame)
+    T, n_obs = s.n_frames, int(rp.observation_mask(trial.uv).sum())
+    return reconstruction_figure(
+        path, cal.w_T_c, intr, joints, names=list(s.camera_names), frames=list(range(0, T, 20)),
+        floor=(0.0, 0.0, 1.0, 0.0), overlay=overlay,
+        title=f"Pose2Sim balancing trial, {T} frames × {s.n_cameras} cameras, Calib_scene.toml (cameras given): "
+              f"our batch solve, median reprojection {median:.1f} px over all {n_obs} observations")
+
+
+def before_after_static4(path=DOCS / "before_after_static4.png", seed: int = 0, frames: int = 100) -> Path:
+    """static4 from DUSt3R-like cameras: initial estimate vs batch solve, against the truth."""
+    from trophies_graph import synth
+    from trophies_graph.graph.builder import ProblemConfig
+    from trophies_graph.solvers.batch import SolverConfig, initial_estimate, solve
+    from trophies_graph.viz.plots import before_after_figure
+
+    s = synth.generate("static4", seed=seed, frames=frames)
+    init = initial_estimate(s.session, source="dust3r")
+    res = solve(s.session, config=SolverConfig(ProblemConfig(camera_source="dust3r"), progress=False))
+    return before_after_figure(
+        init, res.estimate, s.truth, path, frames=list(range(0, frames, 25)),
+        intrinsics=[c.intrinsics for c in s.session.cameras],
+        title=f"static4 seed {seed}, {frames} frames, cameras from DUSt3R-like up-to-scale poses: "
+              "initial (closed-form alignment) vs optimised; SE(3)-aligned to the truth (grey) by the cameras")
+
+
+FIGURES = {"real": real_pose2sim, "before-after": before_after_static4}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("which", nargs="*", metavar="FIGURE", help=f"any of {', '.join(FIGURES)} (default all)")
+    args = ap.parse_args(argv)
+    unknown = [w for w in args.which if w not in FIGURES]
+    if unknown:
+        ap.error(f"unknown figure(s) {unknown}; choose from {', '.join(FIGURES)}")
+    for name in args.which or FIGURES:
+        print(f"wrote {FIGURES[name]()}")
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))
+    main()
