@@ -44,5 +44,6 @@ class DisplacementBlock:
         A = (self.scale[:, None, None] * J).reshape(self.rows, self.total)
         return r, np.hsplit(A, self.splits)
 
-    def factor(self) -> gtsam.CustomFactor:
-        return custom_factor(self.keys, self.rows, self.dims, self.evaluate, self.name)
+    def factor(self, units=None) -> gtsam.CustomFactor:
+        """The gtsam factor; ``units`` see :func:`factors.jacobians.custom_factor`."""
+        return custom_factor(self.keys, self.rows, self.dims, self.evaluate, self.name, units=units)

@@ -29,11 +29,14 @@ def _log_and_jr_inv(R: gtsam.Rot3) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(w, dtype=np.float64), np.array(H)
 
 
-def pose_second_difference(k0: int, k1: int, k2: int, sigma_rot: float, sigma_trans: float) -> gtsam.CustomFactor:
-    """Constant-velocity prior on three consecutive Pose3 variables (see module docstring)."""
+def pose_second_difference(k0: int, k1: int, k2: int, sigma_rot: float, sigma_trans: float,
+                           units=None) -> gtsam.CustomFactor:
+    """Constant-velocity prior on three consecutive Pose3 variables (see module docstring).
+
+    ``units = (key, dim, fn)``: the translation rows in units of a size variable (e.g. the
+    world's scale), see :func:`factors.jacobians.custom_factor`; rotations are scale-free."""
     w = np.array([1.0 / sigma_rot] * 3 + [1.0 / sigma_trans] * 3)
     name = "pose second difference"
-
     def evaluate(values, jacobians):
         P0, P1, P2 = values.atPose3(k0), values.atPose3(k1), values.atPose3(k2)
         R0, R1, R2 = P0.rotation(), P1.rotation(), P2.rotation()
@@ -50,7 +53,9 @@ def pose_second_difference(k0: int, k1: int, k2: int, sigma_rot: float, sigma_tr
             J[i][3:, 3:] = c * P.rotation().matrix()
         return r, [w[:, None] * Ji for Ji in J]
 
-    return custom_factor([k0, k1, k2], 6, (6, 6, 6), evaluate, name)
+    if units is not None:
+        units = (*units[:3], np.r_[np.zeros(3, bool), np.ones(3, bool)])
+    return custom_factor([k0, k1, k2], 6, (6, 6, 6), evaluate, name, units=units)
 
 
 def _sigmas(sigma, dim: int) -> np.ndarray:

@@ -22,6 +22,7 @@ BENCHMARKS = {
     "covariance": "trophies_graph.bench.covariance",
     "online": "trophies_graph.bench.online",
     "real-pose2sim": "trophies_graph.bench.real_pose2sim",
+    "ablation": "trophies_graph.bench.ablation",
 }
 
 

@@ -7,10 +7,13 @@ displacement p_k(t+1) − p_k(t) with σ ``sigma`` m/frame. Keys: root_t, θ_t, 
 Keypoints are posed by forward kinematics (both frames in one kernel call) with exact Jacobians.
 
 Scale: a "stay still" prior in metres would favour a smaller world (every residual displacement
-shrinks with it; measured on static4: TE 0.95 → 2.0 cm). The displacement is therefore measured
-in body sizes, d · L₀ / L(β) with L(β) the rest distance from the pelvis to the head joint (L₀ at
-β = 0, so σ is in metres for the mean body): scaling the whole scene and the body together leaves
-it unchanged. ∂/∂β = (L₀/L)·∂d/∂β − d·(L₀/L²)·∂L/∂β.
+shrinks with it; measured on static4: TE 0.95 → 2.0 cm). The builder therefore measures such
+residuals in units of the world's scale (``units`` of :func:`factors.jacobians.custom_factor`):
+with a rig calibration, in body sizes (:class:`BodySize`: d · L₀ / L(β), L(β) the rest distance
+pelvis → head joint, L₀ at β = 0, so σ is in metres for the mean body); in the uncalibrated
+setting, in the scale of the camera source's Sim(3) (:func:`source_units`) — body sizes there
+would let a weakly observed body grow to shrink its residuals (measured on ego4: β₁ → 2–3 for
+everybody).
 """
 
 from __future__ import annotations
@@ -29,21 +32,48 @@ def foot_keypoints(names) -> np.ndarray:
                      if n.startswith(("left_", "right_")) and n.split("_", 1)[1] in _FOOT], dtype=np.int64)
 
 
+class BodySize:
+    """u(β) = L₀ / L(β) and ∂u/∂β: metres → body sizes of the mean body (L(β) the rest distance
+    pelvis → head joint, L₀ = L(0)); multiply a metric residual by u to make it scale-free."""
+
+    def __init__(self, model):
+        self.model = model
+        self.head = list(model.joint_names).index("head")
+        self.L0 = self.length(np.zeros(model.n_betas))[0]
+
+    def length(self, betas):
+        J, dJ = self.model.rest_joints(np.asarray(betas, dtype=np.float64))
+        v = J[self.head]
+        L = float(np.linalg.norm(v))
+        return L, v @ dJ[self.head] / L
+
+    def __call__(self, betas):
+        L, dL = self.length(betas)
+        return self.L0 / L, -self.L0 / L ** 2 * dL
+
+    def units(self, key: int):
+        """``units`` for :func:`factors.jacobians.custom_factor`: body sizes of the β ``key``."""
+        return (key, self.model.n_betas, lambda values: self(values.atVector(key)))
+
+
+def source_units(key: int, s0: float):
+    """``units`` for :func:`factors.jacobians.custom_factor`: metres of a world whose scale is
+    the Similarity3 ``key`` (a source → world map): u = s₀ / s, ∂u/∂ξ = [0₆, −u] (right
+    perturbation, ξ = [ω, v, log s]). Scaling the world (cameras, people, s) leaves u·r fixed."""
+
+    def fn(values):
+        u = s0 / values.atSimilarity3(key).scale()
+        return u, np.r_[np.zeros(6), -u]
+
+    return (key, 7, fn)
+
+
 class _PairEvaluator:
     """Displacement of the selected keypoints between two frames, with Jacobians."""
 
     def __init__(self, model, layout, keys, active, idx):
         self.model, self.layout, self.keys, self.active, self.idx = model, layout, keys, active, idx
         self.n_theta = 3 * (len(model.joint_names) - 1)
-        self.head = list(model.joint_names).index("head")
-        self.L0 = self._size(np.zeros(model.n_betas))[0]
-
-    def _size(self, betas):
-        """Body size L(β) (m) and ∂L/∂β (B,): rest distance pelvis (origin) → head joint."""
-        J, dJ = self.model.rest_joints(betas)
-        v = J[self.head]
-        L = float(np.linalg.norm(v))
-        return L, v @ dJ[self.head] / L
 
     def __call__(self, values, jacobians):
         x0, q0, x1, q1, b = self.keys
@@ -54,9 +84,7 @@ class _PairEvaluator:
         beta = values.atVector(b)
         fk = prepare_body(self.model, self.layout, beta).forward_kinematics(roots, thetas, jacobians)
         p = fk.points[:, self.idx]
-        L, dL = self._size(beta)
-        s = self.L0 / L
-        d = (p[1] - p[0]) * s
+        d = p[1] - p[0]
         if not jacobians:
             return d, None
         A, B, M = len(self.active), fk.d_beta.shape[-1], len(self.idx)
@@ -65,13 +93,13 @@ class _PairEvaluator:
         J[..., 6:6 + A] = -fk.d_theta[0, self.idx][..., self.active]
         J[..., 6 + A:12 + A] = fk.d_root[1, self.idx]
         J[..., 12 + A:12 + 2 * A] = fk.d_theta[1, self.idx][..., self.active]
-        J[..., :12 + 2 * A] *= s
-        J[..., 12 + 2 * A:] = s * (fk.d_beta[1, self.idx] - fk.d_beta[0, self.idx]) - (d / L)[..., None] * dL
+        J[..., 12 + 2 * A:] = fk.d_beta[1, self.idx] - fk.d_beta[0, self.idx]
         return d, J
 
 
 def stationary_contact_blocks(session, model, h, frames, active, keys_of, B, threshold=0.5, sigma=0.005):
-    """One :class:`DisplacementBlock` per pair of consecutive frames with a planted foot.
+    """One :class:`DisplacementBlock` per pair of consecutive frames with a planted foot
+    (displacement in metres; the caller chooses the ``units`` of its factor).
 
     ``keys_of(t)`` → (root key, θ key, shape key) of person ``h`` in frame t."""
     if session.contact is None:

@@ -7,7 +7,7 @@ never the limit. ``describe(key)`` inverts every key (tested round trip).
 Letters: ``x`` root pose (person h, frame t) · ``q`` joint rotations θ (h, t) · ``b`` shape β
 (h, or h and t for per-frame shape) · ``c`` camera pose (camera i, frame t; t = 0 for static) ·
 ``p`` scene point j · ``s`` Sim(3) of a source · ``g`` ground plane · ``o`` keypoint offsets (h)
-· ``e`` head-to-camera offset (camera i).
+· ``e`` head-to-camera offset (camera i) · ``a`` log-scale of a depth view (depth source, frame).
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ import gtsam
 from trophies_graph.errors import InputError
 
 _KINDS = {"x": "root", "q": "theta", "b": "shape", "c": "camera", "p": "point", "s": "sim3",
-          "g": "plane", "o": "offsets", "e": "head_camera"}
+          "g": "plane", "o": "offsets", "e": "head_camera",
+          "a": "depth_scale"}
 _LETTER = {v: k for k, v in _KINDS.items()}
 _FRAME_BITS = 32
 _MAX_FRAME = (1 << _FRAME_BITS) - 1
@@ -64,6 +65,10 @@ def offsets(h: int) -> int:
 
 def head_camera(i: int) -> int:
     return _pack("head_camera", i)
+
+
+def depth_scale(source: int, t: int = 0) -> int:
+    return _pack("depth_scale", source, t)
 
 
 def describe(key: int) -> tuple[str, int, int]:

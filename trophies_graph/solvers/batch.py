@@ -23,6 +23,7 @@ from trophies_graph.estimate import Estimate, PersonTrack
 from trophies_graph.graph import keys as K
 from trophies_graph.graph.builder import Problem, ProblemConfig, build_problem
 from trophies_graph.solvers.lm import levenberg_marquardt
+from factors.plane import plane_to_nd
 
 
 @dataclass
@@ -118,7 +119,14 @@ def optimize(problem: Problem, cfg: SolverConfig) -> tuple[gtsam.Values, int, fl
 def to_estimate(problem: Problem, values: gtsam.Values, session, model: BodyModel) -> Estimate:
     T, C = session.n_frames, session.n_cameras
     if problem.config.cameras == "variable":
-        cams = np.repeat(np.stack([values.atPose3(K.camera(i)).matrix() for i in range(C)])[None], T, axis=0)
+        cams = np.empty((T, C, 4, 4))
+        for i in range(C):
+            if session.static[i]:
+                cams[:, i] = values.atPose3(K.camera(i)).matrix()
+            else:
+                cams[:, i] = [values.atPose3(K.camera(i, t)).matrix() for t in range(T)]
+    elif problem.w_T_c_fixed.ndim == 4:
+        cams = problem.w_T_c_fixed.copy()
     else:
         cams = np.repeat(problem.w_T_c_fixed[None], T, axis=0)
     people = []
@@ -136,8 +144,21 @@ def to_estimate(problem: Problem, values: gtsam.Values, session, model: BodyMode
         present = np.isfinite(session.uv[:, :, h, :, 0]).any(axis=(0, 2))
         people.append(PersonTrack(session.people[h], model.name, roots, theta, betas, joints, present))
     times = session.times if session.times is not None else np.arange(T, dtype=float)
-    return Estimate(session.camera_names, cams, np.ones(C, bool), people,
-                    np.asarray(times, dtype=float))
+    floor, info = None, {}
+    w = problem.world
+    if w is not None:
+        if w["plane"]:
+            n, d = plane_to_nd(values.atOrientedPlane3(K.plane(0)))
+            floor = np.r_[n, d]
+        info["source_scales"] = {fid: float(values.atSimilarity3(k).scale()) for fid, k in w["sim3"].items()}
+        info["depth_scales"] = {f"{s}/{t}": float(np.exp(values.atVector(k)[0]))
+                                for (s, t), k in w["depth_scale"].items()}
+        info["scene_points"] = np.stack([np.asarray(values.atPoint3(k)) for k in w.get("point_keys", [])]) \
+            if w.get("point_keys") else np.zeros((0, 3))
+    est = Estimate(session.camera_names, cams, np.asarray(session.static, bool), people,
+                   np.asarray(times, dtype=float), floor=floor)
+    est.info.update(info)
+    return est
 
 
 def residual_stats(problem: Problem, values: gtsam.Values, session) -> dict:
@@ -179,6 +200,7 @@ def initialize(session, model: BodyModel, source: str = "rig"):
     """Initial cameras, the measured ones with their stated σ, and the initial bodies.
 
     Returns (w_T_c_init (C,4,4), w_T_c_measured (C,4,4), (σ_rot, σ_trans), people: h → arrays).
+    A metric source only; an up-to-scale one goes through :func:`_initialize_any`.
     The initial cameras are the measured ones made consistent with the people by the
     initialisation's small bundle adjustment (``refine_cameras``); the graph's camera prior stays
     centred on the measured poses.
@@ -195,13 +217,31 @@ def initialize(session, model: BodyModel, source: str = "rig"):
     return w_T_c, measured, cam_sigmas, people
 
 
+def _initialize_any(session, model, source, gravity: bool = True):
+    """:func:`initialize` plus the world: for an up-to-scale ``source`` (the uncalibrated setting)
+    the alignment stage's :class:`~trophies_graph.graph.align.WorldInit` (cameras (T,C,4,4)),
+    else None."""
+    if is_up_to_scale(session, source):
+        from trophies_graph.graph.align import initialize_world
+
+        world = initialize_world(session, model, source, use_imu=gravity)
+        return world.w_T_c, world.w_T_c, (np.nan, np.nan), world.people, world
+    return (*initialize(session, model, source), None)
+
+
+def is_up_to_scale(session, source: str) -> bool:
+    """True when ``source`` gives the cameras up to scale (the alignment stage is needed)."""
+    return any(c.has_pose(source) and c.pose(source).up_to_scale for c in session.cameras)
+
+
 def initial_estimate(session, model: BodyModel | None = None, source: str = "rig") -> Estimate:
     """What the front-ends and the initialisation give before any optimisation, as an Estimate."""
     from trophies_graph.body.builtin import BuiltinBody
 
     model = model or BuiltinBody()
-    w_T_c0, _, _, people_init = initialize(session, model, source)
+    w_T_c0, _, _, people_init, world = _initialize_any(session, model, source)
     T = session.n_frames
+    cams = w_T_c0 if w_T_c0.ndim == 4 else np.repeat(w_T_c0[None], T, axis=0)
     people = []
     for h, init in people_init.items():
         joints = forward_kinematics(model, init["w_T_root"], init["theta"], init["betas"]).joints
@@ -209,18 +249,19 @@ def initial_estimate(session, model: BodyModel | None = None, source: str = "rig
         people.append(PersonTrack(session.people[h], model.name, init["w_T_root"], init["theta"],
                                   init["betas"], joints, present))
     times = session.times if session.times is not None else np.arange(T, dtype=float)
-    return Estimate(session.camera_names, np.repeat(w_T_c0[None], T, axis=0),
-                    np.ones(session.n_cameras, bool), people, np.asarray(times, dtype=float))
+    floor = None if world is None or world.floor is None else np.r_[world.floor[0], world.floor[1]]
+    return Estimate(session.camera_names, cams, np.asarray(session.static, bool), people,
+                    np.asarray(times, dtype=float), floor=floor)
 
 
-def _solve_frames(session, model, w_T_c0, people_init, cfg: SolverConfig, cam_sigmas, measured):
+def _solve_frames(session, model, w_T_c0, people_init, cfg: SolverConfig, cam_sigmas, measured, world=None):
     """Every frame its own problem and its own LM run (the per-frame baseline); merged result."""
     quiet = SolverConfig(cfg.problem, cfg.optimizer, cfg.max_iterations, cfg.relative_tol, progress=False)
     values, merged = gtsam.Values(), None
     iters, e0, e1 = [], 0.0, 0.0
     for t in range(session.n_frames):
         prob = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas, frames=[t],
-                             camera_prior=measured)
+                             camera_prior=measured, world=world)
         v, n, a, b = optimize(prob, quiet)
         values.insert(v)
         iters.append(n)
@@ -244,18 +285,23 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
     model = model or BuiltinBody()
     cfg = config or SolverConfig()
     t0 = time.perf_counter()
+    world = None
     if people_init is None:
-        w_T_c0, measured, cam_sigmas, people_init = initialize(session, model, cfg.problem.camera_source)
+        w_T_c0, measured, cam_sigmas, people_init, world = _initialize_any(session, model, cfg.problem.camera_source,
+                                                                              cfg.problem.gravity)
+    elif is_up_to_scale(session, cfg.problem.camera_source):
+        raise InputError("people_init with an up-to-scale camera source: the alignment stage initialises "
+                         "the people itself (leave people_init None)")
     else:
         measured, cam_sigmas = initial_cameras(session.cameras, cfg.problem.camera_source)
         w_T_c0 = measured
     t_init = time.perf_counter() - t0
     if cfg.problem.per_frame:
         problem, values, iters, e0, e1 = _solve_frames(session, model, w_T_c0, people_init, cfg, cam_sigmas,
-                                                       measured)
+                                                       measured, world)
     else:
         problem = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas,
-                                camera_prior=measured)
+                                camera_prior=measured, world=world)
         values, iters, e0, e1 = optimize(problem, cfg)
     estimate = to_estimate(problem, values, session, model)
     wall = time.perf_counter() - t0

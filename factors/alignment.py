@@ -1,0 +1,385 @@
+"""Factors that bring up-to-scale sources into the metric world through a Similarity3.
+
+Conventions (verified numerically against gtsam 4.3, see tests/test_factors_alignment.py):
+
+- ``gtsam.Similarity3`` S = (R_S, t_S, s) maps a source point p to the world as
+  S(p) = s·(R_S·p + t_S); its 4×4 ``matrix()`` is [[R_S, t_S], [0, 1/s]].
+- Its local coordinates in ``Values.retract`` are the right perturbation S·Exp(ξ), ξ = [ω, v, λ]
+  (λ = Δ log s). gtsam's Sim(3) exponential couples the translation with ω and λ, but only at
+  second order: to first order S·Exp(ξ) = (R_S·(I + [ω]×), t_S + R_S·v − λ·t_S, s·(1 + λ)), which is
+  all an analytic Jacobian needs. Hence ∂S(p)/∂ξ = s·R_S·[−[p]×, I, p] and
+  ∂S⁻¹(x)/∂ξ = [[y]×, −I, −y] with y = S⁻¹(x).
+- Pose3 variables use gtsam's right perturbation [ω, v]. Jr⁻¹(φ) is SO(3)'s inverse right Jacobian
+  (``Rot3.Logmap(R, H)``), Jl⁻¹(φ) = Jr⁻¹(φ)ᵀ.
+
+Units: σ_rot in rad; σ_trans in the units the residual is stated in (source units for the pose
+factors, see each factor). Every factor is a ``CustomFactor`` under ``noiseModel.Unit`` whose
+residual is already whitened, built through :func:`factors.jacobians.custom_factor`. Bad input
+raises :class:`factors.jacobians.FactorShapeError` (a ``ValueError``) naming the argument.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from factors.jacobians import FactorShapeError, custom_factor
+
+
+# --------------------------------------------------------------------------- input checks
+
+def _positive(x, name: str, factor: str) -> float:
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        raise FactorShapeError(f"{factor}: {name} must be a positive number, got {x!r}") from None
+    if not (np.isfinite(x) and x > 0):
+        raise FactorShapeError(f"{factor}: {name} must be positive and finite, got {x}")
+    return x
+
+
+def _array(x, shape, name: str, factor: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape != tuple(shape):
+        raise FactorShapeError(f"{factor}: {name} has shape {a.shape}, expected {tuple(shape)}")
+    if not np.all(np.isfinite(a)):
+        raise FactorShapeError(f"{factor}: {name} contains NaN or inf")
+    return a
+
+
+def rigid(T, name: str, factor: str) -> tuple[np.ndarray, np.ndarray]:
+    """(R (3,3), t (3,)) of a rigid 4×4 transform; raises FactorShapeError naming ``name`` if the
+    array is not 4×4, not finite, has a last row other than [0,0,0,1], or R is not a rotation
+    (‖RᵀR − I‖ > 1e-6 or det R < 0)."""
+    T = _array(T, (4, 4), name, factor)
+    if np.abs(T[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-9:
+        raise FactorShapeError(f"{factor}: {name} last row is {T[3]}, expected [0, 0, 0, 1]")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise FactorShapeError(f"{factor}: {name} is not rigid (its 3×3 block is not a rotation); "
+                               "pass a camera→world pose with an orthonormal, det +1 rotation")
+    return R.copy(), T[:3, 3].copy()
+
+
+def _skew(a) -> np.ndarray:
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def _log_jr_inv(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """φ = Log(R) and Jr⁻¹(φ) (gtsam's Logmap Jacobian, finite at 0 and near π)."""
+    H = np.zeros((3, 3), order="F")
+    phi = gtsam.Rot3.Logmap(gtsam.Rot3(R), H)
+    return np.asarray(phi, dtype=np.float64), np.array(H)
+
+
+def _unpack_sim3(S: gtsam.Similarity3) -> tuple[np.ndarray, np.ndarray, float]:
+    return S.rotation().matrix(), np.asarray(S.translation(), dtype=np.float64), float(S.scale())
+
+
+# --------------------------------------------------------------------------- pose factors
+
+def sim3_pose_factor(key_S: int, key_c: int, src_T_c, sigma_rot: float, sigma_trans: float) -> gtsam.CustomFactor:
+    """A camera pose measured in an up-to-scale source frame (DUSt3R, SLAM), tied to the world
+    camera through the source's Similarity3 S (source → world).
+
+    Keys: S (Similarity3, 7), c (Pose3 ``w_T_c``, 6). Measurement ``src_T_c`` (4,4) = (R_m, t_m),
+    camera → source. Predicted world rotation R_S·R_m, predicted world centre S(t_m).
+    Residual (6)::
+
+        E = R_mᵀ·R_Sᵀ·R_c,   φ = Log(E)                        r_rot = φ / σ_rot        (rad)
+        y = S⁻¹(t_c) = R_Sᵀ·(t_c/s − t_S)                       r_t   = (y − t_m) / σ_trans
+                                                                 (SOURCE units: σ_trans is stated
+                                                                  in the source's units)
+    Jacobians (ξ_S = [ω_S, v_S, λ], ξ_c = [ω_c, v_c])::
+
+        ∂r_rot/∂ω_S = −Jl⁻¹(φ)·R_mᵀ / σ_rot,   ∂r_rot/∂ω_c = Jr⁻¹(φ) / σ_rot,   others 0
+        ∂r_t/∂ξ_S   = [ [y]×, −I, −y ] / σ_trans
+        ∂r_t/∂v_c   = R_Sᵀ·R_c / s / σ_trans,   ∂r_t/∂ω_c = 0
+    """
+    name = "sim3 pose factor"
+    Rm, tm = rigid(src_T_c, "src_T_c", name)
+    sr, st = _positive(sigma_rot, "sigma_rot", name), _positive(sigma_trans, "sigma_trans", name)
+
+    def evaluate(values, jacobians):
+        RS, tS, s = _unpack_sim3(values.atSimilarity3(key_S))
+        P = values.atPose3(key_c)
+        Rc, tc = P.rotation().matrix(), np.asarray(P.translation(), dtype=np.float64)
+        phi, Jri = _log_jr_inv(Rm.T @ RS.T @ Rc)
+        y = RS.T @ (tc / s - tS)
+        r = np.concatenate([phi / sr, (y - tm) / st])
+        if not jacobians:
+            return r, None
+        JS, Jc = np.zeros((6, 7)), np.zeros((6, 6))
+        JS[:3, :3] = -Jri.T @ Rm.T / sr
+        JS[3:, :3] = _skew(y) / st
+        JS[3:, 3:6] = -np.eye(3) / st
+        JS[3:, 6] = -y / st
+        Jc[:3, :3] = Jri / sr
+        Jc[3:, 3:] = RS.T @ Rc / (s * st)
+        return r, [JS, Jc]
+
+    return custom_factor([key_S, key_c], 6, (7, 6), evaluate, name)
+
+
+def scaled_between_factor(key_S: int, key_c1: int, key_c2: int, src_T_rel, sigma_rot: float,
+                          sigma_trans: float) -> gtsam.CustomFactor:
+    """A relative pose of one camera between two frames measured up to scale (SLAM odometry),
+    ``src_T_rel`` (4,4) = src_T_c1⁻¹·src_T_c2 = (R_rel, t_rel) in source units; only the scale s of
+    the source's Similarity3 S enters (a relative pose does not see the source's rotation or origin).
+
+    Keys: S (Similarity3, 7), c1, c2 (Pose3 ``w_T_c``, 6 each). Residual (6)::
+
+        E = R_relᵀ·R1ᵀ·R2,  φ = Log(E)                r_rot = φ / σ_rot                 (rad)
+        u = R1ᵀ·(t2 − t1) / s                          r_t   = (u − t_rel) / σ_trans     (source units)
+
+    Jacobians::
+
+        ∂r_rot/∂ω1 = −Jl⁻¹(φ)·R_relᵀ / σ_rot,   ∂r_rot/∂ω2 = Jr⁻¹(φ) / σ_rot
+        ∂r_t/∂ω1 = [u]× / σ_trans,   ∂r_t/∂v1 = −I / (s·σ_trans),   ∂r_t/∂v2 = R1ᵀR2 / (s·σ_trans)
+        ∂r_t/∂λ_S = −u / σ_trans;    ∂r/∂(ω_S, v_S) = 0 identically (S's rotation and
+        translation are unobservable from this factor: give them a prior or other factors).
+    """
+    name = "scaled between factor"
+    Rrel, trel = rigid(src_T_rel, "src_T_rel", name)
+    sr, st = _positive(sigma_rot, "sigma_rot", name), _positive(sigma_trans, "sigma_trans", name)
+
+    def evaluate(values, jacobians):
+        s = float(values.atSimilarity3(key_S).scale())
+        P1, P2 = values.atPose3(key_c1), values.atPose3(key_c2)
+        R1, R2 = P1.rotation().matrix(), P2.rotation().matrix()
+        t1, t2 = np.asarray(P1.translation()), np.asarray(P2.translation())
+        phi, Jri = _log_jr_inv(Rrel.T @ R1.T @ R2)
+        u = R1.T @ (t2 - t1) / s
+        r = np.concatenate([phi / sr, (u - trel) / st])
+        if not jacobians:
+            return r, None
+        JS, J1, J2 = np.zeros((6, 7)), np.zeros((6, 6)), np.zeros((6, 6))
+        JS[3:, 6] = -u / st
+        J1[:3, :3] = -Jri.T @ Rrel.T / sr
+        J1[3:, :3] = _skew(u) / st
+        J1[3:, 3:] = -np.eye(3) / (s * st)
+        J2[:3, :3] = Jri / sr
+        J2[3:, 3:] = R1.T @ R2 / (s * st)
+        return r, [JS, J1, J2]
+
+    return custom_factor([key_S, key_c1, key_c2], 6, (7, 6, 6), evaluate, name)
+
+
+# --------------------------------------------------------------------------- scene points
+
+def patch_statistics(q, w) -> tuple[float, np.ndarray, float]:
+    """Sufficient statistics of a patch of camera-frame points q (N,3) with weights w (N,) ≥ 0:
+    (W = Σw, q̄ = Σ w q / W (3,), spread = Σ w‖q − q̄‖²). For any Sim(3) S of scale s and any l,
+
+        Σ_n w_n‖S(q_n) − l‖² = W·‖S(q̄) − l‖² + s²·spread
+
+    (the cross term vanishes because Σ w_n (q_n − q̄) = 0; the same holds under any fixed linear
+    whitening W_c applied in the camera frame, with spread measured through W_c). One
+    :func:`scaled_point_factor` with q = q̄ and σ_patch = σ/√W therefore carries the patch's
+    whole information about l and the pose; the dropped s²·spread term only says that a patch is
+    not a point (keeping it would pull the scale towards 0).
+    """
+    name = "patch_statistics"
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 3 or len(q) == 0:
+        raise FactorShapeError(f"{name}: q has shape {q.shape}, expected (N, 3) with N ≥ 1")
+    w = _array(w, (len(q),), "w", name)
+    if not np.all(np.isfinite(q)):
+        raise FactorShapeError(f"{name}: q contains NaN or inf (drop invalid pixels first)")
+    if np.any(w < 0) or not w.sum() > 0:
+        raise FactorShapeError(f"{name}: w must be ≥ 0 with a positive sum")
+    W = float(w.sum())
+    qbar = (w[:, None] * q).sum(axis=0) / W
+    spread = float(np.einsum("n,ni,ni->", w, q - qbar, q - qbar))
+    return W, qbar, spread
+
+
+def ray_sqrt_info(q, sigma_perp: float, sigma_ray: float) -> np.ndarray:
+    """Camera-frame square-root information (3,3) of a point q (3,) measured with σ_ray (m) along
+    its viewing ray u = q/‖q‖ (where a depth error acts) and σ_perp (m) across it:
+    W = (I − uuᵀ)/σ_perp + uuᵀ/σ_ray (so WᵀW = (I − uuᵀ)/σ_perp² + uuᵀ/σ_ray²)."""
+    name = "ray_sqrt_info"
+    q = _array(q, (3,), "q", name)
+    sp, sr = _positive(sigma_perp, "sigma_perp", name), _positive(sigma_ray, "sigma_ray", name)
+    n = np.linalg.norm(q)
+    if not n > 0:
+        raise FactorShapeError(f"{name}: q is the camera centre, it has no viewing ray")
+    u = q / n
+    P = np.outer(u, u)
+    return (np.eye(3) - P) / sp + P / sr
+
+
+def _whitening(sigma, sqrt_info, name: str) -> np.ndarray:
+    if (sigma is None) == (sqrt_info is None):
+        raise FactorShapeError(f"{name}: give exactly one of sigma (scalar or (3,)) and sqrt_info (3,3)")
+    if sqrt_info is not None:
+        Wc = _array(sqrt_info, (3, 3), "sqrt_info", name)
+        if np.linalg.matrix_rank(Wc) < 3:
+            raise FactorShapeError(f"{name}: sqrt_info is singular; use a full-rank square-root information")
+        return Wc
+    s = np.asarray(sigma, dtype=np.float64)
+    if s.ndim == 0:
+        s = np.full(3, float(s))
+    if s.shape != (3,) or not np.all(np.isfinite(s) & (s > 0)):
+        raise FactorShapeError(f"{name}: sigma must be a positive scalar or a positive (3,) vector, got {sigma!r}")
+    return np.diag(1.0 / s)
+
+
+def scaled_point_factor(key_c, key_logs: int, key_l: int, q, sigma=None, *, sqrt_info=None,
+                        w_T_c=None) -> gtsam.CustomFactor:
+    """A scene point l (world) seen as a camera-frame point q (3,) known up to a per-view scale
+    e^a (a pointmap / depth patch centroid; see :func:`patch_statistics`).
+
+    The view's source Sim(3) is ``w_T_c`` with scale e^a: its rotation/translation are the camera
+    variable, only the log-scale a (a 1-vector variable) is new. The residual is whitened in the
+    CAMERA frame (so that an anisotropic σ can follow the viewing ray)::
+
+        z = R_cᵀ·(l − t_c)                 (l in camera coordinates, m)
+        r = W_c·(e^a·q − z)     (3)        = W_c·R_cᵀ·(R_c·e^a·q + t_c − l)
+
+    W_c = diag(1/σ) for ``sigma`` a scalar or (3,) vector (camera axes x, y, z), or the given
+    ``sqrt_info`` (3,3) (e.g. :func:`ray_sqrt_info`). For isotropic σ, ‖r‖ = ‖R_c e^a q + t_c − l‖/σ.
+
+    Keys: c (Pose3, 6), a (Vector of size 1), l (Point3, 3); or, with ``key_c=None`` and a
+    constant camera ``w_T_c`` (4,4): a, l only. Jacobians::
+
+        ∂r/∂ξ_c = W_c·[ −[z]×, I ],   ∂r/∂a = W_c·e^a·q (3×1),   ∂r/∂l = −W_c·R_cᵀ
+    """
+    name = "scaled point factor"
+    q = _array(q, (3,), "q", name)
+    Wc = _whitening(sigma, sqrt_info, name)
+    if (key_c is None) == (w_T_c is None):
+        raise FactorShapeError(f"{name}: give either key_c (camera variable) or w_T_c (constant camera), not both/neither")
+    const = None if w_T_c is None else rigid(w_T_c, "w_T_c", name)
+
+    def evaluate(values, jacobians):
+        if const is None:
+            P = values.atPose3(key_c)
+            Rc, tc = P.rotation().matrix(), np.asarray(P.translation(), dtype=np.float64)
+        else:
+            Rc, tc = const
+        ea = float(np.exp(values.atVector(key_logs)[0]))
+        z = Rc.T @ (np.asarray(values.atPoint3(key_l), dtype=np.float64) - tc)
+        r = Wc @ (ea * q - z)
+        if not jacobians:
+            return r, None
+        Ja = (Wc @ (ea * q)).reshape(3, 1)
+        Jl = -Wc @ Rc.T
+        if const is not None:
+            return r, [Ja, Jl]
+        Jc = Wc @ np.hstack([-_skew(z), np.eye(3)])
+        return r, [Jc, Ja, Jl]
+
+    if const is None:
+        return custom_factor([key_c, key_logs, key_l], 3, (6, 1, 3), evaluate, name)
+    return custom_factor([key_logs, key_l], 3, (1, 3), evaluate, name)
+
+
+def log_depth_factor(key_c: int, key_logs: int, key_l: int, depth: float, sigma_rel: float) -> gtsam.CustomFactor:
+    """The depth of a scene point l in camera c against a depth measured up to the view's scale
+    e^a (a depth / pointmap patch centroid's z), in log units — scale-free::
+
+        z = e₃ᵀ·R_cᵀ·(l − t_c)          (depth of l along the camera's optical axis, m)
+        r = (log z − a − log depth) / σ_rel          (1 row; σ_rel: relative depth error)
+
+    Scaling the world (cameras, points) and the view scale together leaves r unchanged, so
+    residuals that come from modelling error (a patch is not a point) cannot pull the world
+    smaller, as a residual in metres would; the metric scale comes from the priors on a alone.
+    Jacobians (p = R_cᵀ(l − t_c), right perturbation of c: δp = p×ω − v)::
+
+        ∂r/∂ω = [−p₁, p₀, 0] / (z σ)   (δz = (p × ω)₃),   ∂r/∂v = −e₃ᵀ / (z σ),
+        ∂r/∂a = −1/σ,   ∂r/∂l = e₃ᵀ R_cᵀ / (z σ).
+
+    Behind the camera (z ≤ 1 mm) the residual is evaluated at z = 1 mm with zero Jacobians of
+    c and l (the point's projection factors bring it back)."""
+    name = "log depth factor"
+    if not (np.isfinite(depth) and depth > 0):
+        raise FactorShapeError(f"{name}: depth must be finite and > 0, got {depth!r}")
+    sig = _positive(sigma_rel, "sigma_rel", name)
+    log_d = float(np.log(depth))
+
+    def evaluate(values, jacobians):
+        P = values.atPose3(key_c)
+        Rc, tc = P.rotation().matrix(), np.asarray(P.translation(), dtype=np.float64)
+        p = Rc.T @ (np.asarray(values.atPoint3(key_l), dtype=np.float64) - tc)
+        a = float(values.atVector(key_logs)[0])
+        z = p[2]
+        ok = z > 1e-3
+        r = np.array([(np.log(max(z, 1e-3)) - a - log_d) / sig])
+        if not jacobians:
+            return r, None
+        g = (1.0 / (z * sig)) if ok else 0.0
+        Jc = np.array([[-p[1] * g, p[0] * g, 0.0, 0.0, 0.0, -g]])
+        Ja = np.array([[-1.0 / sig]])
+        Jl = (g * Rc[:, 2]).reshape(1, 3)
+        return r, [Jc, Ja, Jl]
+
+    return custom_factor([key_c, key_logs, key_l], 1, (6, 1, 3), evaluate, name)
+
+
+# --------------------------------------------------------------------------- registration
+
+def registration_statistics(src, dst, w) -> tuple[np.ndarray, np.ndarray, float]:
+    """Closed-form sufficient statistics of Σ_n w_n‖M·q̃_n − p_n‖² (q̃ = [q; 1]) for any 3×4 M:
+    returns (L (4,4), P̄ (3,4), c) with Σ w‖M q̃ − p‖² = ‖M·L − P̄‖²_F + c for every M.
+
+    Q = Σ w q̃q̃ᵀ = V Λ Vᵀ; L = V·Λ^½ and P̄ = (Σ w p q̃ᵀ)·V·Λ^−½ on Λ's positive eigenvalues, zero
+    columns on its null space (coplanar points: the identity stays exact because Σ w p q̃ᵀ
+    vanishes there too); c = Σ w‖p‖² − ‖P̄‖²_F ≥ 0.
+    """
+    name = "point registration factor"
+    src = np.asarray(src, dtype=np.float64)
+    if src.ndim != 2 or src.shape[1] != 3 or len(src) == 0:
+        raise FactorShapeError(f"{name}: src has shape {src.shape}, expected (N, 3) with N ≥ 1")
+    N = len(src)
+    src = _array(src, (N, 3), "src", name)
+    dst = _array(dst, (N, 3), "dst", name)
+    w = _array(w, (N,), "w", name)
+    if np.any(w < 0) or not w.sum() > 0:
+        raise FactorShapeError(f"{name}: w must be ≥ 0 with a positive sum")
+    qt = np.hstack([src, np.ones((N, 1))])
+    Q = (w[:, None] * qt).T @ qt
+    C = (w[:, None] * dst).T @ qt  # (3, 4) = Σ w p q̃ᵀ
+    lam, V = np.linalg.eigh(Q)
+    keep = lam > 1e-12 * lam.max()
+    root = np.where(keep, np.sqrt(np.where(keep, lam, 1.0)), 0.0)
+    L = V * root
+    Pbar = (C @ V) * np.where(keep, 1.0 / np.where(keep, root, 1.0), 0.0)
+    c = float(np.einsum("n,ni,ni->", w, dst, dst) - (Pbar ** 2).sum())
+    return L, Pbar, c
+
+
+def point_registration_factor(key_S: int, src, dst, w, sigma: float) -> gtsam.CustomFactor:
+    """Registration of fixed source points src (N,3) onto fixed world points dst (N,3), weights
+    w (N,) ≥ 0, through the Similarity3 S (source → world); σ (world units, m) per coordinate.
+
+    Cost Σ_n w_n‖S(q_n) − p_n‖²/σ², with S(q) = M·q̃, M = [s·R_S | s·t_S] (3×4). With the
+    statistics of :func:`registration_statistics` the residual (12, row-major vec) is
+
+        r = vec(M·L − P̄) / σ,        ½‖r‖² = cost/2 − c/(2σ²)
+
+    so the factor's error equals the direct sum up to a constant, and linearising costs O(1) in N.
+    Jacobian: to first order M(S·Exp(ξ)) = M + s·R_S·G(ξ) with G = [[ω]× + λ·I | v] (the
+    −λ·t_S translation change cancels the scale change of s·t_S), so column j of ∂r/∂ξ is
+    vec(s·R_S·G(e_j)·L)/σ.
+    """
+    name = "point registration factor"
+    sig = _positive(sigma, "sigma", name)
+    L, Pbar, _ = registration_statistics(src, dst, w)
+    gens = np.zeros((7, 3, 4))
+    for j in range(3):
+        gens[j, :, :3] = _skew(np.eye(3)[j])
+        gens[3 + j, j, 3] = 1.0
+    gens[6, :, :3] = np.eye(3)
+    GL = gens @ L  # (7, 3, 4)
+
+    def evaluate(values, jacobians):
+        RS, tS, s = _unpack_sim3(values.atSimilarity3(key_S))
+        M = s * np.hstack([RS, tS[:, None]])
+        r = (M @ L - Pbar).reshape(-1) / sig
+        if not jacobians:
+            return r, None
+        J = (s / sig) * np.einsum("ab,jbc->acj", RS, GL).reshape(12, 7)
+        return r, [J]
+
+    return custom_factor([key_S], 12, (7,), evaluate, name)

@@ -1,0 +1,108 @@
+"""``trophies-graph bench ablation``: the alignment-and-optimisation stage, row by row.
+
+The uncalibrated setting (issue 6): cameras start from the DUSt3R-like up-to-scale poses only
+(``camera_source="dust3r"``; SLAM-like trajectories for the moving cameras of ``ego4``), no rig
+calibration; the world is placed by :func:`trophies_graph.graph.align.initialize_world` and
+refined in one graph (:mod:`trophies_graph.graph.world`). Presets ``static4`` (static ring, scene
+depth) and ``ego4`` (head-mounted cameras), seeds 0–2, median over seeds. Rows (each differs from
+``full`` only by what its name says):
+
+- ``init``: the front-ends and the closed-form alignment, no optimisation;
+- ``per_frame``: HSfM-style, every frame its own problem (own shape, no temporal or contact
+  terms) against the initial cameras, frozen;
+- ``full``: everything (scene points and depth, floor, contact, gravity, temporal terms);
+- ``no_contact``: without the contact terms (planted feet do not slide, sole heights on the
+  floor in contact; the penetration penalty stays);
+- ``no_gravity``: without IMU gravity — neither in the initialisation (the up direction then
+  comes from the people) nor as factors (camera attitude, floor normal vs up);
+- ``no_temporal``: without the constant-velocity priors on roots and joint angles;
+- ``per_frame_scale``: one metric-depth scale per frame (α_t) instead of one per video (each
+  camera's depth source); identical to ``full`` for static cameras, whose depth has one frame.
+
+Columns: the paper's metrics (``trophies_graph.evaluate`` names and conventions) plus
+penetration, foot skating, gravity error and metric scale error; ``wall_s`` is the whole
+``solve`` in this process (numba compiled beforehand).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from trophies_graph import synth
+from trophies_graph.evaluate import evaluate
+from trophies_graph.graph.builder import ProblemConfig
+from trophies_graph.solvers.batch import SolverConfig, initial_estimate, solve
+
+METRICS = ("w_mpjpe_se3_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "pa_mpjpe_mm", "accel_mm", "te_m", "s_te_m",
+           "rra_5", "cca_10", "s_cca_10", "penetration_p95_mm", "foot_skate_mm", "gravity_err_deg",
+           "scale_err_pct", "wall_s")
+ROWS = {
+    "per_frame": {"per_frame": True},
+    "full": {},
+    "no_contact": {"contact": False},
+    "no_gravity": {"gravity": False},
+    "no_temporal": {"temporal": False},
+    "per_frame_scale": {"depth_scale": "per_frame"},
+}
+PRESETS = ("static4", "ego4")
+
+
+def _config(**kw) -> SolverConfig:
+    return SolverConfig(problem=ProblemConfig(camera_source="dust3r", **kw), progress=False)
+
+
+def _row(estimate, truth, wall) -> dict:
+    m = evaluate(estimate, truth)
+    return {**{k: float(m[k]) for k in METRICS if k != "wall_s"}, "wall_s": float(wall)}
+
+
+def run(quick: bool = False, presets=PRESETS, seeds=None, frames: int | None = None) -> dict:
+    seeds = ([0] if quick else [0, 1, 2]) if seeds is None else list(seeds)
+    frames = (100 if quick else 300) if frames is None else frames
+    warm = synth.generate("static4", seed=99, frames=20)
+    solve(warm.session, config=_config())  # compile the kernels outside the timed runs
+    out = {"seeds": seeds, "frames": frames}
+    for preset in presets:
+        rows = {name: [] for name in ("init", *ROWS)}
+        for seed in seeds:
+            scene = synth.generate(preset, seed=seed, frames=frames)
+            t0 = time.perf_counter()
+            est = initial_estimate(scene.session, source="dust3r")
+            rows["init"].append(_row(est, scene.truth, time.perf_counter() - t0))
+            for name, kw in ROWS.items():
+                t0 = time.perf_counter()
+                res = solve(scene.session, config=_config(**kw))
+                rows[name].append(_row(res.estimate, scene.truth, time.perf_counter() - t0))
+        out[preset] = {name: {k: float(np.median([r[k] for r in rs])) for k in METRICS}
+                       for name, rs in rows.items()}
+        out[preset]["_per_seed"] = rows
+    return out
+
+
+_SHOW = (("w_mpjpe_se3_mm", "W-MPJPE", ".1f"), ("wa_mpjpe_mm", "WA-MPJPE", ".1f"), ("pa_mpjpe_mm", "PA-MPJPE", ".1f"),
+         ("accel_mm", "Accel", ".2f"), ("te_m", "TE m", ".3f"), ("s_te_m", "s-TE m", ".3f"), ("rra_5", "RRA@5", ".2f"),
+         ("cca_10", "CCA@10", ".2f"), ("penetration_p95_mm", "pen p95", ".1f"), ("foot_skate_mm", "skate", ".2f"),
+         ("gravity_err_deg", "grav °", ".2f"), ("scale_err_pct", "scale %", ".2f"), ("wall_s", "wall s", ".1f"))
+
+
+def format_table(result: dict) -> str:
+    lines = [f"bench ablation: uncalibrated (DUSt3R-like cameras, SLAM-like trajectories), seeds "
+             f"{result['seeds']}, {result['frames']} frames, median. W-MPJPE: HSfM (SE(3) of the cameras, "
+             "no scale); WA: WHAM chunks; mm, mm/frame² (Accel), mm/frame (skate)"]
+    for preset in PRESETS:
+        if preset not in result:
+            continue
+        lines.append(f"\n{preset}")
+        lines.append(f"{'':<16}" + "".join(f"{label:>10}" for _, label, _ in _SHOW))
+        for row, vals in result[preset].items():
+            if row.startswith("_"):
+                continue
+            lines.append(f"{row:<16}" + "".join(f"{vals[k]:>10{fmt}}" for k, _, fmt in _SHOW))
+        r = result[preset]
+        f, p, nc, i = r["full"], r["per_frame"], r["no_contact"], r["init"]
+        lines.append(f"full ÷ per_frame: W-MPJPE {f['w_mpjpe_se3_mm'] / p['w_mpjpe_se3_mm']:.3f}, Accel "
+                     f"{f['accel_mm'] / p['accel_mm']:.3f};  full ÷ init s-TE {f['s_te_m'] / i['s_te_m']:.3f};  "
+                     f"skate full ÷ no_contact {f['foot_skate_mm'] / nc['foot_skate_mm']:.3f}")
+    return "\n".join(lines)

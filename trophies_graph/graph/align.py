@@ -1,0 +1,603 @@
+"""Closed-form alignment of up-to-scale sources into one metric, gravity-aligned world, scene
+patches from depth sources, and the floor plane.
+
+The world this stage defines (the uncalibrated setting: cameras only from DUSt3R-like poses and
+SLAM-like trajectories): right-handed, **z up** (gravity −z), metres, the floor at z = 0, the
+origin below the people's median position. One up-to-scale camera source frame ``d`` (e.g.
+DUSt3R's) is mapped into it by a similarity ``p_w = s·R·p_d + t`` (:class:`SourceAlignment`):
+
+1. gravity: every camera's IMU gravity (camera frame) rotated into ``d`` by that camera's
+   ``d``-frame pose, averaged; documented fallback without IMU: the people's up direction (mean
+   ankle → shoulder direction of the triangulated keypoints);
+2. scale: the people's bone lengths, triangulated in ``d`` units, against the body model's rest
+   bones at mean shape (median ratio over bones and frames; a body-size prior good to 10–15 %),
+   then corrected by :func:`floor_height_scale` where metric depth sees the floor (the cameras'
+   heights above the people's floor against their metric depth; the graph refines it);
+3. rotation: the smallest rotation taking gravity to −z (yaw stays the source's);
+4. translation: the lowest foot keypoints (5th percentile of heels / toes / ankles − ankle height)
+   on z = 0, the people's median pelvis position at x = y = 0.
+
+Per-camera trajectories (SLAM, moving cameras) get their own similarity into ``d`` by Umeyama
+against the ``d`` keyframes (``align_trajectory``).
+
+Scene patches (:func:`scene_patches`): the valid, confident pixels of every depth source, mapped
+to the world with the initial cameras and scales, voxelised; a voxel seen by ≥ 2 cameras is a
+scene point, and each (view, voxel) pair is one patch summarised by its sufficient statistics
+(weight, camera-frame centroid, mean pixel; see ``factors.alignment.patch_statistics``).
+
+The floor (:func:`fit_floor`): RANSAC over scene points and planted feet with the normal within
+``max_tilt`` of up; a floor that cannot be found is reported (``None``) with a warning and the
+graph then has no plane (documented fallback).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from trophies_graph.body.model import SMPL24_JOINTS
+from trophies_graph.camera import undistort_pixels
+from trophies_graph.errors import InputError
+
+#: Bones (keypoint name pairs) whose lengths give the body scale: limbs and girdles.
+_BONES = (("left_hip", "left_knee"), ("right_hip", "right_knee"), ("left_knee", "left_ankle"),
+          ("right_knee", "right_ankle"), ("left_shoulder", "left_elbow"), ("right_shoulder", "right_elbow"),
+          ("left_elbow", "left_wrist"), ("right_elbow", "right_wrist"), ("left_shoulder", "right_shoulder"),
+          ("left_hip", "right_hip"), ("left_shoulder", "left_hip"), ("right_shoulder", "right_hip"))
+_FEET = ("left_heel", "right_heel", "left_big_toe", "right_big_toe", "left_small_toe", "right_small_toe",
+         "left_foot_index", "right_foot_index")
+
+
+@dataclass
+class SourceAlignment:
+    """Similarity of one source frame into the world: ``p_w = scale·R·p_src + t``."""
+
+    scale: float
+    R: np.ndarray
+    t: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        M = np.eye(4)
+        M[:3, :3] = self.scale * self.R
+        M[:3, 3] = self.t
+        return M
+
+    def poses(self, src_T_c: np.ndarray) -> np.ndarray:
+        """Camera poses (…,4,4) of the source mapped into the world (metric, rigid)."""
+        out = np.array(src_T_c, dtype=np.float64, copy=True)
+        out[..., :3, :3] = self.R @ out[..., :3, :3]
+        out[..., :3, 3] = self.scale * out[..., :3, 3] @ self.R.T + self.t
+        return out
+
+    def points(self, p: np.ndarray) -> np.ndarray:
+        return self.scale * np.asarray(p) @ self.R.T + self.t
+
+    def gtsam_parts(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(R, t', s) of ``gtsam.Similarity3`` (which maps p → s·(R·p + t')): t' = t / s."""
+        return self.R, self.t / self.scale, self.scale
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation R with R·a ∥ b (unit vectors; 180° about any perpendicular axis)."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    v, c = np.cross(a, b), float(a @ b)
+    if c < -1 + 1e-12:
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    V = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + V + V @ V / (1.0 + c)
+
+
+def umeyama_sim3(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(s, R, t) minimising Σ‖s·R·src + t − dst‖² (Umeyama 1991); src, dst (N,3), N ≥ 3."""
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    a, b = src - mu_s, dst - mu_d
+    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
+    D = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[2, 2] = -1
+    R = U @ D @ Vt
+    var = (a ** 2).sum() / len(src)
+    s = float(np.trace(np.diag(S) @ D) / var) if var > 0 else 1.0
+    return s, R, mu_d - s * R @ mu_s
+
+
+def _names_index(names) -> dict:
+    return {n: k for k, n in enumerate(names or ())}
+
+
+def bone_scale(points: np.ndarray, names, rest_points: np.ndarray) -> float:
+    """Metric / source scale from bone lengths: ``points`` (T,K,3) triangulated keypoints in
+    source units (NaN = missing), ``rest_points`` (K,3) the model's keypoints at rest (metres)."""
+    idx = _names_index(names)
+    ratios = []
+    for a, b in _BONES:
+        if a not in idx or b not in idx:
+            continue
+        L = np.linalg.norm(rest_points[idx[a]] - rest_points[idx[b]])
+        l_src = np.linalg.norm(points[:, idx[a]] - points[:, idx[b]], axis=-1)
+        ok = np.isfinite(l_src) & (l_src > 0)
+        if ok.sum() >= 3 and L > 0:
+            ratios.append(L / np.median(l_src[ok]))
+    if not ratios:
+        raise InputError("alignment: no bone of the layout was triangulated in ≥ 3 frames; the "
+                         "metric scale cannot come from the people — give a metric camera source")
+    return float(np.median(ratios))
+
+
+def gravity_from_imu(cameras, src_T_c: np.ndarray) -> np.ndarray | None:
+    """Mean IMU gravity (unit, source frame) of the cameras that have it, or None.
+
+    ``src_T_c`` (C,4,4) static poses in the source (or (C,T,4,4) per frame, matched to per-frame
+    gravity when a camera has it)."""
+    acc = np.zeros(3)
+    n = 0
+    for i, cam in enumerate(cameras):
+        if cam.gravity is None:
+            continue
+        g = np.atleast_2d(np.asarray(cam.gravity, dtype=np.float64))
+        R = np.asarray(src_T_c[i])[..., :3, :3]
+        if R.ndim == 2:
+            acc += R @ g.mean(0)
+        else:
+            m = min(len(R), len(g))
+            acc += np.einsum("tij,tj->i", R[:m], g[:m]) / m
+        n += 1
+    if n == 0 or np.linalg.norm(acc) < 1e-9:
+        return None
+    return acc / np.linalg.norm(acc)
+
+
+def people_up(points: np.ndarray, names) -> np.ndarray | None:
+    """Mean up direction (unit) of triangulated people: ankles → shoulders, (T,K,3) per person."""
+    idx = _names_index(names)
+    need = ("left_ankle", "right_ankle", "left_shoulder", "right_shoulder")
+    if not all(n in idx for n in need):
+        return None
+    feet = np.nanmean(points[:, [idx["left_ankle"], idx["right_ankle"]]], axis=1)
+    top = np.nanmean(points[:, [idx["left_shoulder"], idx["right_shoulder"]]], axis=1)
+    d = top - feet
+    d = d[np.isfinite(d).all(1)]
+    if len(d) < 3:
+        return None
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    m = np.median(d, axis=0)
+    return m / np.linalg.norm(m)
+
+
+def align_source(points_by_person: list[np.ndarray], names, rest_points: np.ndarray,
+                 gravity_src: np.ndarray | None, ankle_height: float) -> SourceAlignment:
+    """The world similarity of a source frame from the people triangulated in it (see module)."""
+    pts = [p for p in points_by_person if np.isfinite(p).any()]
+    if not pts:
+        raise InputError("alignment: nobody was triangulated in the up-to-scale camera source; "
+                         "cannot place the world")
+    scale = bone_scale(np.concatenate(pts), names, rest_points)
+    fallback = gravity_src is None
+    if fallback:
+        up = people_up(np.concatenate(pts), names)
+        if up is None:
+            raise InputError("alignment: no IMU gravity and no upright people to take it from")
+        warnings.warn("alignment: no camera has IMU gravity; the up direction comes from the "
+                      "people (ankles → shoulders), good to a few degrees", stacklevel=2)
+        gravity_src = -up
+    R = rotation_between(gravity_src, np.array([0.0, 0.0, -1.0]))
+    allp = np.concatenate([p.reshape(-1, 3) for p in pts])
+    w = scale * allp @ R.T
+    idx = _names_index(names)
+    feet = [idx[n] for n in _FEET if n in idx]
+    ankles = [idx[n] for n in ("left_ankle", "right_ankle") if n in idx]
+    cat = np.concatenate(pts)
+
+    def low(idx):
+        z = (scale * cat[:, idx].reshape(-1, 3) @ R.T)[:, 2] if idx else np.zeros(0)
+        z = z[np.isfinite(z)]
+        return np.percentile(z, 5) if len(z) >= 5 else None
+
+    floor_z = low(feet)
+    if floor_z is None:
+        floor_z = low(ankles)
+        floor_z = None if floor_z is None else floor_z - ankle_height
+    if floor_z is None:
+        floor_z = float(np.nanmin(w[:, 2]))
+    centre = np.nanmedian(w, axis=0)
+    t = np.array([-centre[0], -centre[1], -floor_z])
+    return SourceAlignment(scale, R, t, {"gravity_from": "people" if fallback else "imu",
+                                         "scale_from": "bones"})
+
+
+def align_trajectory(traj_T_c: np.ndarray, key_frames: np.ndarray, d_T_c_key: np.ndarray) -> SourceAlignment:
+    """Similarity mapping a per-camera trajectory (T,4,4, up to scale) onto keyframe poses of the
+    source ``d`` (Umeyama on camera centres; rotation from centres, or from the rotations when
+    the keyframe centres are nearly collinear)."""
+    key_frames = np.asarray(key_frames)
+    if key_frames.max() >= len(traj_T_c):
+        raise InputError(f"trajectory has {len(traj_T_c)} poses but keyframe {key_frames.max()} is needed")
+    a = traj_T_c[key_frames, :3, 3]
+    b = d_T_c_key[:, :3, 3]
+    # rotation from the pose rotations (robust when the centres barely move)
+    Rs = d_T_c_key[:, :3, :3] @ np.transpose(traj_T_c[key_frames, :3, :3], (0, 2, 1))
+    U, _, Vt = np.linalg.svd(Rs.sum(0))
+    R = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    a0, b0 = a - a.mean(0), b - b.mean(0)
+    den = (a0 ** 2).sum()
+    s = float(np.sum(b0 * (a0 @ R.T)) / den) if den > 1e-12 else 1.0
+    if not s > 0:
+        s = 1.0
+    t = b.mean(0) - s * R @ a.mean(0)
+    return SourceAlignment(s, R, t, {"from": "keyframes"})
+
+
+@dataclass
+class ScenePatches:
+    """Scene points and their per-view patches.
+
+    - ``points`` (N,3) initial world positions (m);
+    - per patch (P patches): ``view`` (P,) index into ``views``, ``point`` (P,) scene point index,
+      ``weight`` (P,) summed confidence, ``centroid`` (P,3) camera-frame centroid in the
+      source's own units, ``pixel`` (P,2) mean original-image pixel, ``spread_px`` (P,) rms pixel
+      distance from the mean;
+    - ``views``: list of (depth source index in ``session.depth``, camera index, frame).
+    """
+
+    points: np.ndarray
+    view: np.ndarray
+    point: np.ndarray
+    weight: np.ndarray
+    centroid: np.ndarray
+    pixel: np.ndarray
+    spread_px: np.ndarray
+    views: list
+
+
+def _view_points(src, n: int, intr):
+    """Camera-frame points (M,3), pixels (M,2), conf (M,) of frame index n of a depth source."""
+    vals = src.values[n]
+    gh, gw = vals.shape[:2]
+    cols, rows = np.meshgrid(np.arange(gw), np.arange(gh))
+    grid = np.stack([cols, rows], -1).reshape(-1, 2).astype(np.float64)
+    uv = grid @ src.to_image[:, :2].T + src.to_image[:, 2]
+    conf = src.conf[n].reshape(-1)
+    if src.kind == "depth":
+        d = vals.reshape(-1)
+        ok = np.isfinite(d) & (conf > 0)
+        rays = undistort_pixels(intr, uv[ok]).rays
+        q = rays / rays[:, 2:3] * d[ok, None]
+    else:
+        p = vals.reshape(-1, 3)
+        ok = np.isfinite(p).all(1) & (conf > 0)
+        q = p[ok]
+    return q, uv[ok], conf[ok]
+
+
+def scene_patches(session, w_T_c: np.ndarray, init_scale: dict, *, voxel: float = 0.3,
+                  max_points: int = 250, conf_quantile: float = 0.2, min_cameras: int = 2) -> ScenePatches | None:
+    """Scene points from the session's depth sources (see module docstring).
+
+    ``w_T_c`` (T,C,4,4) initial cameras; ``init_scale``: depth source index → (N,) initial
+    per-view scale to metres (source units × scale = metres). Pixels below the
+    ``conf_quantile`` of their view's confidence are dropped; person pixels are invalid already.
+    Returns None when no voxel is seen by ``min_cameras`` cameras (a warning says so)."""
+    views, world, cams, pix, conf, q_all, view_of = [], [], [], [], [], [], []
+    for s_idx, src in enumerate(session.depth):
+        i = session.camera_index(src.camera)
+        intr = session.cameras[i].intrinsics
+        for n, t in enumerate(src.frames):
+            q, uv, c = _view_points(src, n, intr)
+            if len(q) == 0:
+                continue
+            keep = c >= np.quantile(c, conf_quantile) if len(c) > 10 else np.ones(len(c), bool)
+            q, uv, c = q[keep], uv[keep], c[keep]
+            T = w_T_c[int(t), i]
+            xw = (init_scale[s_idx][n] * q) @ T[:3, :3].T + T[:3, 3]
+            v = len(views)
+            views.append((s_idx, i, int(t)))
+            world.append(xw)
+            cams.append(np.full(len(q), i))
+            pix.append(uv)
+            conf.append(c)
+            q_all.append(q)
+            view_of.append(np.full(len(q), v))
+    if not views:
+        return None
+    world, cams = np.concatenate(world), np.concatenate(cams)
+    pix, conf, q_all, view_of = map(np.concatenate, (pix, conf, q_all, view_of))
+    vox = np.floor(world / voxel).astype(np.int64)
+    _, vid = np.unique(vox, axis=0, return_inverse=True)
+    vid = vid.reshape(-1)
+    n_vox = vid.max() + 1
+    seen = np.zeros((n_vox, session.n_cameras), bool)
+    seen[vid, cams] = True
+    n_cams = seen.sum(1)
+    members = np.bincount(vid, minlength=n_vox)
+    good = np.where(n_cams >= min_cameras)[0]
+    if len(good) == 0:
+        warnings.warn("scene: no depth voxel is seen by two cameras; no scene points", stacklevel=2)
+        return None
+    order = good[np.lexsort((-members[good], -n_cams[good]))][:max_points]
+    new_id = -np.ones(n_vox, np.int64)
+    new_id[order] = np.arange(len(order))
+    pid = new_id[vid]
+    sel = pid >= 0
+    points = np.zeros((len(order), 3))
+    np.add.at(points, pid[sel], world[sel] * conf[sel, None])
+    wsum = np.bincount(pid[sel], weights=conf[sel], minlength=len(order))
+    points /= wsum[:, None]
+    # patches: (view, point) groups
+    key = view_of[sel] * len(order) + pid[sel]
+    uk, inv = np.unique(key, return_inverse=True)
+    W = np.bincount(inv, weights=conf[sel])
+    cen = np.stack([np.bincount(inv, weights=conf[sel] * q_all[sel, a]) for a in range(3)], 1) / W[:, None]
+    mp = np.stack([np.bincount(inv, weights=conf[sel] * pix[sel, a]) for a in range(2)], 1) / W[:, None]
+    d2 = ((pix[sel] - mp[inv]) ** 2).sum(1)
+    spread = np.sqrt(np.bincount(inv, weights=conf[sel] * d2) / W)
+    return ScenePatches(points, (uk // len(order)).astype(np.int64), (uk % len(order)).astype(np.int64),
+                        W, cen, mp, spread, views)
+
+
+def fit_floor(points: np.ndarray, up=(0.0, 0.0, 1.0), *, threshold: float = 0.03, max_tilt_deg: float = 10.0,
+              iterations: int = 300, min_inliers: int = 8, seed: int = 0):
+    """RANSAC plane (n, d) with n·x + d = 0, n within ``max_tilt_deg`` of ``up`` and pointing up,
+    refined by least squares on the inliers; the lowest such plane wins ties (a floor, not a
+    table top). Returns (n, d, inlier mask) or None (with a warning) when no plane has
+    ``min_inliers`` inliers."""
+    P = np.asarray(points, dtype=np.float64)
+    P = P[np.isfinite(P).all(1)]
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    if len(P) < max(3, min_inliers):
+        warnings.warn(f"floor: {len(P)} candidate points (scene points and planted feet), need "
+                      f"{max(3, min_inliers)}; no floor plane (fallback: no plane factors)", stacklevel=2)
+        return None
+    rng = np.random.default_rng(seed)
+    cos_tilt = np.cos(np.radians(max_tilt_deg))
+    best, best_score = None, (-1, 0.0)
+    for _ in range(iterations):
+        a, b, c = P[rng.choice(len(P), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        if np.linalg.norm(n) < 1e-9:
+            continue
+        n /= np.linalg.norm(n)
+        if n @ up < 0:
+            n = -n
+        if n @ up < cos_tilt:
+            continue
+        d = -n @ a
+        inl = np.abs(P @ n + d) < threshold
+        score = (int(inl.sum()), d)  # more inliers; then the lower plane (larger d for n up)
+        if score > best_score:
+            best, best_score = (n, d, inl), score
+    if best is None or best_score[0] < min_inliers:
+        warnings.warn("floor: RANSAC found no near-horizontal plane with enough support; no floor "
+                      "plane (fallback: no plane factors)", stacklevel=2)
+        return None
+    n, d, inl = best
+    Q = P[inl]
+    mu = Q.mean(0)
+    _, _, Vt = np.linalg.svd(Q - mu)
+    n = Vt[2] if Vt[2] @ up > 0 else -Vt[2]
+    d = -n @ mu
+    inl_all = np.zeros(len(np.asarray(points)), bool)
+    finite = np.isfinite(np.asarray(points, dtype=np.float64)).all(1)
+    inl_all[np.where(finite)[0]] = np.abs(P @ n + d) < threshold
+    return n, float(d), inl_all
+
+
+def floor_height_scale(session, w_T_c: np.ndarray, floor: tuple, *, threshold: float = 0.03,
+                       max_tilt_deg: float = 10.0) -> tuple[float, dict]:
+    """World scale factor k from the camera heights above the floor: metric depth against the
+    people's floor.
+
+    Per view of a metric depth source: its points, rotated into the world orientation and
+    centred on the camera, give the floor (RANSAC, :func:`fit_floor`) and so the camera's metric
+    height H_i; the same camera's height in the current world is h_i = n·C_i + d (``floor`` (n, d)
+    from the planted feet). k = exp(mean log(H_i / h_i)) — every view's depth-scale error
+    averages out. Returns (k, info); k = 1 with ``info["used"] = False`` when no view sees the
+    floor (a warning says why)."""
+    n_w, d_w = np.asarray(floor[0]), float(floor[1])
+    ratios, per_view = [], {}
+    for s_idx, src in enumerate(session.depth):
+        if not src.scale_known:
+            continue
+        i = session.camera_index(src.camera)
+        for n, t in enumerate(src.frames):
+            q, _, _ = _view_points(src, n, session.cameras[i].intrinsics)
+            T = w_T_c[int(t), i]
+            h_i = float(n_w @ T[:3, 3] + d_w)
+            if len(q) < 20 or h_i <= 0.1:
+                continue
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                fl = fit_floor(q @ T[:3, :3].T, n_w, threshold=threshold, max_tilt_deg=max_tilt_deg)
+            if fl is None or fl[1] <= 0:
+                continue
+            ratios.append(fl[1] / h_i)
+            per_view[f"{s_idx}/{int(t)}"] = fl[1] / h_i
+    if not ratios:
+        warnings.warn("alignment: no metric depth view shows the floor; the metric scale stays the "
+                      "people's (bone lengths)", stacklevel=2)
+        return 1.0, {"used": False}
+    k = float(np.exp(np.mean(np.log(ratios))))
+    return k, {"used": True, "per_view": per_view, "spread": float(np.std(np.log(ratios)))}
+
+
+@dataclass
+class WorldInit:
+    """Everything the alignment stage initialises (world frame of the module docstring).
+
+    - ``w_T_c`` (T,C,4,4) initial cameras (static ones repeat), made consistent with the people;
+    - ``alignments``: source frame id → :class:`SourceAlignment` (source → world), the camera
+      source's frame and every per-camera trajectory frame (``slam/<camera>``);
+    - ``camera_source``: the up-to-scale source the cameras came from, ``cameras_frame`` its
+      frame id (the key of its alignment); ``trajectories``: camera
+      index → (T,4,4) per-frame poses in the trajectory's own frame (moving cameras);
+    - ``people``: h → dict(w_T_root, theta, betas) (as ``solvers.batch.initialize``);
+    - ``depth_scale``: depth source index → (N,) initial per-view scale (source units → m);
+    - ``scene``: :class:`ScenePatches` or None; ``floor``: (n (3,), d) or None.
+    """
+
+    w_T_c: np.ndarray
+    alignments: dict
+    camera_source: str
+    cameras_frame: str
+    trajectories: dict
+    people: dict
+    depth_scale: dict
+    scene: ScenePatches | None
+    floor: tuple | None
+    info: dict = field(default_factory=dict)
+
+
+def _source_poses(session, source: str):
+    """(frame id, per camera: static (4,4) | (frames (N,), poses (N,4,4))) of an up-to-scale
+    camera source; every camera must have it and share one frame."""
+    recs = []
+    for cam in session.cameras:
+        if not cam.has_pose(source):
+            raise InputError(f"camera {cam.name!r} has no {source!r} pose; sources: {cam.pose_sources}")
+        recs.append(cam.pose(source))
+    frames = {r.frame for r in recs}
+    if len(frames) != 1:
+        raise InputError(f"camera source {source!r}: the cameras are in {len(frames)} frames "
+                         f"({sorted(frames)}); one joint reconstruction is needed to place them")
+    return frames.pop(), recs
+
+
+def _moving_in_source(session, i: int, rec, T: int):
+    """Per-frame poses (T,4,4) of moving camera i in the camera source's frame, from its own
+    trajectory (any other up-to-scale per-frame source, e.g. SLAM) aligned to the keyframes."""
+    cam = session.cameras[i]
+    keys = rec.frames if rec.frames is not None else np.arange(len(rec.w_T_c))
+    for other in cam.poses:
+        if other is rec or not other.per_frame or other.frames is not None:
+            continue
+        traj = other.w_T_c
+        if len(traj) < T:
+            raise InputError(f"camera {cam.name!r}: trajectory {other.source!r} has {len(traj)} poses, the "
+                             f"session {T} frames; give one pose per frame (or keyframes via 'frames')")
+        A = align_trajectory(traj, keys, rec.w_T_c)
+        return A.poses(traj[:T]), other
+    if len(keys) == T:
+        return rec.w_T_c, None
+    raise InputError(f"moving camera {cam.name!r}: {rec.source!r} gives {len(keys)} keyframes of {T} "
+                     "frames and there is no per-frame trajectory (e.g. 'slam') to fill the others")
+
+
+def _planted_points(session, points_by_person, threshold) -> np.ndarray:
+    """World sole keypoints (heels, toes) of planted feet: contact probability ≥ threshold
+    (all frames' sole keypoints without contact probabilities)."""
+    names = session.keypoint_names
+    sole = [k for k, n in enumerate(names) if n in _FEET]
+    out = []
+    for h, p in enumerate(points_by_person):
+        if not sole:
+            break
+        pts = p[:, sole]
+        if session.contact is not None:
+            pts = pts[np.nan_to_num(session.contact[:, h][:, sole]) >= threshold]
+        out.append(pts.reshape(-1, 3))
+    P = np.concatenate(out) if out else np.zeros((0, 3))
+    return P[np.isfinite(P).all(1)]
+
+
+def initialize_world(session, model, source: str = "dust3r", *, use_imu: bool = True, voxel: float = 0.3,
+                     max_points: int = 250, contact_threshold: float = 0.5) -> WorldInit:
+    """Initial world of the uncalibrated setting (module docstring): cameras from the
+    up-to-scale ``source`` (and per-camera trajectories for moving cameras), people, depth
+    scales, scene patches and the floor. ``use_imu=False`` ignores IMU gravity (up from the
+    people)."""
+    from trophies_graph.graph.init import _rest_keypoints, initialize_people, triangulate
+
+    T, C = session.n_frames, session.n_cameras
+    frame_id, recs = _source_poses(session, source)
+    d_T_c = np.zeros((T, C, 4, 4))
+    traj = {}
+    for i, rec in enumerate(recs):
+        if not rec.per_frame:
+            d_T_c[:, i] = rec.w_T_c
+        else:
+            d_T_c[:, i], other = _moving_in_source(session, i, rec, T)
+            if other is not None:
+                traj[i] = (other.frame, other.w_T_c[:T])
+    intr = [c.intrinsics for c in session.cameras]
+    static = bool(np.all(session.static))
+    cams_d = d_T_c[0] if static else d_T_c
+    tri = [triangulate(session, cams_d, intr, h, max_spread=np.inf, max_jump=np.inf).points
+           for h in range(session.n_people)]
+    rest = _rest_keypoints(model, session.layout, np.zeros(model.n_betas))
+    g_src = gravity_from_imu(session.cameras, np.transpose(d_T_c, (1, 0, 2, 3)) if not static else d_T_c[0]) \
+        if use_imu else None
+    names = session.keypoint_names
+    ankle = float(np.mean([rest[k][1] for k, n in enumerate(names) if n.endswith("_ankle")])) \
+        if any(n.endswith("_ankle") for n in names) else 0.08
+    ankle -= float(np.min(rest[:, 1]))
+    A = align_source(tri, names, rest, g_src, ankle)
+    w_T_c = A.poses(d_T_c)
+    inits = initialize_people(session, model, w_T_c[0] if static else w_T_c, intr, refine_cameras=static)
+    scale_info = {"used": False}
+    if any(d.scale_known for d in session.depth) and inits:
+        # metric scale from the cameras' heights above the people's floor (cameras made
+        # consistent with the people first: a DUSt3R camera's height is off by ~10 %)
+        cams = np.asarray(inits[0].w_T_c)
+        cams = np.repeat(cams[None], T, axis=0) if cams.ndim == 3 else cams
+        feet = _planted_points(session, [r.points for r in inits], contact_threshold)
+        fl = fit_floor(feet) if len(feet) else None
+        if fl is not None:
+            k, scale_info = floor_height_scale(session, cams, fl[:2])
+            if scale_info["used"]:
+                A = SourceAlignment(A.scale * k, A.R, A.t * k, {**A.info, "scale_from": "metric depth"})
+                cams[..., :3, 3] *= k
+                w_T_c = cams
+                inits = initialize_people(session, model, w_T_c[0] if static else w_T_c, intr,
+                                          refine_cameras=static)
+    alignments = {frame_id: A}
+    for i, (fid, poses) in traj.items():
+        # the trajectory's similarity into the world: world ∘ (traj → d)
+        B = align_trajectory(poses, np.arange(T), d_T_c[:, i])
+        alignments[fid] = SourceAlignment(A.scale * B.scale, A.R @ B.R, A.scale * A.R @ B.t + A.t,
+                                          {"from": "keyframes"})
+    people = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
+    if static and inits:
+        w_T_c = np.repeat(np.asarray(inits[0].w_T_c)[None], T, axis=0)
+    # depth scales: metric sources 1; unknown-scale views from a metric view of the same camera
+    # and frame (ratio of median depths), else the camera source's scale
+    depth_scale = {}
+    for s_idx, src in enumerate(session.depth):
+        sc = np.ones(len(src.frames))
+        if not src.scale_known:
+            sc[:] = A.scale
+            for other in session.depth:
+                if other.scale_known and other.camera == src.camera:
+                    for n, t in enumerate(src.frames):
+                        m = np.where(other.frames == t)[0]
+                        if len(m):
+                            z_o = other.values[m[0]] if other.kind == "depth" else other.values[m[0]][..., 2]
+                            z_s = src.values[n] if src.kind == "depth" else src.values[n][..., 2]
+                            if np.isfinite(z_o).any() and np.isfinite(z_s).any():
+                                sc[n] = np.nanmedian(z_o) / np.nanmedian(z_s)
+        depth_scale[s_idx] = sc
+    scene = scene_patches(session, w_T_c, depth_scale, voxel=voxel, max_points=max_points) if session.depth else None
+    # floor from scene points and planted feet of the initial bodies
+    cand = [scene.points] if scene is not None else []
+    if session.contact is not None:
+        feet = [k for k, n in enumerate(names) if n in _FEET]
+        for h, r in enumerate(inits):
+            if feet and np.isfinite(r.points).any():
+                from trophies_graph.body.kinematics import forward_kinematics
+
+                pts = forward_kinematics(model, r.w_T_root, r.theta, r.betas, layout=session.layout).points
+                p = session.contact[:, h][:, feet] >= contact_threshold
+                cand.append(pts[:, feet][p])
+    floor = fit_floor(np.concatenate(cand)) if cand else None
+    if floor is None and not cand:
+        warnings.warn("floor: no scene points and no planted feet; no floor plane (fallback: no plane "
+                      "factors)", stacklevel=2)
+    return WorldInit(w_T_c, alignments, source, frame_id, {i: p for i, (_, p) in traj.items()}, people, depth_scale,
+                     scene, None if floor is None else (floor[0], floor[1]),
+                     {"alignment": A.info, "scale_init": A.scale, "floor_scale": scale_info, "trajectory_frames": {i: f for i, (f, _) in traj.items()}})

@@ -1,0 +1,226 @@
+"""The alignment-stage factor groups of the graph: Sim(3) sources, gravity, scene, floor, contact.
+
+Added by :func:`trophies_graph.graph.builder.build_problem` when the cameras come from an
+up-to-scale source (the uncalibrated setting, :func:`trophies_graph.graph.align.initialize_world`).
+Variables (keys from :mod:`trophies_graph.graph.keys`):
+
+- ``s(k)`` Similarity3 of source frame k (source → world): the camera source's frame (DUSt3R)
+  and every per-camera trajectory frame (SLAM). Camera-source poses enter through
+  ``factors.alignment.sim3_pose_factor`` (static cameras: once; moving cameras: at their
+  keyframes), trajectories through ``scaled_between_factor`` on consecutive frames (only the
+  trajectory's scale enters; a weak prior holds its rotation and origin) with σ =
+  ``trajectory_step`` × the trajectory's stated per-pose σ: a tracker's frame-to-frame motion
+  is far more accurate than its drifting absolute pose. The camera source's
+  Sim(3) has a weak prior at its closed-form value: the gauge (yaw and origin of the world;
+  gravity, metric depth and the bodies fix the rest).
+- ``a(v)`` log-scale of depth view v (a depth source's camera and frame) — the view's Sim(3) is
+  its camera's pose with scale e^a. Metric depth sources (one per camera): prior N(0, rel_error)
+  on a — one ``a`` per source over all its frames with ``depth_scale="global"`` (one scale per
+  video), one per frame with ``"per_frame"`` (the per-frame α_t; the same for a static camera,
+  whose depth has one frame); unknown-scale sources (pointmaps): one per view, weak prior at the
+  initial value.
+- ``p(j)`` scene points: a native projection factor in every camera that has a patch of it
+  (pixel = the patch's mean pixel, σ ``scene_sigma_px``) and, per patch, a depth factor
+  (``log_depth_factor``: log depth of the point in the camera vs the patch centroid's depth
+  times e^a, relative σ ``scene_sigma_depth``; scale-free, so modelling error — a patch is not a
+  point — cannot shrink the world, which a residual in metres would).
+- ``g(0)`` the floor (OrientedPlane3, initialised by RANSAC over scene points and planted feet):
+  per (person, frame) a :class:`factors.plane.PlaneContactBlock` on the foot keypoints (soles —
+  heels, toes — at height 0 weighted by contact probability; penetration of soles and ankles
+  always), heights in units of the world's scale (no pull on the metric scale); the normal tied to
+  up (−gravity) with ``plane_normal_prior``.
+- gravity: ``gtsam.AttitudeFactorPose3`` on every camera with IMU gravity (camera frame), σ the
+  camera's stated ``gravity_sigma``; the closed-form initialisation already puts the world within
+  a few degrees of up, far from the factor's 90° saddle and its antipode.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from factors.alignment import log_depth_factor, scaled_between_factor, sim3_pose_factor
+from factors.plane import PlaneContactBlock, plane_from_nd, plane_normal_prior
+from trophies_graph.body.kinematics import prepare_body
+from trophies_graph.graph import keys as K
+
+_SOLE = ("heel", "big_toe", "small_toe", "foot_index")
+
+
+def sole_keypoints(names) -> np.ndarray:
+    """Indices of the keypoints that touch the floor when a foot is planted (heels, toes)."""
+    return np.array([k for k, n in enumerate(names) if n.startswith(("left_", "right_"))
+                     and n.split("_", 1)[1] in _SOLE], dtype=np.int64)
+
+
+def foot_keypoints_all(names) -> np.ndarray:
+    return np.array([k for k, n in enumerate(names) if n.startswith(("left_", "right_"))
+                     and n.split("_", 1)[1] in _SOLE + ("ankle",)], dtype=np.int64)
+
+
+class _FrameFeet:
+    """World positions of selected keypoints of one person in one frame, with Jacobians wrt
+    (root, θ (reduced), β)."""
+
+    def __init__(self, model, layout, keys, active, idx):
+        self.model, self.layout, self.keys, self.active, self.idx = model, layout, keys, active, idx
+        self.n_theta = 3 * (len(model.joint_names) - 1)
+
+    def __call__(self, values, jacobians):
+        x, q, b = self.keys
+        theta = np.zeros((1, self.n_theta))
+        theta[0, self.active] = values.atVector(q)
+        fk = prepare_body(self.model, self.layout, values.atVector(b)).forward_kinematics(
+            values.atPose3(x).matrix()[None], theta, jacobians)
+        p = fk.points[0, self.idx]
+        if not jacobians:
+            return p, None
+        J = np.concatenate([fk.d_root[0, self.idx], fk.d_theta[0, self.idx][..., self.active],
+                            fk.d_beta[0, self.idx]], axis=-1)
+        return p, J
+
+
+def camera_key_fn(session):
+    """Key of camera i in frame t: one per static camera, one per frame for a moving one."""
+    static = session.static
+    return lambda i, t: K.camera(i, 0 if static[i] else int(t))
+
+
+def add_world(graph, values, session, model, world, config, frames, shape_key, active, units) -> dict:
+    """Add the alignment-stage variables and factors (module docstring) for ``frames``; returns a
+    summary (variable keys per group) for the estimate. ``units``: the world-scale units of the
+    metric contact residuals (``graph.contact.source_units``)."""
+    T, C = session.n_frames, session.n_cameras
+    cam_key = camera_key_fn(session)
+    A = len(active)
+    B = model.n_betas
+    out = {"sim3": {}, "depth_scale": {}, "points": 0, "plane": False}
+    if config.cameras == "variable":
+        _add_cameras_and_scene(graph, values, session, world, config, frames, cam_key, out)
+    # ---------------------------------------------------------------- floor and contact
+    if config.plane and world.floor is not None:
+        gk = K.plane(0)
+        n, d = world.floor
+        values.insert(gk, plane_from_nd(n, d))
+        out["plane"] = True
+        if config.gravity:
+            graph.add(plane_normal_prior(gk, np.array([0.0, 0.0, 1.0]), config.floor_normal_sigma))
+        else:  # the normal must stay determined: a weak prior at its initial value
+            graph.add(plane_normal_prior(gk, np.asarray(n), 0.2))
+        names = session.keypoint_names
+        sole, feet = sole_keypoints(names), foot_keypoints_all(names)
+        if len(feet):
+            sel = np.concatenate([sole, np.setdiff1d(feet, sole)])
+            contact = np.zeros((T, session.n_people, len(sel)))
+            if session.contact is not None and config.contact:
+                contact[..., :len(sole)] = np.nan_to_num(session.contact[:, :, sole], nan=0.0)
+                contact = np.where(contact >= config.contact_threshold, contact, 0.0)
+            for h in range(session.n_people):
+                for t in frames:
+                    if not np.isfinite(session.uv[:, t, h]).any() and not contact[t, h].any():
+                        continue
+                    keys = [K.root(h, t), K.theta(h, t), shape_key(h, t)]
+                    ev = _FrameFeet(model, session.layout, keys, active, sel)
+                    graph.add(PlaneContactBlock(keys, [6, A, B], ev, gk, contact[t, h], config.plane_contact_sigma,
+                                                config.penetration_sigma,
+                                                name=f"floor contact person {h} frame {t}").factor(units))
+    return out
+
+
+def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_key, out):
+    """Sim(3) sources, camera-source and trajectory factors, gravity, depth scales and scene
+    points (camera variables only); fills ``out``."""
+    T = session.n_frames
+    # ---------------------------------------------------------------- Sim(3) of the sources
+    src_index = {fid: n for n, fid in enumerate(world.alignments)}
+    for fid, al in world.alignments.items():
+        R, t, s = al.gtsam_parts()
+        values.insert(K.sim3(src_index[fid]), gtsam.Similarity3(gtsam.Rot3(R), t, s))
+        out["sim3"][fid] = K.sim3(src_index[fid])
+    cam_fid = None
+    for n, cam in enumerate(session.cameras):
+        rec = cam.pose(world.camera_source)
+        cam_fid = rec.frame
+        S = K.sim3(src_index[rec.frame])
+        if not rec.per_frame:
+            graph.add(sim3_pose_factor(S, cam_key(n, 0), rec.w_T_c, rec.sigma_rot, rec.sigma_trans))
+        else:
+            kf = rec.frames if rec.frames is not None else np.arange(len(rec.w_T_c))
+            for m, t in enumerate(kf):
+                if t < T:
+                    graph.add(sim3_pose_factor(S, cam_key(n, t), rec.w_T_c[m], rec.sigma_rot, rec.sigma_trans))
+        if n in world.trajectories:
+            traj = world.trajectories[n]
+            tr_rec = next(p for p in cam.poses if p.per_frame and p.frames is None and p is not rec)
+            St = K.sim3(src_index[tr_rec.frame])
+            for t in frames[:-1]:
+                rel = np.linalg.inv(traj[t]) @ traj[t + 1]
+                graph.add(scaled_between_factor(St, cam_key(n, t), cam_key(n, t + 1), rel,
+                                                config.trajectory_step * tr_rec.sigma_rot,
+                                                config.trajectory_step * tr_rec.sigma_trans))
+            # rotation and origin of a trajectory frame enter no factor: hold them
+            graph.add(gtsam.PriorFactorSimilarity3(St, values.atSimilarity3(St),
+                                                   gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.ones(6), 10.0])))
+    S0 = K.sim3(src_index[cam_fid])
+    graph.add(gtsam.PriorFactorSimilarity3(S0, values.atSimilarity3(S0), gtsam.noiseModel.Diagonal.Sigmas(
+        np.r_[np.full(3, config.gauge_sigma_rot), np.full(3, config.gauge_sigma_trans), config.gauge_sigma_logs])))
+    # ---------------------------------------------------------------- gravity
+    if config.gravity:
+        down = gtsam.Unit3(np.array([0.0, 0.0, -1.0]))
+        for i, cam in enumerate(session.cameras):
+            if cam.gravity is None:
+                continue
+            g = np.atleast_2d(cam.gravity)
+            noise = gtsam.noiseModel.Isotropic.Sigma(2, float(cam.gravity_sigma or np.radians(1.0)))
+            ts = [0] if session.static[i] else [t for t in frames if t < len(g)]
+            for t in ts:
+                graph.add(gtsam.AttitudeFactorPose3(cam_key(i, t), down, noise, gtsam.Unit3(g[t if len(g) > 1 else 0])))
+    # ---------------------------------------------------------------- depth scales and scene
+    scene = world.scene if config.scene else None
+    frame_set = set(int(t) for t in frames)
+    if scene is not None:
+        view_key = {}
+        for v, (s_idx, i, t) in enumerate(scene.views):
+            src = session.depth[s_idx]
+            if src.scale_known and config.depth_scale == "global":
+                k = K.depth_scale(s_idx, 0)
+                view_key[v] = k
+                if not values.exists(k):
+                    values.insert(k, np.zeros(1))
+                    graph.add(gtsam.PriorFactorVector(k, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, src.rel_error)))
+            else:
+                k = K.depth_scale(s_idx, int(t))
+                view_key[v] = k
+                if not values.exists(k):
+                    n = int(np.where(src.frames == t)[0][0])
+                    a0 = np.log(world.depth_scale[s_idx][n])
+                    values.insert(k, np.array([a0]))
+                    sig = src.rel_error if src.scale_known else config.unknown_scale_sigma
+                    graph.add(gtsam.PriorFactorVector(k, np.array([a0]), gtsam.noiseModel.Isotropic.Sigma(1, sig)))
+            out["depth_scale"][(s_idx, int(t))] = k
+        used = np.zeros(len(scene.points), bool)
+        projected = set()
+        for m in range(len(scene.view)):
+            v, j = int(scene.view[m]), int(scene.point[m])
+            s_idx, i, t = scene.views[v]
+            if t not in frame_set:
+                continue
+            lk = K.point(j)
+            if not values.exists(lk):
+                values.insert(lk, gtsam.Point3(*scene.points[j]))
+            used[j] = True
+            graph.add(log_depth_factor(cam_key(i, t), view_key[v], lk, float(scene.centroid[m, 2]),
+                                       config.scene_sigma_depth))
+            if (i, t, j) not in projected:
+                projected.add((i, t, j))
+                intr = session.cameras[i].intrinsics
+                noise = gtsam.noiseModel.Isotropic.Sigma(2, config.scene_sigma_px)
+                z = gtsam.Point2(*scene.pixel[m])
+                if np.any(np.asarray(intr.dist) != 0):
+                    cal = gtsam.Cal3DS2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy, *intr.dist[:4])
+                    graph.add(gtsam.GenericProjectionFactorCal3DS2(z, noise, cam_key(i, t), lk, cal))
+                else:
+                    cal = gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy)
+                    graph.add(gtsam.GenericProjectionFactorCal3_S2(z, noise, cam_key(i, t), lk, cal))
+        out["points"] = int(used.sum())
+        out["point_keys"] = [K.point(j) for j in np.where(used)[0]]
