@@ -1,7 +1,9 @@
-"""Online iSAM2 estimation: accuracy against batch, checkpoint → resume, faults, flat update structure."""
+"""Online iSAM2 estimation: accuracy against batch, the linear factors iSAM2 holds, checkpoint →
+resume, faults, people entering and leaving, cameras as variables."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import gtsam
@@ -14,7 +16,7 @@ from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
 from trophies_graph.graph import keys as K
 from trophies_graph.solvers.batch import SolverConfig, solve
-from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator, run_session
+from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator
 
 T = 80
 
@@ -40,52 +42,102 @@ def online(scene, model):
     return est, results, counters
 
 
+def _truth_head(truth, n):
+    people = [dataclasses.replace(p, w_T_root=p.w_T_root[:n], theta=p.theta[:n], joints=p.joints[:n],
+                                  present=p.present[:n], contact=None if p.contact is None else p.contact[:n])
+              for p in truth.people]
+    return dataclasses.replace(truth, w_T_c=truth.w_T_c[:n], people=people, times=truth.times[:n])
+
+
 def test_online_close_to_batch(scene, model, online):
     est, results, _ = online
     W = est.cfg.warmup
     assert all(r is None for r in results[:W - 1]) and all(r is not None for r in results[W - 1:])
     assert [r.t for r in results[W - 1:]] == list(range(W - 1, T))
     for r in results[W - 1:]:
-        assert r.joints.shape == (1, 24, 3) and np.all(np.isfinite(r.joints)) and r.accepted
+        assert r.joints.shape == (1, 24, 3) and np.all(np.isfinite(r.joints)) and r.accepted and r.present.all()
     times = scene.session.times
     m_on = evaluate(est.online_estimate(times), scene.truth)["w_mpjpe_se3_mm"]
     m_smooth = evaluate(est.finalize(times=times), scene.truth)["w_mpjpe_se3_mm"]
     m_lm = evaluate(est.finalize(batch=True, times=times), scene.truth)["w_mpjpe_se3_mm"]
     m_batch = evaluate(solve(scene.session, model, SolverConfig(progress=False)).estimate,
                        scene.truth)["w_mpjpe_se3_mm"]
-    assert m_on < 1.4 * m_batch, (m_on, m_batch)
-    assert m_smooth < 1.4 * m_batch and m_lm < 1.4 * m_batch
+    # as returned, the 30 warm-up frames (a batch over those frames alone: cameras less accurate
+    # than the whole session's) are 3/8 of this short stream; T=1000 is measured by bench online
+    assert m_on < 1.5 * m_batch, (m_on, m_batch)
+    assert m_smooth < 1.4 * m_batch and m_lm < 1.4 * m_batch, (m_smooth, m_lm, m_batch)
     # the history of returned estimates is what add_frame returned
     np.testing.assert_array_equal(est.history()["joints"][-1], results[-1].joints)
 
 
 def test_update_structure_does_not_grow_with_t(online):
     """Per frame after warm-up: two projector kernel calls of one frame (at the prediction for
-    the pre-fit, at the pre-fitted point for the linearisation), the same factors, and the same
-    number of re-eliminated variables early and late (no relinearisation path back to old
-    frames); iSAM2 holds no Python factor of an online frame (it would copy all Values per call)."""
+    the pre-fit, at the pre-fitted point for the linearisation), three native factors, and the
+    same number of re-eliminated variables early and late (no path back to old frames); iSAM2
+    holds no Python factor at all (it would copy all Values per call)."""
     est, _, counters = online
     W = est.cfg.warmup
     d = lambda a, b, k: counters[b][k] - counters[a][k]  # noqa: E731
     early, late = (W + 5, W + 15), (T - 11, T - 1)
     assert d(*early, "kernel_calls") == d(*late, "kernel_calls") == 20
-    assert d(*early, "factors_added") == d(*late, "factors_added") == 10 * 6
+    assert d(*early, "factors_added") == d(*late, "factors_added") == 10 * 3
     re_early = [c["reeliminated_last"] for c in counters[early[0]:early[1]]]
     re_late = [c["reeliminated_last"] for c in counters[late[0]:late[1]]]
     assert max(re_late) <= max(re_early) <= 16  # a few frames near the top of the tree, never the history
     factors = est.isam.getFactorsUnsafe()
-    custom = [i for i in range(factors.size()) if isinstance(factors.at(i), gtsam.CustomFactor)]
-    n_warm = len([i for i in range(est.graph_all.size()) if isinstance(est.graph_all.at(i), gtsam.CustomFactor)])
-    assert 0 < len(custom) < n_warm  # only the warm-up frames' factors stay nonlinear
+    kinds = {type(factors.at(i)).__name__ for i in range(factors.size()) if factors.at(i) is not None}
+    assert "CustomFactor" not in kinds and "LinearContainerFactor" in kinds, kinds
+
+
+def _hessian(graph, point, keys):
+    order = gtsam.Ordering()
+    for k in keys:
+        order.push_back(k)
+    lin = graph.linearize(point)
+    return lin.hessian(order)
+
+
+def test_linear_factors_are_the_linearised_graph(online):
+    """The native factors iSAM2 got for frame t are the nonlinear factors of that frame (robust
+    loss included) linearised at frame t's pre-fitted point and the returned estimates of t−1,
+    t−2: same information matrix and vector."""
+    est, _, _ = online
+    t = T - 7
+    keys = [K.root(0, s) for s in (t - 2, t - 1, t)] + [K.theta(0, s) for s in (t - 1, t)]
+    hist = est.history()
+    point = gtsam.Values()
+    lp = est.isam.getLinearizationPoint()
+    point.insert(K.root(0, t), lp.atPose3(K.root(0, t)))
+    point.insert(K.theta(0, t), lp.atVector(K.theta(0, t)))
+    for s in (t - 2, t - 1):
+        point.insert(K.root(0, s), gtsam.Pose3(hist["w_T_root"][s, 0]))
+        point.insert(K.theta(0, s), hist["theta"][s, 0][est.active])
+    factors = est.isam.getFactorsUnsafe()
+    ours = gtsam.NonlinearFactorGraph()
+    for i in range(factors.size()):
+        f = factors.at(i)
+        if f is not None and t in {K.describe(k)[2] for k in f.keys()} and \
+                max(K.describe(k)[2] for k in f.keys()) == t:
+            ours.add(f)
+    assert ours.size() == 3
+    prior, cam = est._vars[(0, t)]
+    z, w = est._meas(t, 0)
+    graph = gtsam.NonlinearFactorGraph()
+    for f in est._nonlinear(0, t, prior, est._cam_sets[cam], z, w):
+        graph.add(f)
+    L1, e1 = _hessian(ours, point, keys)
+    L2, e2 = _hessian(graph, point, keys)
+    np.testing.assert_allclose(L1, L2, rtol=1e-8, atol=1e-8 * np.abs(L2).max())
+    np.testing.assert_allclose(e1, e2, rtol=1e-8, atol=1e-8 * np.abs(e2).max())
 
 
 def test_graph_is_well_posed(online):
-    """Priors everywhere: a Gauss–Newton step on the whole online graph and iSAM2 marginals exist."""
+    """Priors everywhere: a Gauss–Newton step on the whole nonlinear graph and iSAM2 marginals exist."""
     est, _, _ = online
     values = est.isam.calculateEstimate()
     params = gtsam.GaussNewtonParams()
     params.setMaxIterations(1)
-    gtsam.GaussNewtonOptimizer(est.graph_all, values, params).optimize()
+    gtsam.GaussNewtonOptimizer(est.nonlinear_graph(), values, params).optimize()
     cov = est.isam.marginalCovariance(K.root(0, T - 1))
     assert np.all(np.linalg.eigvalsh(cov) > 0)
 
@@ -165,7 +217,7 @@ def test_faults_are_handled(scene, model, caplog):
     assert any("rejected" in r.message for r in caplog.records)
     assert any("missing" in r.message for r in caplog.records)
     hist = est.history()
-    assert hist["joints"].shape[0] == T and np.all(np.isfinite(hist["joints"]))
+    assert hist["joints"].shape[0] == T and np.all(np.isfinite(hist["joints"])) and hist["present"].all()
     truth = scene.truth.people[0].joints
     err = np.linalg.norm(hist["joints"] - truth[:, None], axis=-1).mean(axis=(1, 2))  # (T,) m
     assert err[44:50].max() < 0.1          # three cameras keep it on track
@@ -176,23 +228,129 @@ def test_faults_are_handled(scene, model, caplog):
         est.add_frame(T, uv[:, 0, :, :3], conf[:, 0])
 
 
-def test_cameras_variable_and_fixed_lag_run(scene, model):
-    sub = scene.session.subset(frames=range(45))
-    for cfg in (OnlineConfig(cameras="variable"), OnlineConfig(lag=10)):
-        est, res = run_session(sub, model, cfg)
-        assert np.all(np.isfinite(res[-1].joints))
-        e = evaluate(est.online_estimate(sub.times), scene.truth.subset(frames=range(45))
-                     if hasattr(scene.truth, "subset") else _truth_head(scene.truth, 45))
-        assert e["w_mpjpe_se3_mm"] < 40.0
+@pytest.fixture(scope="module")
+def scene2():
+    return synth.generate("static4-2p", seed=0, frames=130)
 
 
-def _truth_head(truth, n):
-    import dataclasses
+def _person_error_mm(joints, truth_joints, mask):
+    err = np.linalg.norm(joints - truth_joints, axis=-1).mean(-1) * 1000
+    return float(err[mask].mean())
 
-    people = [dataclasses.replace(p, w_T_root=p.w_T_root[:n], theta=p.theta[:n], joints=p.joints[:n],
-                                  present=p.present[:n], contact=None if p.contact is None else p.contact[:n])
-              for p in truth.people]
-    return dataclasses.replace(truth, w_T_c=truth.w_T_c[:n], people=people, times=truth.times[:n])
+
+def test_people_enter_after_warmup_leave_and_return(scene2, model):
+    """Person 1 is first detected at frame 50 (after the 30-frame warm-up), leaves at 80 and
+    comes back at 100: it is absent until its entry (shape estimated over its first 10 good
+    frames), tracked as accurately as a person seen from the start, dropped after ``lost_frames``
+    undetected frames (the coasted frames marked absent), and re-enters with the same shape."""
+    s = scene2.session
+    uv, conf = s.uv.copy(), s.conf.copy()
+    uv[:, :50, 1], conf[:, :50, 1] = np.nan, 0.0
+    uv[:, 80:100, 1], conf[:, 80:100, 1] = np.nan, 0.0
+    est = OnlineEstimator.from_session(s, model)
+    res = [est.add_frame(t, uv[:, t], conf[:, t]) for t in range(s.n_frames)]
+    E, L = est.cfg.entry_frames, est.cfg.lost_frames
+    assert est.counter["entries"] == 2 and est.counter["lost"] == 1
+    p1 = est.history()["present"][:, 1]
+    expected = np.zeros(s.n_frames, bool)
+    expected[50:80] = expected[100:] = True
+    np.testing.assert_array_equal(p1, expected)
+    # as returned: absent before the entry, present from the entry frame on, coasting, then absent
+    assert not res[50 + E - 2].present[1] and res[50 + E - 1].present[1]
+    assert res[80 + L - 1].present[1] and not res[80 + L + 1].present[1]
+    assert np.isnan(res[40].joints[1]).all() and np.isfinite(res[70].joints).all()
+    ref = solve(s, model, SolverConfig(progress=False)).estimate   # saw person 1 from frame 0
+    truth = np.stack([p.joints for p in scene2.truth.people], 1)
+    joints = est.history()["joints"]
+    for seg in (slice(60, 80), slice(110, 130)):
+        m = np.zeros(s.n_frames, bool)
+        m[seg] = True
+        ours = _person_error_mm(joints[:, 1], truth[:, 1], m)
+        batch = _person_error_mm(ref.people[1].joints, truth[:, 1], m)
+        assert ours < 1.35 * batch, (seg, ours, batch)
+    # person 0 is undisturbed, and the whole stream evaluates
+    assert _person_error_mm(joints[:, 0], truth[:, 0], np.ones(s.n_frames, bool)) < 50
+    on = est.online_estimate(s.times)
+    assert not on.people[1].present[:50].any()
+    assert np.isfinite(evaluate(on, scene2.truth)["w_mpjpe_se3_mm"])
+
+
+def test_a_new_person_seen_in_one_view_only_waits(scene2, model):
+    """A person only one camera ever sees cannot be triangulated: it never enters, nothing raises,
+    and the other person is tracked as usual."""
+    s = scene2.session.subset(frames=range(60))
+    uv, conf = s.uv.copy(), s.conf.copy()
+    uv[1:, :, 1], conf[1:, :, 1] = np.nan, 0.0
+    est = OnlineEstimator.from_session(s, model)
+    res = [est.add_frame(t, uv[:, t], conf[:, t]) for t in range(60)]
+    assert est.counter["entries"] == 0 and not any(r.present[1] for r in res if r is not None)
+    assert all(r.present[0] for r in res if r is not None)
+    err = np.linalg.norm(est.history()["joints"][:, 0] - scene2.truth.people[0].joints[:60], axis=-1).mean()
+    assert err < 0.06, err
+
+
+def test_frames_with_nobody_before_and_during_the_stream(scene, model):
+    """Frames with nobody advance time: before anybody is seen the warm-up has not started
+    (None); it starts at the first frame where someone is seen by two views; a later stretch
+    with nobody at all is coasted, one frame per call."""
+    s = scene.session
+    uv, conf = s.uv.copy(), s.conf.copy()
+    uv[:, :15], conf[:, :15] = np.nan, 0.0
+    uv[:, 60:66], conf[:, 60:66] = np.nan, 0.0
+    est = OnlineEstimator.from_session(s, model)
+    res = [est.add_frame(t, uv[:, t], conf[:, t]) for t in range(T)]
+    W = est.cfg.warmup
+    assert all(r is None for r in res[:15 + W - 1])
+    assert [r.t for r in res[15 + W - 1:]] == list(range(15 + W - 1, T))
+    p = est.history()["present"][:, 0]
+    assert not p[:15].any() and p[15:].all()
+    err = np.linalg.norm(est.history()["joints"][T - 10:, 0] - scene.truth.people[0].joints[T - 10:], axis=-1)
+    assert err.mean() < 0.06, err.mean()
+
+
+def test_cameras_variable_stay_out_of_the_cliques(scene, model):
+    """Cameras as variables: per frame the same re-elimination count as with frozen cameras (the
+    camera keys are in no frame's clique), camera steps every ``camera_every`` frames, each
+    frame linearised with the cameras of the latest step; the cameras' marginal exists."""
+    cfg = OnlineConfig(cameras="variable", camera_every=10)
+    est = OnlineEstimator.from_session(scene.session, model, cfg)
+    re = []
+    for r in est.stream(scene.session):
+        re.append(est.counter.get("reeliminated_last"))
+    W = cfg.warmup
+    assert est.counter["camera_steps"] == 1 + (T - W) // 10
+    assert max(re[T - 20:]) <= 16
+    cams = est.online_estimate().w_T_c
+    changed = [t for t in range(1, T) if not np.array_equal(cams[t], cams[t - 1])]
+    assert changed == list(range(W, T, 10))         # the steps after frames W−1, W+9, …
+    assert not np.allclose(cams[W - 1], cams[-1], atol=1e-4)   # the cameras moved with the information
+    cov = est.isam.marginalCovariance(K.camera(0))
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    e_var = evaluate(est.online_estimate(scene.session.times), scene.truth)["w_mpjpe_se3_mm"]
+    assert e_var < 40.0
+    frozen = OnlineEstimator.from_session(scene.session, model, OnlineConfig(cameras="frozen"))
+    list(frozen.stream(scene.session))
+    cams_f = frozen.online_estimate().w_T_c
+    assert frozen.counter["camera_steps"] == 0 and (cams_f == frozen.warm["cams"]).all()
+
+
+def test_window_restarts_change_nothing_but_the_tree_size(scene, model, online):
+    """Restarting iSAM2 every 15 frames from the exact marginal of the boundary gives the same
+    returned estimates as one tree (nothing is relinearised), with a bounded tree."""
+    ref, ref_results, _ = online
+    assert ref.cfg.window is None or ref.cfg.window >= T     # the fixture ran with one tree
+    est = OnlineEstimator.from_session(scene.session, model, OnlineConfig(window=15))
+    sizes = []
+    for t, r in enumerate(est.stream(scene.session)):
+        if r is not None:
+            q = ref_results[t]
+            np.testing.assert_allclose(r.joints, q.joints, atol=1e-6, rtol=0)
+            sizes.append(est.isam.getLinearizationPoint().size())
+    assert est.counter["restarts"] == (T - est.cfg.warmup) // 15
+    assert max(sizes[-30:]) <= 2 * (15 + 2) + est.C          # frames since the restart + boundary + cameras
+    assert ref.isam.getLinearizationPoint().size() == 2 * T + est.C
+    np.testing.assert_allclose(est.current_values()["theta"][-1], ref.current_values()["theta"][-1], atol=1e-6)
+    assert np.all(np.isfinite(est.current_values()["w_T_root"]))
 
 
 def test_moving_cameras_and_bad_config_are_refused(model):
@@ -201,11 +359,13 @@ def test_moving_cameras_and_bad_config_are_refused(model):
         OnlineEstimator.from_session(ego, model)
     with pytest.raises(InputError, match="cameras"):
         OnlineConfig(cameras="sometimes")
+    with pytest.raises(InputError, match="entry_frames"):
+        OnlineConfig(entry_frames=1)
 
 
 def test_resume_through_faults_and_recovery(scene, model, tmp_path):
     """Checkpoint in the middle of a burst / re-acquisition: the replay reproduces rejected
-    frames, inserted gaps, re-fits and the forced relinearisations after them."""
+    frames, inserted gaps and re-fits."""
     s = scene.session
     uv, conf = s.uv.copy(), s.conf.copy()
     uv[:, 50:58], conf[:, 50:58] = np.nan, 0.0
@@ -223,3 +383,23 @@ def test_resume_through_faults_and_recovery(scene, model, tmp_path):
     for r, q in zip(out, ref_out[cut:]):
         np.testing.assert_allclose(r.joints, q.joints, atol=1e-6, rtol=0)
     np.testing.assert_allclose(again.history()["joints"], ref.history()["joints"], atol=1e-6, rtol=0)
+
+
+def test_resume_with_people_entering(scene2, model, tmp_path):
+    """A checkpoint while a person waits for its entry window, resumed: the same entries and
+    estimates as the uninterrupted run."""
+    s = scene2.session.subset(frames=range(75))
+    uv, conf = s.uv.copy(), s.conf.copy()
+    uv[:, :45, 1], conf[:, :45, 1] = np.nan, 0.0
+    ref = OnlineEstimator.from_session(s, model)
+    ref_out = [ref.add_frame(t, uv[:, t], conf[:, t]) for t in range(75)]
+    est = OnlineEstimator.from_session(s, model)
+    for t in range(50):
+        est.add_frame(t, uv[:, t], conf[:, t])
+    est.save_checkpoint(tmp_path / "c.npz")
+    again = OnlineEstimator.resume(tmp_path / "c.npz", s.cameras, model)
+    out = [again.add_frame(t, uv[:, t], conf[:, t]) for t in range(50, 75)]
+    assert again.counter["entries"] == 1
+    for r, q in zip(out, ref_out[50:]):
+        np.testing.assert_array_equal(r.present, q.present)
+        np.testing.assert_allclose(np.nan_to_num(r.joints), np.nan_to_num(q.joints), atol=1e-6, rtol=0)
