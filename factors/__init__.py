@@ -6,4 +6,7 @@
   frame seen by all cameras), the geometry supplied by an injected projector.
 - :mod:`factors.smoothness`: constant-velocity (second-difference) priors for poses and vectors.
 - :mod:`factors.limits`: one-sided (hinge) bounds on vector components.
+- :mod:`factors.displacement`: weighted displacement of injected points between two states.
+- :mod:`factors.alignment`: Sim(3) source frames (poses, scaled relative poses), log depth.
+- :mod:`factors.plane`: contact and penetration against an ``OrientedPlane3``, normal prior.
 """

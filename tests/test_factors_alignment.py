@@ -1,6 +1,6 @@
 """Contract tests of the alignment, scene-point and ground-plane factors (factors/alignment.py,
-factors/plane.py): gtsam conventions, manifold Jacobians, sufficient statistics, tiny LM
-problems that recover a known ground truth, and bad input."""
+factors/plane.py), the world-scale units of ``custom_factor``: gtsam conventions, manifold
+Jacobians, scale invariance, tiny LM problems that recover a known ground truth, bad input."""
 
 from __future__ import annotations
 
@@ -8,9 +8,7 @@ import gtsam
 import numpy as np
 import pytest
 
-from factors.alignment import (patch_statistics, point_registration_factor, ray_sqrt_info,
-                               registration_statistics, scaled_between_factor, scaled_point_factor,
-                               sim3_pose_factor)
+from factors.alignment import log_depth_factor, scaled_between_factor, sim3_pose_factor
 from factors.jacobians import FactorShapeError
 from factors.plane import (PlaneContactBlock, plane_from_nd, plane_normal_prior, plane_to_nd,
                            signed_height)
@@ -166,145 +164,12 @@ def test_scaled_between_factor_recovers_scale():
 
 # --------------------------------------------------------------------------- scaled point
 
-@pytest.mark.parametrize("case", ["iso", "aniso", "sqrt_info", "const_cam", "far_scale", "near_pi"])
-def test_scaled_point_factor_contract(case):
-    rng = np.random.default_rng(["iso", "aniso", "sqrt_info", "const_cam", "far_scale", "near_pi"].index(case) + 80)
-    v = gtsam.Values()
-    T = _pose(rng, np.pi - 1e-3 if case == "near_pi" else None)
-    a = np.array([3.0 if case == "far_scale" else 0.4])
-    q = np.array([0.3, -0.2, 2.5])
-    v.insert(A(0), a)
-    v.insert(L(0), rng.normal(size=3))
-    kw = {"iso": dict(sigma=0.05), "aniso": dict(sigma=[0.01, 0.02, 0.2]),
-          "sqrt_info": dict(sqrt_info=ray_sqrt_info(q, 0.01, 0.3)), "const_cam": dict(sigma=0.05),
-          "far_scale": dict(sigma=0.05), "near_pi": dict(sigma=0.05)}[case]
-    if case == "const_cam":
-        f = scaled_point_factor(None, A(0), L(0), q, w_T_c=T.matrix(), **kw)
-    else:
-        v.insert(X(0), T)
-        f = scaled_point_factor(X(0), A(0), L(0), q, **kw)
-    check_factor(f, v, rtol=1e-5, atol=1e-6)
-    if "sigma" in kw and np.ndim(kw["sigma"]) == 0:  # isotropic: the brief's world-frame residual
-        l = v.atPoint3(L(0))
-        e = T.rotation().matrix() @ (np.exp(a[0]) * q) + T.translation() - l
-        assert f.error(v) == pytest.approx(0.5 * e @ e / kw["sigma"] ** 2, rel=1e-12)
-
-
-def test_ray_sqrt_info_weights_the_ray():
-    q = np.array([0.0, 0.0, 2.0])
-    W = ray_sqrt_info(q, 0.01, 0.3)
-    np.testing.assert_allclose(W @ np.array([0, 0, 0.3]), [0, 0, 1.0], atol=1e-12)
-    np.testing.assert_allclose(W @ np.array([0.01, 0, 0]), [1.0, 0, 0], atol=1e-12)
-
-
-def test_patch_sufficient_statistics_identity():
-    rng = np.random.default_rng(30)
-    q = rng.normal(size=(200, 3)) * 0.1 + np.array([0.2, 0.1, 3.0])
-    w = rng.uniform(0.1, 1.0, size=200)
-    W, qbar, spread = patch_statistics(q, w)
-    S = _sim3(rng, 4.3)
-    l = rng.normal(size=3)
-    direct = sum(wn * np.sum((S.transformFrom(qn) - l) ** 2) for qn, wn in zip(q, w))
-    s = S.scale()
-    assert direct == pytest.approx(W * np.sum((S.transformFrom(qbar) - l) ** 2) + s * s * spread, rel=1e-12)
-    # and through the factor: one factor at q̄ with σ/√W is the patch's cost minus the spread term
-    T, a = _pose(rng), np.array([np.log(4.3)])
-    v = gtsam.Values()
-    v.insert(X(0), T)
-    v.insert(A(0), a)
-    v.insert(L(0), l)
-    sigma = 0.02
-    f = scaled_point_factor(X(0), A(0), L(0), qbar, sigma / np.sqrt(W))
-    Rc, tc = T.rotation().matrix(), T.translation()
-    direct = sum(wn * np.sum((Rc @ (4.3 * qn) + tc - l) ** 2) for qn, wn in zip(q, w)) / sigma ** 2
-    assert 2 * f.error(v) == pytest.approx(direct - 4.3 ** 2 * spread / sigma ** 2, rel=1e-10)
-
-
-def test_scaled_point_factor_recovers_view_scale():
-    """Two known cameras see 6 scene points; view 0's scale is known (a = 0), view 1's (e^a = 1.8)
-    and the points are recovered."""
-    rng = np.random.default_rng(40)
-    cams = [gtsam.Pose3(gtsam.Rot3(), np.array([0.0, 0, -4])),
-            gtsam.Pose3(gtsam.Rot3.Ry(0.4), np.array([1.5, 0, -3.6]))]
-    pts = rng.uniform(-1, 1, size=(6, 3))
-    a_true = [0.0, np.log(1.8)]
-    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    g.add(gtsam.PriorFactorVector(A(0), np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, 1e-6)))
-    for i, (T, a) in enumerate(zip(cams, a_true)):
-        v.insert(A(i), np.zeros(1))
-        for j, l in enumerate(pts):
-            q = T.transformTo(l) / np.exp(a)
-            g.add(scaled_point_factor(None, A(i), L(j), q, 0.01, w_T_c=T.matrix()))
-    for j, l in enumerate(pts):
-        v.insert(L(j), l + 0.2 * rng.normal(size=3))
-    out = gtsam.LevenbergMarquardtOptimizer(g, v).optimize()
-    assert np.exp(out.atVector(A(1))[0]) == pytest.approx(1.8, rel=1e-6)
-    for j, l in enumerate(pts):
-        np.testing.assert_allclose(out.atPoint3(L(j)), l, atol=1e-6)
-
-
-# --------------------------------------------------------------------------- registration
-
-@pytest.mark.parametrize("scale", [1.3, 60.0, 0.02])
-def test_point_registration_factor_contract_and_identity(scale):
-    rng = np.random.default_rng(int(scale * 100))
-    src = rng.normal(size=(500, 3))
-    dst = rng.normal(size=(500, 3)) * 2 + 1
-    w = rng.uniform(0, 1, size=500)
-    sigma = 0.05
-    f = point_registration_factor(S_(0), src, dst, w, sigma)
-    _, _, c = registration_statistics(src, dst, w)
-    for angle in (None, np.pi - 1e-3):
-        S = _sim3(rng, scale, angle)
-        v = gtsam.Values()
-        v.insert(S_(0), S)
-        check_factor(f, v, rtol=1e-5, atol=1e-6)
-        direct = sum(wn * np.sum((S.transformFrom(q) - p) ** 2) for q, p, wn in zip(src, dst, w))
-        assert f.error(v) + c / (2 * sigma ** 2) == pytest.approx(direct / (2 * sigma ** 2), rel=1e-9)
-
-
-def test_point_registration_coplanar_points_stay_exact():
-    rng = np.random.default_rng(50)
-    src = np.column_stack([rng.normal(size=(100, 2)), np.zeros(100)])  # Q is rank 3
-    S_true = _sim3(rng, 2.0)
-    dst = np.array([S_true.transformFrom(q) for q in src])
-    w = np.ones(100)
-    f = point_registration_factor(S_(0), src, dst, w, 0.01)
-    _, _, c = registration_statistics(src, dst, w)
-    S = _sim3(rng, 0.7)
-    v = gtsam.Values()
-    v.insert(S_(0), S)
-    direct = sum(np.sum((S.transformFrom(q) - p) ** 2) for q, p in zip(src, dst))
-    assert f.error(v) + c / (2 * 0.01 ** 2) == pytest.approx(direct / (2 * 0.01 ** 2), rel=1e-9)
-    # rank-3 statistics still pin all 7 dof: LM from a perturbed start returns to the truth
-    start = gtsam.Values()
-    start.insert(S_(0), S_true.compose(gtsam.Similarity3.Expmap(np.array([0.2, -0.1, 0.3, 0.5, 0.2, -0.4, 0.3]))))
-    out = gtsam.LevenbergMarquardtOptimizer(_graph(f), start).optimize()
-    np.testing.assert_allclose(out.atSimilarity3(S_(0)).matrix(), S_true.matrix(), atol=1e-7)
-
-
 def _graph(*factors):
     g = gtsam.NonlinearFactorGraph()
     for f in factors:
         g.add(f)
     return g
 
-
-def test_point_registration_recovers_similarity_from_noisy_points():
-    rng = np.random.default_rng(51)
-    S_true = gtsam.Similarity3(_rot(rng), np.array([1.0, 2.0, -0.5]), 0.35)
-    src = rng.uniform(-3, 3, size=(3000, 3))
-    dst = np.array([S_true.transformFrom(q) for q in src]) + 0.01 * rng.normal(size=(3000, 3))
-    f = point_registration_factor(S_(0), src, dst, np.ones(3000), 0.01)
-    v = gtsam.Values()
-    v.insert(S_(0), gtsam.Similarity3())
-    S = gtsam.LevenbergMarquardtOptimizer(_graph(f), v).optimize().atSimilarity3(S_(0))
-    assert S.scale() == pytest.approx(0.35, rel=1e-3)
-    err = np.array([S.transformFrom(q) - S_true.transformFrom(q) for q in src[:50]])
-    assert np.abs(err).max() < 2e-3  # 10 mm point noise averaged over 3000 points
-
-
-# --------------------------------------------------------------------------- plane contact
 
 def _point_evaluator(keys):
     """World points that are Point3 variables (so the evaluator Jacobian is the identity)."""
@@ -419,28 +284,10 @@ def test_bad_input_raises_named_errors():
         sim3_pose_factor(S_(0), X(0), T, 0.0, 0.1)
     with pytest.raises(FactorShapeError, match="sigma_trans"):
         scaled_between_factor(S_(0), X(0), X(1), T, 0.1, -1.0)
-    with pytest.raises(FactorShapeError, match="q has shape"):
-        scaled_point_factor(X(0), A(0), L(0), np.zeros(2), 0.1)
-    with pytest.raises(FactorShapeError, match="sigma must be"):
-        scaled_point_factor(X(0), A(0), L(0), np.ones(3), [0.1, 0.0, 0.1])
-    with pytest.raises(FactorShapeError, match="exactly one of sigma"):
-        scaled_point_factor(X(0), A(0), L(0), np.ones(3))
-    with pytest.raises(FactorShapeError, match="sqrt_info is singular"):
-        scaled_point_factor(X(0), A(0), L(0), np.ones(3), sqrt_info=np.zeros((3, 3)))
-    with pytest.raises(FactorShapeError, match="not both"):
-        scaled_point_factor(X(0), A(0), L(0), np.ones(3), 0.1, w_T_c=T)
-    with pytest.raises(FactorShapeError, match="w_T_c is not rigid"):
-        scaled_point_factor(None, A(0), L(0), np.ones(3), 0.1, w_T_c=bad)
-    with pytest.raises(FactorShapeError, match="dst has shape"):
-        point_registration_factor(S_(0), np.zeros((5, 3)), np.zeros((4, 3)), np.ones(5), 0.1)
-    with pytest.raises(FactorShapeError, match="w must be"):
-        point_registration_factor(S_(0), np.zeros((5, 3)), np.zeros((5, 3)), -np.ones(5), 0.1)
-    with pytest.raises(FactorShapeError, match="src contains NaN"):
-        point_registration_factor(S_(0), np.full((5, 3), np.nan), np.zeros((5, 3)), np.ones(5), 0.1)
-    with pytest.raises(FactorShapeError, match="sigma"):
-        point_registration_factor(S_(0), np.ones((5, 3)), np.zeros((5, 3)), np.ones(5), 0.0)
-    with pytest.raises(FactorShapeError, match="w must be"):
-        patch_statistics(np.ones((3, 3)), np.zeros(3))
+    with pytest.raises(FactorShapeError, match="depth must be"):
+        log_depth_factor(X(0), A(0), L(0), float("nan"), 0.1)
+    with pytest.raises(FactorShapeError, match="sigma_rel"):
+        log_depth_factor(X(0), A(0), L(0), 2.0, 0.0)
     with pytest.raises(FactorShapeError, match="contact_weights"):
         PlaneContactBlock([], [], None, L(0), [1.0, -0.5], 0.01, 0.01)
     with pytest.raises(FactorShapeError, match="sigma_penetration"):
@@ -463,8 +310,6 @@ def test_contact_block_rejects_a_wrong_evaluator_shape():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_log_depth_factor_contract_and_scale_invariance(seed):
-    from factors.alignment import log_depth_factor
-
     rng = np.random.default_rng(seed)
     c = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, 0.5, 3)), rng.normal(0, 2, 3))
     p_c = np.array([rng.normal(0, 1), rng.normal(0, 1), rng.uniform(2, 8)])

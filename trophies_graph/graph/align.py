@@ -7,8 +7,9 @@ origin below the people's median position. One up-to-scale camera source frame `
 DUSt3R's) is mapped into it by a similarity ``p_w = s·R·p_d + t`` (:class:`SourceAlignment`):
 
 1. gravity: every camera's IMU gravity (camera frame) rotated into ``d`` by that camera's
-   ``d``-frame pose, averaged; documented fallback without IMU: the people's up direction (mean
-   ankle → shoulder direction of the triangulated keypoints);
+   ``d``-frame pose, averaged; documented fallbacks without IMU: the people's up direction
+   (median lower body → shoulders of the triangulated keypoints), else the cameras' mean up
+   (−y of cameras held upright) — each with a warning;
 2. scale: the people's bone lengths, triangulated in ``d`` units, against the body model's rest
    bones at mean shape (median ratio over bones and frames; a body-size prior good to 10–15 %),
    then corrected by :func:`floor_height_scale` where metric depth sees the floor (the cameras'
@@ -25,8 +26,8 @@ to the world with the initial cameras and scales, voxelised; a voxel seen by ≥
 scene point, and each (view, voxel) pair is one patch summarised by its sufficient statistics
 (weight, camera-frame centroid, mean pixel; see ``factors.alignment.patch_statistics``).
 
-The floor (:func:`fit_floor`): RANSAC over scene points and planted feet with the normal within
-``max_tilt`` of up; a floor that cannot be found is reported (``None``) with a warning and the
+The floor (:func:`fit_floor`): RANSAC over the planted feet (else the scene points) with the
+normal within ``max_tilt`` of up; a floor that cannot be found is reported (``None``) with a warning and the
 graph then has no plane (documented fallback).
 """
 
@@ -156,25 +157,38 @@ def gravity_from_imu(cameras, src_T_c: np.ndarray) -> np.ndarray | None:
 
 
 def people_up(points: np.ndarray, names) -> np.ndarray | None:
-    """Mean up direction (unit) of triangulated people: ankles → shoulders, (T,K,3) per person."""
+    """Median up direction (unit) of triangulated people (T,K,3): lower body (ankles, else
+    knees, else hips) → shoulders, over the frames that have both; None with < 3 frames."""
     idx = _names_index(names)
-    need = ("left_ankle", "right_ankle", "left_shoulder", "right_shoulder")
-    if not all(n in idx for n in need):
+    pairs = [("left_shoulder", "right_shoulder")]
+    if not all(n in idx for n in pairs[0]):
         return None
-    feet = np.nanmean(points[:, [idx["left_ankle"], idx["right_ankle"]]], axis=1)
     top = np.nanmean(points[:, [idx["left_shoulder"], idx["right_shoulder"]]], axis=1)
-    d = top - feet
-    d = d[np.isfinite(d).all(1)]
-    if len(d) < 3:
-        return None
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    m = np.median(d, axis=0)
+    for lo in ("ankle", "knee", "hip"):
+        ks = [idx[f"{side}_{lo}"] for side in ("left", "right") if f"{side}_{lo}" in idx]
+        if not ks:
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            d = top - np.nanmean(points[:, ks], axis=1)
+        d = d[np.isfinite(d).all(1)]
+        if len(d) >= 3:
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            m = np.median(d, axis=0)
+            return m / np.linalg.norm(m)
+    return None
+
+
+def cameras_up(src_T_c: np.ndarray) -> np.ndarray:
+    """Mean up direction of cameras held upright (OpenCV −y axis), (…,4,4) poses."""
+    m = -np.asarray(src_T_c)[..., :3, 1].reshape(-1, 3).mean(0)
     return m / np.linalg.norm(m)
 
 
 def align_source(points_by_person: list[np.ndarray], names, rest_points: np.ndarray,
-                 gravity_src: np.ndarray | None, ankle_height: float) -> SourceAlignment:
-    """The world similarity of a source frame from the people triangulated in it (see module)."""
+                 gravity_src: np.ndarray | None, ankle_height: float, src_T_c=None) -> SourceAlignment:
+    """The world similarity of a source frame from the people triangulated in it (see module);
+    without gravity and upright people, the cameras' mean up (``src_T_c``, held upright)."""
     pts = [p for p in points_by_person if np.isfinite(p).any()]
     if not pts:
         raise InputError("alignment: nobody was triangulated in the up-to-scale camera source; "
@@ -183,10 +197,15 @@ def align_source(points_by_person: list[np.ndarray], names, rest_points: np.ndar
     fallback = gravity_src is None
     if fallback:
         up = people_up(np.concatenate(pts), names)
-        if up is None:
+        if up is not None:
+            warnings.warn("alignment: no camera has IMU gravity; the up direction comes from the "
+                          "people (lower body → shoulders), good to a few degrees", stacklevel=2)
+        elif src_T_c is not None:
+            up = cameras_up(src_T_c)
+            warnings.warn("alignment: no IMU gravity and too few upright people triangulated; the up "
+                          "direction is the cameras' mean up (cameras held upright)", stacklevel=2)
+        else:
             raise InputError("alignment: no IMU gravity and no upright people to take it from")
-        warnings.warn("alignment: no camera has IMU gravity; the up direction comes from the "
-                      "people (ankles → shoulders), good to a few degrees", stacklevel=2)
         gravity_src = -up
     R = rotation_between(gravity_src, np.array([0.0, 0.0, -1.0]))
     allp = np.concatenate([p.reshape(-1, 3) for p in pts])
@@ -209,7 +228,7 @@ def align_source(points_by_person: list[np.ndarray], names, rest_points: np.ndar
         floor_z = float(np.nanmin(w[:, 2]))
     centre = np.nanmedian(w, axis=0)
     t = np.array([-centre[0], -centre[1], -floor_z])
-    return SourceAlignment(scale, R, t, {"gravity_from": "people" if fallback else "imu",
+    return SourceAlignment(scale, R, t, {"gravity_from": "people/cameras" if fallback else "imu",
                                          "scale_from": "bones"})
 
 
@@ -477,10 +496,7 @@ def _moving_in_source(session, i: int, rec, T: int):
     for other in cam.poses:
         if other is rec or not other.per_frame or other.frames is not None:
             continue
-        traj = other.w_T_c
-        if len(traj) < T:
-            raise InputError(f"camera {cam.name!r}: trajectory {other.source!r} has {len(traj)} poses, the "
-                             f"session {T} frames; give one pose per frame (or keyframes via 'frames')")
+        traj = other.w_T_c  # one pose per frame (the Session checks it)
         A = align_trajectory(traj, keys, rec.w_T_c)
         return A.poses(traj[:T]), other
     if len(keys) == T:
@@ -537,7 +553,7 @@ def initialize_world(session, model, source: str = "dust3r", *, use_imu: bool = 
     ankle = float(np.mean([rest[k][1] for k, n in enumerate(names) if n.endswith("_ankle")])) \
         if any(n.endswith("_ankle") for n in names) else 0.08
     ankle -= float(np.min(rest[:, 1]))
-    A = align_source(tri, names, rest, g_src, ankle)
+    A = align_source(tri, names, rest, g_src, ankle, d_T_c)
     w_T_c = A.poses(d_T_c)
     inits = initialize_people(session, model, w_T_c[0] if static else w_T_c, intr, refine_cameras=static)
     scale_info = {"used": False}
@@ -584,20 +600,36 @@ def initialize_world(session, model, source: str = "dust3r", *, use_imu: bool = 
         depth_scale[s_idx] = sc
     scene = scene_patches(session, w_T_c, depth_scale, voxel=voxel, max_points=max_points) if session.depth else None
     # floor from scene points and planted feet of the initial bodies
-    cand = [scene.points] if scene is not None else []
+    # floor: the planted feet of the initial bodies (the people's contact with it, precise to
+    # the triangulation), else the scene points (their heights carry the depth-scale error)
+    cand = []
     if session.contact is not None:
+        from trophies_graph.body.kinematics import forward_kinematics
+
         feet = [k for k, n in enumerate(names) if n in _FEET]
         for h, r in enumerate(inits):
-            if feet and np.isfinite(r.points).any():
-                from trophies_graph.body.kinematics import forward_kinematics
-
+            if feet:
                 pts = forward_kinematics(model, r.w_T_root, r.theta, r.betas, layout=session.layout).points
-                p = session.contact[:, h][:, feet] >= contact_threshold
-                cand.append(pts[:, feet][p])
+                p = np.nan_to_num(session.contact[:, h][:, feet]) >= contact_threshold
+                cand.append(pts[:, feet][p & r.present[:, None]])
+    cand = [c for c in cand if len(c)]
+    if sum(len(c) for c in cand) < 8 and scene is not None:
+        cand = [scene.points]
     floor = fit_floor(np.concatenate(cand)) if cand else None
     if floor is None and not cand:
         warnings.warn("floor: no scene points and no planted feet; no floor plane (fallback: no plane "
                       "factors)", stacklevel=2)
+    if floor is not None:  # put the floor at z = 0: shift the whole world by its height
+        dz = floor[1] / floor[0][2]
+        w_T_c = w_T_c.copy()
+        w_T_c[..., 2, 3] += dz
+        for p in people.values():
+            p["w_T_root"] = p["w_T_root"].copy()
+            p["w_T_root"][..., 2, 3] += dz
+        if scene is not None:
+            scene.points[:, 2] += dz
+        alignments = {f: SourceAlignment(a.scale, a.R, a.t + [0.0, 0.0, dz], a.info) for f, a in alignments.items()}
+        floor = (floor[0], float(floor[1] - floor[0][2] * dz))
     return WorldInit(w_T_c, alignments, source, frame_id, {i: p for i, (_, p) in traj.items()}, people, depth_scale,
                      scene, None if floor is None else (floor[0], floor[1]),
                      {"alignment": A.info, "scale_init": A.scale, "floor_scale": scale_info, "trajectory_frames": {i: f for i, (f, _) in traj.items()}})

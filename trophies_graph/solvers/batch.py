@@ -65,16 +65,22 @@ def initial_cameras(cameras, source: str = "rig") -> tuple[np.ndarray, tuple[flo
 
 
 def elimination_ordering(problem: Problem) -> gtsam.Ordering:
-    """Frames in time order (each person's root and θ), then the global variables (shapes,
-    cameras): the chain is banded, so eliminating along it keeps cliques small (measured ~15 %
-    faster than COLAMD on static4)."""
+    """Scene points, then frames in time order (each person's root and θ, moving cameras), then
+    the global variables (shapes, static cameras, Sim(3)s, plane): the chain is banded, so
+    eliminating along it keeps cliques small (measured ~15 % faster than COLAMD on static4)."""
     ordering, seen = gtsam.Ordering(), set()
-    frame_keys = []
+    values = problem.values
+    n_cams = problem.w_T_c_fixed.shape[-3]
+    # scene points first (each touches a few cameras), then frame by frame (people and the
+    # frame's moving cameras), then the global variables
+    frame_keys = [k for k in values.keys() if K.describe(k)[0] == "point"]
     for t in problem.frames:
         for h in problem.people:
             frame_keys += [K.root(h, int(t)), K.theta(h, int(t))]
             if problem.config.per_frame:
                 frame_keys.append(K.shape(h, int(t)))
+        if t > 0:
+            frame_keys += [k for k in (K.camera(i, int(t)) for i in range(n_cams)) if values.exists(k)]
     for k in frame_keys:
         ordering.push_back(k)
         seen.add(k)
