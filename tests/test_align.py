@@ -18,8 +18,7 @@ from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
 from trophies_graph.graph import keys as K
-from trophies_graph.graph.align import (fit_floor, floor_height_scale, initialize_world, rotation_between,
-                                        umeyama_sim3)
+from trophies_graph.graph.align import fit_floor, floor_height_scale, initialize_world, rotation_between
 from trophies_graph.graph.builder import ProblemConfig, build_problem
 from trophies_graph.metrics import align_cameras
 from trophies_graph.solvers.batch import SolverConfig, solve
@@ -36,7 +35,7 @@ def _cfg(**kw):
     return SolverConfig(ProblemConfig(camera_source="dust3r", **kw), progress=False)
 
 
-def test_rotation_between_and_umeyama_are_exact():
+def test_rotation_between_is_exact():
     rng = np.random.default_rng(0)
     for _ in range(5):
         a, b = rng.normal(size=3), rng.normal(size=3)
@@ -45,13 +44,6 @@ def test_rotation_between_and_umeyama_are_exact():
         np.testing.assert_allclose(R @ (a / np.linalg.norm(a)), b / np.linalg.norm(b), atol=1e-12)
     R = rotation_between(np.array([0, 0, 1.0]), np.array([0, 0, -1.0]))  # antipodal
     np.testing.assert_allclose(R @ [0, 0, 1.0], [0, 0, -1.0], atol=1e-12)
-    src = rng.normal(size=(20, 3))
-    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    Q *= np.sign(np.linalg.det(Q))
-    s, R, t = umeyama_sim3(src, 2.5 * src @ Q.T + [1, 2, 3])
-    assert s == pytest.approx(2.5, rel=1e-12)
-    np.testing.assert_allclose(R, Q, atol=1e-12)
-    np.testing.assert_allclose(t, [1, 2, 3], atol=1e-12)
 
 
 def test_fit_floor_finds_the_lowest_horizontal_plane_and_warns_without_one():
@@ -89,20 +81,29 @@ def test_initialize_world_is_metric_and_upright(static4):
     ang = np.degrees(np.arccos(np.clip(np.sum(up_est * up_true, axis=1), -1, 1)))
     assert np.all(ang < 2.0)
     n, d = w.floor
-    assert np.degrees(np.arccos(n[2])) < 1.0 and abs(d) < 0.03   # floor z = 0 in this world
+    assert np.degrees(np.arccos(n[2])) < 1.0
+    # the floor is z = 0 in this world: camera heights above it match the true ones (3 % scale)
+    h_est = w.w_T_c[0, :, :3, 3] @ n + d
+    h_true = static4.truth.w_T_c[0, :, 2, 3]
+    np.testing.assert_allclose(h_est, h_true, rtol=0.04, atol=0.03)
     assert w.scene is not None and len(w.scene.points) > 50
     assert w.info["alignment"]["gravity_from"] == "imu"
     assert w.info["alignment"]["scale_from"] == "metric depth"
 
 
-def test_uncalibrated_graph_is_well_posed(static4):
-    """A Gauss–Newton step on the whole uncalibrated graph (Sim(3), scene points, depth scales,
-    plane, gravity, people) succeeds: every variable is determined (DESIGN.md gauge rule)."""
+@pytest.mark.parametrize("kw", [{}, {"contact": False}, {"gravity": False}, {"cameras": "frozen"},
+                                {"scene": False, "temporal": False}])
+def test_uncalibrated_graph_is_well_posed(static4, kw):
+    """A Gauss–Newton step on the uncalibrated graph (Sim(3), scene points, depth scales, plane,
+    gravity, people; and with groups switched off) succeeds: every variable is determined
+    (DESIGN.md gauge rule: LM's damping would hide an undetermined one)."""
     s = static4.session.subset(frames=np.arange(12))
     w = initialize_world(s, MODEL)
-    prob = build_problem(s, MODEL, w.w_T_c, w.people, ProblemConfig(camera_source="dust3r"), world=w)
+    prob = build_problem(s, MODEL, w.w_T_c, w.people, ProblemConfig(camera_source="dust3r", **kw), world=w)
     kinds = {K.describe(k)[0] for k in prob.values.keys()}
-    assert {"sim3", "point", "depth_scale", "plane", "camera", "root", "theta", "shape"} <= kinds
+    assert {"plane", "root", "theta", "shape"} <= kinds
+    if not kw:
+        assert {"sim3", "point", "depth_scale", "camera"} <= kinds
     params = gtsam.GaussNewtonParams()
     params.setMaxIterations(1)
     gtsam.GaussNewtonOptimizer(prob.graph, prob.values, params).optimize()
@@ -139,11 +140,12 @@ def test_no_imu_falls_back_to_the_people_with_a_warning(static4):
     s = static4.session
     cams = tuple(dataclasses.replace(c, gravity=None, gravity_sigma=None) for c in s.cameras)
     s2 = dataclasses.replace(s, cameras=cams)
-    with pytest.warns(UserWarning, match="no camera has IMU gravity"):
+    with pytest.warns(UserWarning, match="no IMU gravity"):
         w = initialize_world(s2, MODEL)
     assert w.info["alignment"]["gravity_from"] != "imu"
-    n, _ = w.floor
-    assert np.degrees(np.arccos(n[2])) < 5.0
+    up_est, up_true = w.w_T_c[0, :, 2, :3], static4.truth.w_T_c[0, :, 2, :3]
+    ang = np.degrees(np.arccos(np.clip(np.sum(up_est * up_true, axis=1), -1, 1)))
+    assert np.all(ang < 5.0)   # the people's up: a few degrees
 
 
 def test_empty_depth_and_no_floor_are_documented_fallbacks(static4):

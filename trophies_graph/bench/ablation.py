@@ -9,7 +9,8 @@ depth) and ``ego4`` (head-mounted cameras), seeds 0–2, median over seeds. Rows
 
 - ``init``: the front-ends and the closed-form alignment, no optimisation;
 - ``per_frame``: HSfM-style, every frame its own problem (own shape, no temporal or contact
-  terms) against the initial cameras, frozen;
+  terms) against the initial cameras, frozen — so without the camera-side groups either (Sim(3),
+  scene, gravity: they act on cameras), only the bodies and the floor;
 - ``full``: everything (scene points and depth, floor, contact, gravity, temporal terms);
 - ``no_contact``: without the contact terms (planted feet do not slide, sole heights on the
   floor in contact; the penetration penalty stays);
@@ -18,6 +19,9 @@ depth) and ``ego4`` (head-mounted cameras), seeds 0–2, median over seeds. Rows
 - ``no_temporal``: without the constant-velocity priors on roots and joint angles;
 - ``per_frame_scale``: one metric-depth scale per frame (α_t) instead of one per video (each
   camera's depth source); identical to ``full`` for static cameras, whose depth has one frame.
+
+Every row starts from the same initialisation (``initialize_world``: it uses IMU gravity except
+in ``no_gravity``, and the contact probabilities to find the floor).
 
 Columns: the paper's metrics (``trophies_graph.evaluate`` names and conventions) plus
 penetration, foot skating, gravity error and metric scale error; ``wall_s`` is the whole

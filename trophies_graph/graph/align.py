@@ -16,7 +16,8 @@ DUSt3R's) is mapped into it by a similarity ``p_w = s·R·p_d + t`` (:class:`Sou
    heights above the people's floor against their metric depth; the graph refines it);
 3. rotation: the smallest rotation taking gravity to −z (yaw stays the source's);
 4. translation: the lowest foot keypoints (5th percentile of heels / toes / ankles − ankle height)
-   on z = 0, the people's median pelvis position at x = y = 0.
+   on z = 0, the people's median keypoint position at x = y = 0; once the floor is fitted to the
+   planted feet, the world is shifted to put it exactly at z = 0.
 
 Per-camera trajectories (SLAM, moving cameras) get their own similarity into ``d`` by Umeyama
 against the ``d`` keyframes (``align_trajectory``).
@@ -96,20 +97,6 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.eye(3) + V + V @ V / (1.0 + c)
 
 
-def umeyama_sim3(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """(s, R, t) minimising Σ‖s·R·src + t − dst‖² (Umeyama 1991); src, dst (N,3), N ≥ 3."""
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    a, b = src - mu_s, dst - mu_d
-    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
-    D = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        D[2, 2] = -1
-    R = U @ D @ Vt
-    var = (a ** 2).sum() / len(src)
-    s = float(np.trace(np.diag(S) @ D) / var) if var > 0 else 1.0
-    return s, R, mu_d - s * R @ mu_s
-
-
 def _names_index(names) -> dict:
     return {n: k for k, n in enumerate(names or ())}
 
@@ -145,11 +132,19 @@ def gravity_from_imu(cameras, src_T_c: np.ndarray) -> np.ndarray | None:
             continue
         g = np.atleast_2d(np.asarray(cam.gravity, dtype=np.float64))
         R = np.asarray(src_T_c[i])[..., :3, :3]
+        if R.ndim == 3 and len(g) == 1:
+            g = np.repeat(g, len(R), axis=0)
+        ok = np.isfinite(g).all(1)          # a frame without an IMU reading is NaN
         if R.ndim == 2:
-            acc += R @ g.mean(0)
+            if not ok.any():
+                continue
+            acc += R @ g[ok].mean(0)
         else:
             m = min(len(R), len(g))
-            acc += np.einsum("tij,tj->i", R[:m], g[:m]) / m
+            ok = ok[:m]
+            if not ok.any():
+                continue
+            acc += np.einsum("tij,tj->i", R[:m][ok], g[:m][ok]) / ok.sum()
         n += 1
     if n == 0 or np.linalg.norm(acc) < 1e-9:
         return None
@@ -198,7 +193,7 @@ def align_source(points_by_person: list[np.ndarray], names, rest_points: np.ndar
     if fallback:
         up = people_up(np.concatenate(pts), names)
         if up is not None:
-            warnings.warn("alignment: no camera has IMU gravity; the up direction comes from the "
+            warnings.warn("alignment: no IMU gravity (none in the session, or not used); the up direction comes from the "
                           "people (lower body → shoulders), good to a few degrees", stacklevel=2)
         elif src_T_c is not None:
             up = cameras_up(src_T_c)
@@ -234,8 +229,8 @@ def align_source(points_by_person: list[np.ndarray], names, rest_points: np.ndar
 
 def align_trajectory(traj_T_c: np.ndarray, key_frames: np.ndarray, d_T_c_key: np.ndarray) -> SourceAlignment:
     """Similarity mapping a per-camera trajectory (T,4,4, up to scale) onto keyframe poses of the
-    source ``d`` (Umeyama on camera centres; rotation from centres, or from the rotations when
-    the keyframe centres are nearly collinear)."""
+    source ``d``: rotation from the pose rotations (chordal mean), scale and translation from the
+    camera centres (least squares); a warning when the centres cannot fix the scale."""
     key_frames = np.asarray(key_frames)
     if key_frames.max() >= len(traj_T_c):
         raise InputError(f"trajectory has {len(traj_T_c)} poses but keyframe {key_frames.max()} is needed")
@@ -247,8 +242,10 @@ def align_trajectory(traj_T_c: np.ndarray, key_frames: np.ndarray, d_T_c_key: np
     R = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
     a0, b0 = a - a.mean(0), b - b.mean(0)
     den = (a0 ** 2).sum()
-    s = float(np.sum(b0 * (a0 @ R.T)) / den) if den > 1e-12 else 1.0
+    s = float(np.sum(b0 * (a0 @ R.T)) / den) if den > 1e-12 else np.nan
     if not s > 0:
+        warnings.warn(f"trajectory: its keyframe centres ({len(key_frames)}) do not move enough to fix its "
+                      "scale against the camera source; scale 1 assumed (the graph refines it)", stacklevel=2)
         s = 1.0
     t = b.mean(0) - s * R @ a.mean(0)
     return SourceAlignment(s, R, t, {"from": "keyframes"})
@@ -540,6 +537,10 @@ def initialize_world(session, model, source: str = "dust3r", *, use_imu: bool = 
         else:
             d_T_c[:, i], other = _moving_in_source(session, i, rec, T)
             if other is not None:
+                if other.frame == frame_id or any(f == other.frame for f, _ in traj.values()):
+                    raise InputError(f"camera {session.cameras[i].name!r}: trajectory {other.source!r} is in frame "
+                                     f"{other.frame!r}, shared with another camera or the camera source; give "
+                                     "each per-camera trajectory its own frame id (e.g. 'slam/<camera>')")
                 traj[i] = (other.frame, other.w_T_c[:T])
     intr = [c.intrinsics for c in session.cameras]
     static = bool(np.all(session.static))

@@ -135,7 +135,7 @@ class ProblemConfig:
     # alignment stage (cameras from an up-to-scale source; see graph.world)
     gravity: bool = True               # IMU attitude factors, floor normal tied to up
     scene: bool = True                 # scene points + depth factors (session depth sources)
-    plane: bool = True                 # floor plane: floor points, sole contact, penetration
+    plane: bool = True                 # floor plane: sole contact, penetration
     depth_scale: str = "global"        # metric depth: one scale per source (video) | "per_frame"
     scene_sigma_px: float = 12.0       # patch mean pixel vs the point's projection
     scene_sigma_depth: float = 0.03    # relative depth error of a patch (a patch is not a point)

@@ -24,13 +24,16 @@ Variables (keys from :mod:`trophies_graph.graph.keys`):
   (``log_depth_factor``: log depth of the point in the camera vs the patch centroid's depth
   times e^a, relative σ ``scene_sigma_depth``; scale-free, so modelling error — a patch is not a
   point — cannot shrink the world, which a residual in metres would).
-- ``g(0)`` the floor (OrientedPlane3, initialised by RANSAC over scene points and planted feet):
+- ``g(0)`` the floor (OrientedPlane3, initialised by RANSAC over the planted feet, else the scene
+  points; a weak prior on its height keeps it determined without contact):
   per (person, frame) a :class:`factors.plane.PlaneContactBlock` on the foot keypoints (soles —
   heels, toes — at height 0 weighted by contact probability; penetration of soles and ankles
   always), heights in units of the world's scale (no pull on the metric scale); the normal tied to
   up (−gravity) with ``plane_normal_prior``.
-- gravity: ``gtsam.AttitudeFactorPose3`` on every camera with IMU gravity (camera frame), σ the
-  camera's stated ``gravity_sigma``; the closed-form initialisation already puts the world within
+- gravity: ``gtsam.AttitudeFactorPose3`` on every camera with IMU gravity (camera frame; a static
+  camera's readings averaged, frames without a reading skipped), σ the camera's stated
+  ``gravity_sigma``; a camera with distortion k3 ≠ 0 has no scene projection factors (gtsam's
+  Cal3DS2 has no k3; its depth factors remain); the closed-form initialisation already puts the world within
   a few degrees of up, far from the factor's 90° saddle and its antipode.
 """
 
@@ -40,6 +43,7 @@ import gtsam
 import numpy as np
 
 from factors.alignment import log_depth_factor, scaled_between_factor, sim3_pose_factor
+from factors.jacobians import custom_factor
 from factors.plane import PlaneContactBlock, plane_from_nd, plane_normal_prior
 from trophies_graph.body.kinematics import prepare_body
 from trophies_graph.graph import keys as K
@@ -80,6 +84,14 @@ class _FrameFeet:
         return p, J
 
 
+def _plane_height_prior(key, d0: float, sigma: float):
+    """r = (d − d₀)/σ for the plane's offset d (∂d/∂δ = [0, 0, 1] in its local coordinates)."""
+    def evaluate(values, jacobians):
+        d = float(values.atOrientedPlane3(key).distance())
+        return np.array([(d - d0) / sigma]), ([np.array([[0.0, 0.0, 1.0 / sigma]])] if jacobians else None)
+    return evaluate
+
+
 def camera_key_fn(session):
     """Key of camera i in frame t: one per static camera, one per frame for a moving one."""
     static = session.static
@@ -107,6 +119,9 @@ def add_world(graph, values, session, model, world, config, frames, shape_key, a
             graph.add(plane_normal_prior(gk, np.array([0.0, 0.0, 1.0]), config.floor_normal_sigma))
         else:  # the normal must stay determined: a weak prior at its initial value
             graph.add(plane_normal_prior(gk, np.asarray(n), 0.2))
+        # the height stays determined without contact (no planted feet, ``contact`` off): a weak
+        # prior at its initial value (σ 0.5 m), which contact then overrides
+        graph.add(custom_factor([gk], 1, (3,), _plane_height_prior(gk, d, 0.5), "floor height prior"))
         names = session.keypoint_names
         sole, feet = sole_keypoints(names), foot_keypoints_all(names)
         if len(feet):
@@ -170,11 +185,18 @@ def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_ke
         for i, cam in enumerate(session.cameras):
             if cam.gravity is None:
                 continue
-            g = np.atleast_2d(cam.gravity)
+            g = np.atleast_2d(np.asarray(cam.gravity, dtype=np.float64))
+            ok = np.isfinite(g).all(1)  # NaN: no IMU reading in that frame
             noise = gtsam.noiseModel.Isotropic.Sigma(2, float(cam.gravity_sigma or np.radians(1.0)))
-            ts = [0] if session.static[i] else [t for t in frames if t < len(g)]
-            for t in ts:
-                graph.add(gtsam.AttitudeFactorPose3(cam_key(i, t), down, noise, gtsam.Unit3(g[t if len(g) > 1 else 0])))
+            if session.static[i]:
+                if ok.any():
+                    m = g[ok].mean(0)
+                    graph.add(gtsam.AttitudeFactorPose3(cam_key(i, 0), down, noise, gtsam.Unit3(m / np.linalg.norm(m))))
+                continue
+            for t in frames:
+                r = 0 if len(g) == 1 else int(t)
+                if r < len(g) and ok[r]:
+                    graph.add(gtsam.AttitudeFactorPose3(cam_key(i, t), down, noise, gtsam.Unit3(g[r])))
     # ---------------------------------------------------------------- depth scales and scene
     scene = world.scene if config.scene else None
     frame_set = set(int(t) for t in frames)
@@ -216,6 +238,8 @@ def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_ke
                 intr = session.cameras[i].intrinsics
                 noise = gtsam.noiseModel.Isotropic.Sigma(2, config.scene_sigma_px)
                 z = gtsam.Point2(*scene.pixel[m])
+                if intr.dist[4] != 0:  # gtsam's Cal3DS2 has no k3: the depth factor alone
+                    continue
                 if np.any(np.asarray(intr.dist) != 0):
                     cal = gtsam.Cal3DS2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy, *intr.dist[:4])
                     graph.add(gtsam.GenericProjectionFactorCal3DS2(z, noise, cam_key(i, t), lk, cal))

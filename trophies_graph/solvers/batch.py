@@ -223,14 +223,14 @@ def initialize(session, model: BodyModel, source: str = "rig"):
     return w_T_c, measured, cam_sigmas, people
 
 
-def _initialize_any(session, model, source, gravity: bool = True):
+def _initialize_any(session, model, source, gravity: bool = True, contact_threshold: float = 0.5):
     """:func:`initialize` plus the world: for an up-to-scale ``source`` (the uncalibrated setting)
     the alignment stage's :class:`~trophies_graph.graph.align.WorldInit` (cameras (T,C,4,4)),
     else None."""
     if is_up_to_scale(session, source):
         from trophies_graph.graph.align import initialize_world
 
-        world = initialize_world(session, model, source, use_imu=gravity)
+        world = initialize_world(session, model, source, use_imu=gravity, contact_threshold=contact_threshold)
         return world.w_T_c, world.w_T_c, (np.nan, np.nan), world.people, world
     return (*initialize(session, model, source), None)
 
@@ -285,7 +285,8 @@ def _solve_frames(session, model, w_T_c0, people_init, cfg: SolverConfig, cam_si
 
 def solve(session, model: BodyModel | None = None, config: SolverConfig | None = None,
           people_init: dict | None = None) -> BatchResult:
-    """Batch estimate of every camera and person of ``session`` (static cameras)."""
+    """Batch estimate of every camera and person of ``session``: metric cameras (a rig; static)
+    or, with an up-to-scale ``camera_source``, the alignment stage (static and moving cameras)."""
     from trophies_graph.body.builtin import BuiltinBody
 
     model = model or BuiltinBody()
@@ -294,7 +295,8 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
     world = None
     if people_init is None:
         w_T_c0, measured, cam_sigmas, people_init, world = _initialize_any(session, model, cfg.problem.camera_source,
-                                                                              cfg.problem.gravity)
+                                                                              cfg.problem.gravity,
+                                                                              cfg.problem.contact_threshold)
     elif is_up_to_scale(session, cfg.problem.camera_source):
         raise InputError("people_init with an up-to-scale camera source: the alignment stage initialises "
                          "the people itself (leave people_init None)")
