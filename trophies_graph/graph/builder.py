@@ -19,7 +19,9 @@ Factor groups (each switchable in :class:`ProblemConfig`):
 - priors: β ~ N(0, σ_β² I); θ ~ N(0, diag σ_θ²) (keeps unobservable twists well posed: tight on
   the hinge joints' off-axis components); θ ~ N(θ_reg, σ_reg²) from the session's per-view
   body regressor (``body_init``: mean over views, stated σ / √views; ``body_prior``) — what
-  keeps a person seen by one or two close views from bending limbs along the rays; hinge limits against knee and elbow hyperextension; a
+  keeps a person seen by one or two close views from bending limbs along the rays — and
+  β ~ N(β_reg, σ_reg²) from the same regressor when it speaks of this body model (mean over views
+  and frames, σ / √views: the body's size, hence a metric scale cue); hinge limits against knee and elbow hyperextension; a
   weak prior on every root at its initial value (σ 0.5 m / 0.5 rad) so a frame nobody sees stays
   determined; camera priors from the session's pose source with its stated σ (the gauge:
   the rig fixes the world frame, metric).
@@ -107,6 +109,23 @@ def regressed_theta(session):
     var = np.where(ok, bi.theta_sigma, 0.0) ** 2
     sig = np.sqrt(var.sum(0) / np.maximum(n, 1) ** 2)
     return np.transpose(th, (1, 0, 2)), np.where(n > 0, sig, 0.0).T
+
+
+def regressed_shape(session, model) -> dict | None:
+    """h → (mean β (B,), σ) of the session's body regressor for people of ``model``: the mean
+    over every view and frame, σ = the stated per-view σ / √(views per frame) — views are
+    independent, frames of one person are not (a regressor's shape error persists over time)."""
+    bi = session.body_init
+    if bi is None or bi.model != model.name or bi.betas.shape[-1] != model.n_betas:
+        return None
+    out = {}
+    for h in range(bi.betas.shape[2]):
+        ok = bi.present[:, :, h]
+        if not ok.any():
+            continue
+        views = max(1.0, float(np.mean(ok.sum(0)[ok.any(0)])))
+        out[h] = (bi.betas[:, :, h][ok].mean(0), float(np.median(bi.betas_sigma[:, :, h][ok])) / np.sqrt(views))
+    return out
 
 
 @dataclass
@@ -233,6 +252,7 @@ def build_problem(session, model: BodyModel, w_T_c0: np.ndarray, people_init: di
     smooth_theta = np.broadcast_to(config.smooth_theta, (N_THETA,))[active]
     shape_key = (lambda h, t: K.shape(h, t)) if per_frame else (lambda h, t: K.shape(h))
     regressed = regressed_theta(session) if config.body_prior else None
+    reg_shape = regressed_shape(session, model) if config.body_prior and not per_frame else None
     blocks, projectors = {}, {}
     # metric "less motion" residuals in units of the world's scale (graph.contact docstring)
     body_units = BodySize(model)
@@ -246,6 +266,9 @@ def build_problem(session, model: BodyModel, w_T_c0: np.ndarray, people_init: di
             b = betas[t] if betas.ndim == 2 else (betas if per_frame or betas.ndim == 1 else betas.mean(0))
             values.insert(shape_key(h, t), b)
             graph.add(gtsam.PriorFactorVector(shape_key(h, t), np.zeros(B), shape_noise))
+            if reg_shape is not None and h in reg_shape:
+                mean, sig = reg_shape[h]
+                graph.add(gtsam.PriorFactorVector(shape_key(h, t), mean, gtsam.noiseModel.Isotropic.Sigma(B, sig)))
         for t in frames:
             root = gtsam.Pose3(np.asarray(init["w_T_root"][t]))
             values.insert(K.root(h, t), root)
