@@ -15,6 +15,7 @@ from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
 from trophies_graph.graph import keys as K
+from trophies_graph.graph.builder import ProblemConfig
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator
 
@@ -60,7 +61,8 @@ def test_online_close_to_batch(scene, model, online):
     m_on = evaluate(est.online_estimate(times), scene.truth)["w_mpjpe_se3_mm"]
     m_smooth = evaluate(est.finalize(times=times), scene.truth)["w_mpjpe_se3_mm"]
     m_lm = evaluate(est.finalize(batch=True, times=times), scene.truth)["w_mpjpe_se3_mm"]
-    m_batch = evaluate(solve(scene.session, model, SolverConfig(progress=False)).estimate,
+    # the same measurements: online takes keypoints only, so the batch without regressor priors
+    m_batch = evaluate(solve(scene.session, model, SolverConfig(ProblemConfig(body_prior=False), progress=False)).estimate,
                        scene.truth)["w_mpjpe_se3_mm"]
     # as returned, the 30 warm-up frames (a batch over those frames alone: cameras less accurate
     # than the whole session's) are 3/8 of this short stream; T=1000 is measured by bench online
@@ -259,7 +261,7 @@ def test_people_enter_after_warmup_leave_and_return(scene2, model):
     assert not res[50 + E - 2].present[1] and res[50 + E - 1].present[1]
     assert res[80 + L - 1].present[1] and not res[80 + L + 1].present[1]
     assert np.isnan(res[40].joints[1]).all() and np.isfinite(res[70].joints).all()
-    ref = solve(s, model, SolverConfig(progress=False)).estimate   # saw person 1 from frame 0
+    ref = solve(s, model, SolverConfig(ProblemConfig(body_prior=False), progress=False)).estimate  # saw person 1 from frame 0
     truth = np.stack([p.joints for p in scene2.truth.people], 1)
     joints = est.history()["joints"]
     for seg in (slice(60, 80), slice(110, 130)):

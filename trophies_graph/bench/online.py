@@ -29,6 +29,7 @@ import numpy as np
 from trophies_graph import synth
 from trophies_graph.evaluate import evaluate
 from trophies_graph.graph import keys as K
+from trophies_graph.graph.builder import ProblemConfig
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator, run_session
 
@@ -118,7 +119,9 @@ def run(quick: bool = False) -> dict:
     out["w_mpjpe_se3_mm_online_lm"] = w(est.finalize(batch=True, times=times))
     out["wall_s_online_lm"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    batch = solve(scene.session, config=SolverConfig(progress=False))
+    # the same measurements: the online estimator takes keypoints only (no per-view body
+    # regressor), so the batch it is compared with does not use the regressor priors either
+    batch = solve(scene.session, config=SolverConfig(ProblemConfig(body_prior=False), progress=False))
     out["wall_s_batch"] = time.perf_counter() - t0
     out["w_mpjpe_se3_mm_batch"] = w(batch.estimate)
     out["online_over_batch"] = out["w_mpjpe_se3_mm_online"] / out["w_mpjpe_se3_mm_batch"]
