@@ -39,7 +39,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trophies_graph.body.model import SMPL24_JOINTS
 from trophies_graph.camera import undistort_pixels
 from trophies_graph.errors import InputError
 

@@ -102,7 +102,7 @@ def add_world(graph, values, session, model, world, config, frames, shape_key, a
     """Add the alignment-stage variables and factors (module docstring) for ``frames``; returns a
     summary (variable keys per group) for the estimate. ``units``: the world-scale units of the
     metric contact residuals (``graph.contact.source_units``)."""
-    T, C = session.n_frames, session.n_cameras
+    T = session.n_frames
     cam_key = camera_key_fn(session)
     A = len(active)
     B = model.n_betas
