@@ -41,6 +41,7 @@ import numpy as np
 
 from trophies_graph.camera import undistort_pixels
 from trophies_graph.errors import InputError
+from trophies_graph.metrics import Similarity
 
 #: Bones (keypoint name pairs) whose lengths give the body scale: limbs and girdles.
 _BONES = (("left_hip", "left_knee"), ("right_hip", "right_knee"), ("left_knee", "left_ankle"),
@@ -61,21 +62,19 @@ class SourceAlignment:
     info: dict = field(default_factory=dict)
 
     @property
+    def similarity(self) -> Similarity:
+        return Similarity(self.scale, self.R, self.t)
+
+    @property
     def matrix(self) -> np.ndarray:
-        M = np.eye(4)
-        M[:3, :3] = self.scale * self.R
-        M[:3, 3] = self.t
-        return M
+        return self.similarity.matrix
 
     def poses(self, src_T_c: np.ndarray) -> np.ndarray:
         """Camera poses (…,4,4) of the source mapped into the world (metric, rigid)."""
-        out = np.array(src_T_c, dtype=np.float64, copy=True)
-        out[..., :3, :3] = self.R @ out[..., :3, :3]
-        out[..., :3, 3] = self.scale * out[..., :3, 3] @ self.R.T + self.t
-        return out
+        return self.similarity.apply_poses(src_T_c)
 
     def points(self, p: np.ndarray) -> np.ndarray:
-        return self.scale * np.asarray(p) @ self.R.T + self.t
+        return self.similarity.apply(p)
 
     def gtsam_parts(self) -> tuple[np.ndarray, np.ndarray, float]:
         """(R, t', s) of ``gtsam.Similarity3`` (which maps p → s·(R·p + t')): t' = t / s."""
