@@ -22,6 +22,7 @@ from trophies_graph.graph.align import fit_floor, floor_height_scale, initialize
 from trophies_graph.graph.builder import ProblemConfig, build_problem
 from trophies_graph.metrics import align_cameras
 from trophies_graph.solvers.batch import SolverConfig, solve
+from trophies_graph.synth.scene import head_T_camera
 
 MODEL = BuiltinBody()
 
@@ -134,6 +135,15 @@ def test_uncalibrated_solve_moving_cameras():
     assert m["te_m"] < 0.10 and m["rra_5"] >= 0.9
     assert m["w_mpjpe_se3_mm"] < 60.0
     assert {f"slam/{c}" for c in scene.session.camera_names} <= set(res.estimate.info["source_scales"])
+    # each worn camera's head-to-camera offset, estimated once, near the rig's true one
+    offsets = res.estimate.info["head_camera"]
+    assert set(offsets) == set(scene.session.camera_names)
+    true = head_T_camera()
+    for E in offsets.values():
+        dR = E[:3, :3].T @ true[:3, :3]
+        angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
+        print(f"offset error {1000 * np.linalg.norm(E[:3, 3] - true[:3, 3]):.1f} mm, {angle:.2f} deg")
+        assert np.linalg.norm(E[:3, 3] - true[:3, 3]) < 0.05 and angle < 5.0
 
 
 def test_no_imu_falls_back_to_the_people_with_a_warning(static4):

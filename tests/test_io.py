@@ -482,3 +482,16 @@ def test_smpl_root_conversion_and_bad_export_files(tmp_path):
         load_smpl_params(cut)
     with pytest.raises(InputError, match=r"root_joints for unknown people \['nobody'\]"):
         export_smpl_params(tmp_path / "y.npz", est, root_joints={"nobody": np.zeros(3)})
+
+
+def test_estimate_info_with_arrays_round_trips(tmp_path):
+    """An uncalibrated solve's info holds arrays (scene points, head offsets): save/load keeps them."""
+    est = _estimate()
+    rng = np.random.default_rng(8)
+    est.info.update({"source_scales": {"dust3r": 1.25}, "scene_points": rng.normal(size=(7, 3)),
+                     "head_camera": {"cam01": np.eye(4)}, "n": np.int64(3), "tags": ["a", np.float64(0.5)]})
+    back = Estimate.load(est.save(tmp_path / "est.npz"))
+    assert back.info["source_scales"] == {"dust3r": 1.25} and back.info["n"] == 3
+    assert back.info["tags"] == ["a", 0.5]
+    np.testing.assert_array_equal(back.info["scene_points"], est.info["scene_points"])
+    np.testing.assert_array_equal(back.info["head_camera"]["cam01"], np.eye(4))

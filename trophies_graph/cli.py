@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import json
 import sys
 from pathlib import Path
@@ -38,7 +39,10 @@ def _cmd_bench(args) -> None:
     results = {}
     for name in names:
         mod = importlib.import_module(BENCHMARKS[name])
-        result = mod.run(quick=args.quick)
+        kw = {"presets": args.preset} if args.preset else {}
+        if kw and "presets" not in inspect.signature(mod.run).parameters:
+            raise SystemExit(f"bench {name}: --preset is not an option of this benchmark")
+        result = mod.run(quick=args.quick, **kw)
         print(mod.format_table(result))
         results[name] = result
     _write_json(results if args.name == "all" else results[names[0]], args.json)
@@ -96,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", choices=[*BENCHMARKS, "all"])
     p.add_argument("--quick", action="store_true", help="smaller problem, for a fast check")
     p.add_argument("--json", metavar="PATH", help="write the figures as JSON")
+    p.add_argument("--preset", action="append", metavar="NAME",
+                   help="only this preset (repeatable; benchmarks with presets, e.g. ablation)")
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("demo", help="generate static4, solve it (init / per_frame / full), print and plot")

@@ -108,7 +108,8 @@ class Estimate:
             arrays[f"cov/{name}"] = cov
         meta = {
             "format": "trophies_graph.estimate", "version": FORMAT_VERSION,
-            "camera_names": list(self.camera_names), "people": people_meta, "info": self.info,
+            "camera_names": list(self.camera_names), "people": people_meta,
+            "info": _info_to_json(self.info, arrays),
         }
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         return save_npz(path, arrays)
@@ -145,5 +146,33 @@ class Estimate:
         covs = {k[4:]: v for k, v in data.items() if k.startswith("cov/")}
         return cls(
             tuple(meta["camera_names"]), get("w_T_c"), get("camera_static"), people, get("times"),
-            data.get("floor"), get("gravity"), covs, meta.get("info", {}),
+            data.get("floor"), get("gravity"), covs, _info_from_json(meta.get("info", {}), data, path),
         )
+
+
+def _info_to_json(info, arrays: dict, prefix: str = "info"):
+    """``info`` with every array (at any depth of dicts / lists) moved into ``arrays`` under
+    ``info/<path>`` and replaced by ``{"__array__": "<path>"}``; numpy scalars become floats/ints."""
+    if isinstance(info, dict):
+        return {str(k): _info_to_json(v, arrays, f"{prefix}/{k}") for k, v in info.items()}
+    if isinstance(info, (list, tuple)):
+        return [_info_to_json(v, arrays, f"{prefix}/{n}") for n, v in enumerate(info)]
+    if isinstance(info, np.ndarray):
+        arrays[prefix] = info
+        return {"__array__": prefix}
+    if isinstance(info, np.generic):
+        return info.item()
+    return info
+
+
+def _info_from_json(info, data, path):
+    if isinstance(info, dict):
+        if set(info) == {"__array__"}:
+            if info["__array__"] not in data:
+                raise InputError(f"{path}: missing array {info['__array__']!r}")
+            return data[info["__array__"]]
+        return {k: _info_from_json(v, data, path) for k, v in info.items()}
+    if isinstance(info, list):
+        return [_info_from_json(v, data, path) for v in info]
+    return info
+

@@ -7,7 +7,8 @@ refined in one graph (:mod:`trophies_graph.graph.world`). Presets ``static4`` (s
 depth) and ``ego4`` (head-mounted cameras), seeds 0–2, median over seeds. Rows (each differs from
 ``full`` only by what its name says):
 
-- ``init``: the front-ends and the closed-form alignment, no optimisation;
+- ``init``: the front-ends and the closed-form alignment, no optimisation: the cameras are the
+  front-end's poses through the closed-form Sim(3)s, the bodies the initialisation's fit;
 - ``per_frame``: HSfM-style, every frame its own problem (own shape, no temporal or contact
   terms) against the initial cameras, frozen — so without the camera-side groups either (Sim(3),
   scene, gravity: they act on cameras), only the bodies and the floor;
@@ -18,7 +19,9 @@ depth) and ``ego4`` (head-mounted cameras), seeds 0–2, median over seeds. Rows
   comes from the people) nor as factors (camera attitude, floor normal vs up);
 - ``no_temporal``: without the constant-velocity priors on roots and joint angles;
 - ``per_frame_scale``: one metric-depth scale per frame (α_t) instead of one per video (each
-  camera's depth source); identical to ``full`` for static cameras, whose depth has one frame.
+  camera's depth source); identical to ``full`` for static cameras, whose depth has one frame;
+- ``no_head_camera``: worn cameras not tied to their wearers' heads (only for presets with worn
+  cameras, ``ego4``).
 
 Every row starts from the same initialisation (``initialize_world``: it uses IMU gravity except
 in ``no_gravity``, and the contact probabilities to find the floor).
@@ -30,6 +33,7 @@ penetration, foot skating, gravity error and metric scale error; ``wall_s`` is t
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -49,6 +53,7 @@ ROWS = {
     "no_gravity": {"gravity": False},
     "no_temporal": {"temporal": False},
     "per_frame_scale": {"depth_scale": "per_frame"},
+    "no_head_camera": {"head_camera": False},
 }
 PRESETS = ("static4", "ego4")
 
@@ -69,18 +74,26 @@ def run(quick: bool = False, presets=PRESETS, seeds=None, frames: int | None = N
     solve(warm.session, config=_config())  # compile the kernels outside the timed runs
     out = {"seeds": seeds, "frames": frames}
     for preset in presets:
+        if preset not in PRESETS:
+            raise ValueError(f"bench ablation: unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
         rows = {name: [] for name in ("init", *ROWS)}
         for seed in seeds:
             scene = synth.generate(preset, seed=seed, frames=frames)
             t0 = time.perf_counter()
             est = initial_estimate(scene.session, source="dust3r")
             rows["init"].append(_row(est, scene.truth, time.perf_counter() - t0))
+            worn = any(c.worn_by is not None for c in scene.session.cameras)
             for name, kw in ROWS.items():
+                if name == "no_head_camera" and not worn:
+                    continue
                 t0 = time.perf_counter()
                 res = solve(scene.session, config=_config(**kw))
                 rows[name].append(_row(res.estimate, scene.truth, time.perf_counter() - t0))
+                r = rows[name][-1]
+                print(f"  {preset} seed {seed} {name}: W-MPJPE {r['w_mpjpe_se3_mm']:.1f} mm, "
+                      f"{r['wall_s']:.1f} s", file=sys.stderr, flush=True)
         out[preset] = {name: {k: float(np.median([r[k] for r in rs])) for k in METRICS}
-                       for name, rs in rows.items()}
+                       for name, rs in rows.items() if rs}
         out[preset]["_per_seed"] = rows
     return out
 

@@ -453,7 +453,9 @@ class WorldInit:
       index → (T,4,4) per-frame poses in the trajectory's own frame (moving cameras);
     - ``people``: h → dict(w_T_root, theta, betas) (as ``solvers.batch.initialize``);
     - ``depth_scale``: depth source index → (N,) initial per-view scale (source units → m);
-    - ``scene``: :class:`ScenePatches` or None; ``floor``: (n (3,), d) or None.
+    - ``scene``: :class:`ScenePatches` or None; ``floor``: (n (3,), d) or None;
+    - ``w_T_c_frontend`` (T,C,4,4): the front-end's own camera poses through the final closed-form
+      Sim(3) (no refinement against the people: what the front-ends alone say).
     """
 
     w_T_c: np.ndarray
@@ -466,6 +468,7 @@ class WorldInit:
     scene: ScenePatches | None
     floor: tuple | None
     info: dict = field(default_factory=dict)
+    w_T_c_frontend: np.ndarray | None = None
 
 
 def _source_poses(session, source: str):
@@ -631,4 +634,5 @@ def initialize_world(session, model, source: str = "dust3r", *, use_imu: bool = 
         floor = (floor[0], float(floor[1] - floor[0][2] * dz))
     return WorldInit(w_T_c, alignments, source, frame_id, {i: p for i, (_, p) in traj.items()}, people, depth_scale,
                      scene, None if floor is None else (floor[0], floor[1]),
-                     {"alignment": A.info, "scale_init": A.scale, "floor_scale": scale_info, "trajectory_frames": {i: f for i, (f, _) in traj.items()}})
+                     {"alignment": A.info, "scale_init": A.scale, "floor_scale": scale_info, "trajectory_frames": {i: f for i, (f, _) in traj.items()}},
+                     alignments[frame_id].poses(d_T_c))

@@ -163,6 +163,9 @@ class ProblemConfig:
     plane_contact_sigma: float = 0.01  # m: sole keypoint height when in contact
     penetration_sigma: float = 0.005   # m
     trajectory_step: float = 0.1      # SLAM relative-pose σ ÷ its stated per-pose σ
+    head_camera: bool = True           # a worn camera tied to its wearer's head (one offset each)
+    head_camera_sigma_rot: float = 0.02   # rad: the headset's wobble about its fixed offset
+    head_camera_sigma_trans: float = 0.01  # m
     gauge_sigma_rot: float = 0.3       # weak prior on the camera source's Sim(3) (the gauge)
     gauge_sigma_trans: float = 1.0
     gauge_sigma_logs: float = 1.0

@@ -30,6 +30,13 @@ Variables (keys from :mod:`trophies_graph.graph.keys`):
   heels, toes — at height 0 weighted by contact probability; penetration of soles and ankles
   always), heights in units of the world's scale (no pull on the metric scale); the normal tied to
   up (−gravity) with ``plane_normal_prior``.
+- ``e(i)`` the head-to-camera offset of a worn camera (Pose3, camera → the wearer's head joint
+  frame; ``Camera.worn_by``), one per camera for the session, initialised as the mean of G⁻¹·C
+  over the initial frames: per frame the wearer is in the graph a
+  :class:`factors.head_camera.HeadCameraFactor` (σ ``head_camera_sigma_rot`` /
+  ``head_camera_sigma_trans``, translation in units of the world's scale). The wearer is not
+  seen by its own camera; the tie makes the camera trajectory and the wearer's head motion
+  constrain each other.
 - gravity: ``gtsam.AttitudeFactorPose3`` on every camera with IMU gravity (camera frame; a static
   camera's readings averaged, frames without a reading skipped), σ the camera's stated
   ``gravity_sigma``; a camera with distortion k3 ≠ 0 has no scene projection factors (gtsam's
@@ -39,13 +46,16 @@ Variables (keys from :mod:`trophies_graph.graph.keys`):
 
 from __future__ import annotations
 
+import warnings
+
 import gtsam
 import numpy as np
 
 from factors.alignment import log_depth_factor, scaled_between_factor, sim3_pose_factor
+from factors.head_camera import HeadCameraFactor, mean_offset
 from factors.jacobians import custom_factor
 from factors.plane import PlaneContactBlock, plane_from_nd, plane_normal_prior
-from trophies_graph.body.kinematics import prepare_body
+from trophies_graph.body.kinematics import forward_kinematics, prepare_body
 from trophies_graph.graph import keys as K
 
 _SOLE = ("heel", "big_toe", "small_toe", "foot_index")
@@ -109,6 +119,8 @@ def add_world(graph, values, session, model, world, config, frames, shape_key, a
     out = {"sim3": {}, "depth_scale": {}, "points": 0, "plane": False}
     if config.cameras == "variable":
         _add_cameras_and_scene(graph, values, session, world, config, frames, cam_key, out)
+        if config.head_camera:
+            _add_head_cameras(graph, values, session, model, config, frames, cam_key, shape_key, active, units, out)
     # ---------------------------------------------------------------- floor and contact
     if config.plane and world.floor is not None:
         gk = K.plane(0)
@@ -140,6 +152,46 @@ def add_world(graph, values, session, model, world, config, frames, shape_key, a
                                                 config.penetration_sigma,
                                                 name=f"floor contact person {h} frame {t}").factor(units))
     return out
+
+
+def _add_head_cameras(graph, values, session, model, config, frames, cam_key, shape_key, active, units, out):
+    """Per worn camera: the offset E = ``K.head_camera(i)`` (initialised as the mean of G⁻¹·C over
+    the frames, a weak prior σ 0.5 rad / 0.5 m keeps it determined if the wearer is never seen) and a
+    :class:`factors.head_camera.HeadCameraFactor` per frame the wearer is in the graph. A body model
+    without a ``head`` joint gets no tie (a warning)."""
+    worn = [(i, session.person_index(c.worn_by)) for i, c in enumerate(session.cameras)
+            if c.worn_by is not None and not session.static[i]]
+    out["head_camera"] = {}
+    if not worn:
+        return
+    names = list(model.joint_names)
+    if "head" not in names:
+        warnings.warn(f"body model {getattr(model, 'name', model)!r} has no 'head' joint: worn cameras are not "
+                      "tied to their wearers", stacklevel=3)
+        return
+    head, n_theta, B = names.index("head"), 3 * (len(names) - 1), model.n_betas
+    kernel = lambda b: prepare_body(model, "joints", b)  # noqa: E731
+    for i, h in worn:
+        ts = [int(t) for t in frames if values.exists(K.root(h, t)) and values.exists(cam_key(i, t))]
+        if not ts:
+            continue
+        theta = np.zeros((len(ts), n_theta))
+        theta[:, active] = np.stack([values.atVector(K.theta(h, t)) for t in ts])
+        roots = np.stack([values.atPose3(K.root(h, t)).matrix() for t in ts])
+        fk = forward_kinematics(model, roots, theta, values.atVector(shape_key(h, ts[0])))
+        G = np.tile(np.eye(4), (len(ts), 1, 1))
+        G[:, :3, :3], G[:, :3, 3] = fk.rotations[:, head], fk.joints[:, head]
+        cams = np.stack([values.atPose3(cam_key(i, t)).matrix() for t in ts])
+        ek = K.head_camera(i)
+        E0 = gtsam.Pose3(mean_offset(G, cams))
+        values.insert(ek, E0)
+        graph.add(gtsam.PriorFactorPose3(ek, E0, gtsam.noiseModel.Isotropic.Sigma(6, 0.5)))
+        for t in ts:
+            f = HeadCameraFactor([K.root(h, t), K.theta(h, t), shape_key(h, t), cam_key(i, t), ek], kernel, head,
+                                 model.parents, active, n_theta, config.head_camera_sigma_rot,
+                                 config.head_camera_sigma_trans, name=f"head camera {i} person {h} frame {t}")
+            graph.add(f.factor(B, units))
+        out["head_camera"][i] = ek
 
 
 def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_key, out):

@@ -161,6 +161,8 @@ def to_estimate(problem: Problem, values: gtsam.Values, session, model: BodyMode
                                 for (s, t), k in w["depth_scale"].items()}
         info["scene_points"] = np.stack([np.asarray(values.atPoint3(k)) for k in w.get("point_keys", [])]) \
             if w.get("point_keys") else np.zeros((0, 3))
+        info["head_camera"] = {session.camera_names[i]: values.atPose3(k).matrix()
+                               for i, k in w.get("head_camera", {}).items()}
     est = Estimate(session.camera_names, cams, np.asarray(session.static, bool), people,
                    np.asarray(times, dtype=float), floor=floor)
     est.info.update(info)
@@ -241,12 +243,17 @@ def is_up_to_scale(session, source: str) -> bool:
 
 
 def initial_estimate(session, model: BodyModel | None = None, source: str = "rig") -> Estimate:
-    """What the front-ends and the initialisation give before any optimisation, as an Estimate."""
+    """What the front-ends and the initialisation give before any optimisation, as an Estimate.
+
+    Uncalibrated (up-to-scale ``source``): the cameras are the front-end's poses through the
+    closed-form Sim(3) (``WorldInit.w_T_c_frontend``), the bodies the initialisation's fit."""
     from trophies_graph.body.builtin import BuiltinBody
 
     model = model or BuiltinBody()
     w_T_c0, _, _, people_init, world = _initialize_any(session, model, source)
     T = session.n_frames
+    if world is not None:  # the front-end's cameras, not the initialisation's refined ones
+        w_T_c0 = world.w_T_c_frontend
     cams = w_T_c0 if w_T_c0.ndim == 4 else np.repeat(w_T_c0[None], T, axis=0)
     people = []
     for h, init in people_init.items():
