@@ -357,7 +357,7 @@ def test_window_restarts_change_nothing_but_the_tree_size(scene, model, online):
 
 def test_moving_cameras_and_bad_config_are_refused(model):
     ego = synth.generate("ego4", seed=0, frames=10).session
-    with pytest.raises(InputError, match="not yet"):
+    with pytest.raises(InputError, match="static cameras only.*batch solve"):
         OnlineEstimator.from_session(ego, model)
     with pytest.raises(InputError, match="cameras"):
         OnlineConfig(cameras="sometimes")
@@ -405,3 +405,32 @@ def test_resume_with_people_entering(scene2, model, tmp_path):
     for r, q in zip(out, ref_out[50:]):
         np.testing.assert_array_equal(r.present, q.present)
         np.testing.assert_allclose(np.nan_to_num(r.joints), np.nan_to_num(q.joints), atol=1e-6, rtol=0)
+
+
+def test_online_with_up_to_scale_cameras(model, tmp_path):
+    """DUSt3R-like cameras (up to scale): the warm-up runs the alignment stage (IMU gravity, the
+    static cameras' metric depth, the bones) and the stream continues in that metric world;
+    before the warm-up there are no metric cameras (a named error); a checkpoint taken after
+    the warm-up resumes to the same values."""
+    scene = synth.generate("static4", seed=1, frames=90)
+    s = scene.session
+    cfg = OnlineConfig(problem=ProblemConfig(camera_source="dust3r", body_prior=False))
+    est = OnlineEstimator.from_session(s, model, cfg)
+    assert est.up_to_scale and len(est.depth) == len(s.depth)
+    with pytest.raises(InputError, match="up-to-scale source"):
+        est.frozen_cameras()
+    results = list(est.stream(s, range(60)))
+    assert results[cfg.warmup - 1] is not None
+    path = tmp_path / "u.npz"
+    est.save_checkpoint(path)
+    results += list(est.stream(s, range(60, 90)))
+    m = evaluate(est.finalize(), scene.truth)
+    print({k: round(float(m[k]), 3) for k in ("w_mpjpe_se3_mm", "pa_mpjpe_mm", "scale_err_pct", "gravity_err_deg")})
+    assert m["scale_err_pct"] < 3.0 and m["gravity_err_deg"] < 1.0
+    assert m["w_mpjpe_se3_mm"] < 40.0 and m["pa_mpjpe_mm"] < 10.0
+    again = OnlineEstimator.resume(path, s.cameras, model, depth=s.depth)
+    list(again.stream(s, range(60, 90)))
+    np.testing.assert_allclose(again.current_values()["w_T_root"], est.current_values()["w_T_root"], atol=1e-6)
+    np.testing.assert_allclose(again.frozen_cameras(), est.frozen_cameras(), atol=1e-6)
+    with pytest.raises(InputError, match=r"depth\[0\]: camera 'nope' is not one of"):
+        OnlineEstimator(s.cameras, s.layout, s.people, model, cfg, depth=(dataclasses.replace(s.depth[0], camera="nope"),))

@@ -285,16 +285,23 @@ class OnlineEstimator:
     ``cameras``: the session's :class:`CameraInfo` tuple (intrinsics, static rig poses of
     ``config.problem.camera_source``); ``layout``: keypoint layout name; ``people``: person ids
     (the H axis of the measurements, as in the session); ``model``: body model (default built-in).
+
+    Up-to-scale cameras (``camera_source`` e.g. ``"dust3r"``): the warm-up runs the batch's
+    alignment stage on its window (IMU gravity, the bones' and ``depth``'s metric scale; no floor
+    — contact is not streamed) and the later camera steps use the front-end poses through the
+    solved Sim(3) as their prior. ``depth``: the static cameras' depth sources (the session's
+    ``depth``; each source's first view is used), the metric cue of the warm-up.
     """
 
     def __init__(self, cameras, layout: str, people: Sequence[str], model: BodyModel | None = None,
-                 config: OnlineConfig | None = None):
+                 config: OnlineConfig | None = None, depth: Sequence = ()):
         from trophies_graph.body.builtin import BuiltinBody
 
         self.cameras = tuple(cameras)
         if not all(bool(c.static) for c in self.cameras):
-            raise InputError("online estimation with moving cameras is not yet supported (needs the alignment "
-                             "stage, issue 6); every camera must be static")
+            raise InputError("online estimation handles static cameras only (metric, or up to scale and "
+                             "placed by the warm-up's alignment stage); for moving cameras use the batch solve")
+        self.depth = _warmup_depth(depth, self.cameras)
         self.layout, self.people = layout, tuple(people)
         self.model = model or BuiltinBody()
         self.cfg = config or OnlineConfig()
@@ -305,7 +312,12 @@ class OnlineEstimator:
         self.active = active_theta(self.model, layout)
         self.A = len(self.active)
         self.n_theta = 3 * (self.J - 1)
-        self.measured, self.cam_sigmas = initial_cameras(self.cameras, self.cfg.problem.camera_source)
+        src = self.cfg.problem.camera_source
+        self.up_to_scale = any(c.has_pose(src) and c.pose(src).up_to_scale for c in self.cameras)
+        if self.up_to_scale:  # placed in the metric world by the warm-up's alignment stage
+            self.measured, self.cam_sigmas = None, None
+        else:
+            self.measured, self.cam_sigmas = initial_cameras(self.cameras, src)
         pc = self.cfg.problem
         self._theta_w = 1.0 / np.asarray(pc.theta_sigmas, dtype=np.float64)[self.active]
         self._theta_prior = gtsam.noiseModel.Diagonal.Sigmas(1.0 / self._theta_w)
@@ -350,7 +362,7 @@ class OnlineEstimator:
     @classmethod
     def from_session(cls, session, model: BodyModel | None = None, config: OnlineConfig | None = None):
         """An estimator for the cameras, layout and people of ``session``."""
-        return cls(session.cameras, session.layout, session.people, model, config)
+        return cls(session.cameras, session.layout, session.people, model, config, depth=session.depth)
 
     # ------------------------------------------------------------------ public API
     @property
@@ -405,7 +417,12 @@ class OnlineEstimator:
 
     def frozen_cameras(self) -> np.ndarray:
         """(C,4,4) cameras used by new frames (the latest camera step's estimate when variable)."""
-        return self._cam_sets[-1].copy() if self._cam_sets else self.measured.copy()
+        if self._cam_sets:
+            return self._cam_sets[-1].copy()
+        if self.measured is None:
+            raise InputError("online: the cameras come from an up-to-scale source and are placed by the "
+                             "warm-up; there are no metric cameras before it")
+        return self.measured.copy()
 
     # ------------------------------------------------------------------ ingest
     def _sanitize(self, uv, conf):
@@ -430,7 +447,8 @@ class OnlineEstimator:
                 self._ws = len(self._uv) - 1
             if self._ws is None or len(self._uv) - self._ws < self.cfg.warmup:
                 return None
-            self._warmup()
+            if not self._warmup():
+                return None
             self._start()
             self._enter_people(t)
             return self._frame_estimate(t)
@@ -448,7 +466,7 @@ class OnlineEstimator:
         uv = np.stack(self._uv[ws:ws + W], axis=1)   # (C, W, H, K, 2)
         conf = np.stack(self._conf[ws:ws + W], axis=1)
         part = np.stack(self._good[ws:ws + W]).sum(0) >= min(self.cfg.entry_frames, W)
-        w = {"start": np.array(ws), "part": part, "cams": self.measured.copy(),
+        w = {"start": np.array(ws), "part": part, "cams": None if self.measured is None else self.measured.copy(),
              "betas": np.zeros((self.H, self.model.n_betas)),
              "roots": np.tile(np.eye(4), (self.H, W, 1, 1)), "thetas": np.zeros((self.H, W, self.A)),
              "prior": np.tile(np.eye(4), (self.H, W, 1, 1))}
@@ -457,13 +475,28 @@ class OnlineEstimator:
             try:
                 sol = self._batch_window(uv[:, :, idx], conf[:, :, idx], [self.people[h] for h in idx], None)
             except _SOLVE_ERRORS as exc:
+                if self.up_to_scale:
+                    return self._retry_warmup(f"the warm-up's alignment stage failed ({exc})")
                 log.warning("online: warm-up batch failed (%s); rig cameras kept, people enter one by one", exc)
                 w["part"] = np.zeros(self.H, bool)
             else:
                 w["cams"] = sol["cams"]
                 for k in ("betas", "roots", "thetas", "prior"):
                     w[k][idx] = sol[k]
+                if self.up_to_scale:
+                    w["measured"], w["cam_sigmas"] = sol["measured"], sol["cam_sigmas"]
+        elif self.up_to_scale:
+            return self._retry_warmup("nobody was seen well enough in the warm-up window to place the cameras")
         self.warm = w
+        return True
+
+    def _retry_warmup(self, why: str) -> bool:
+        """Up-to-scale cameras cannot be placed from this window: start the warm-up again at the
+        next frame with a good detection (a warning; nothing is estimated until then)."""
+        log.warning("online: %s; the warm-up starts again from the next good frame", why)
+        good = [n for n in range(self._ws + 1, len(self._good)) if self._good[n].any()]
+        self._ws = good[0] if good else None
+        return False
 
     def _batch_window(self, uv, conf, people, cams):
         """Batch smoothing of a window (uv (C,L,P,K,2), conf (C,L,P,K)) of the P ``people``
@@ -473,12 +506,17 @@ class OnlineEstimator:
         initialisation the root priors are centred on)."""
         from trophies_graph.graph.init import initialize_people
         from trophies_graph.session import Session
-        from trophies_graph.solvers.batch import SolverConfig, initialize, optimize
+        from trophies_graph.solvers.batch import SolverConfig, _initialize_any, initialize, optimize
 
-        session = Session(self.cameras, tuple(people), self.layout, uv, conf)
+        session = Session(self.cameras, tuple(people), self.layout, uv, conf,
+                          depth=self.depth if cams is None and self.up_to_scale else ())
         pc = dataclasses.replace(self.cfg.problem, cameras="variable" if cams is None else "frozen",
                                  per_frame=False, temporal=True)
-        if cams is None:
+        world = None
+        if cams is None and self.up_to_scale:  # the alignment stage, as the batch solve would run it
+            w_T_c0, _, _, init, world = _initialize_any(session, self.model, pc.camera_source)
+            prob = build_problem(session, self.model, w_T_c0, init, pc, world=world)
+        elif cams is None:
             w_T_c0, measured, sig, init = initialize(session, self.model, pc.camera_source)
             prob = build_problem(session, self.model, w_T_c0, init, pc, sig, camera_prior=measured)
         else:
@@ -489,11 +527,19 @@ class OnlineEstimator:
                                                  progress=False))
         L, P = uv.shape[1], len(people)
         out = {"cams": cams if cams is not None else
-               np.stack([values.atPose3(K.camera(i)).matrix() for i in range(self.C)]),
+               np.stack([values.atPose3(K.camera(i, 0)).matrix() for i in range(self.C)]),
                "betas": np.stack([values.atVector(K.shape(n)) for n in range(P)]),
                "roots": np.stack([[values.atPose3(K.root(n, s)).matrix() for s in range(L)] for n in range(P)]),
                "thetas": np.stack([[values.atVector(K.theta(n, s)) for s in range(L)] for n in range(P)]),
                "prior": np.stack([np.asarray(init[n]["w_T_root"][:L], dtype=np.float64) for n in range(P)])}
+        if world is not None:
+            # the camera prior of the later camera steps: the front-end poses through the solved
+            # Sim(3) of their source, with the source's σ (translation × its scale)
+            S = values.atSimilarity3(prob.world["sim3"][world.cameras_frame])
+            recs = [c.pose(pc.camera_source) for c in self.cameras]
+            out["measured"] = np.stack([S.transformFrom(gtsam.Pose3(r.w_T_c)).matrix() for r in recs])
+            out["cam_sigmas"] = np.array([np.median([r.sigma_rot for r in recs]),
+                                          S.scale() * np.median([r.sigma_trans for r in recs])])
         return out
 
     @staticmethod
@@ -506,6 +552,9 @@ class OnlineEstimator:
     def _start(self):
         """Make iSAM2 from the warm-up result (deterministic in ``self.warm`` and the frames)."""
         w = self.warm
+        if self.up_to_scale:  # the warm-up placed the cameras (also when resuming a checkpoint)
+            self.measured = np.asarray(w["measured"], dtype=np.float64)
+            self.cam_sigmas = tuple(float(x) for x in w["cam_sigmas"])
         self.isam = self._new_isam()
         self._cam_sets = [np.ascontiguousarray(w["cams"])]
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -1090,7 +1139,6 @@ class OnlineEstimator:
             "first": self.first, "last": self.last, "warmed_up": self.warm is not None,
         }
         a = {"meta_json": np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8),
-             "measured_cameras": self.measured,
              "uv": np.stack(self._uv) if self._uv else np.zeros((0, self.C, self.H, self.Kp, 2)),
              "conf": np.stack(self._conf) if self._conf else np.zeros((0, self.C, self.H, self.Kp))}
         if self.warm is not None:
@@ -1102,7 +1150,8 @@ class OnlineEstimator:
         save_npz(path, a)
 
     @classmethod
-    def resume(cls, path, cameras, model: BodyModel | None = None, check: bool = True) -> "OnlineEstimator":
+    def resume(cls, path, cameras, model: BodyModel | None = None, check: bool = True,
+               depth: Sequence = ()) -> "OnlineEstimator":
         """Rebuild the estimator of a checkpoint (``cameras``: the same CameraInfo tuple): the
         warm-up result and then every logged frame replayed through the same updates. With
         ``check``, the replayed values must equal the stored ones (else InputError)."""
@@ -1116,7 +1165,7 @@ class OnlineEstimator:
         names = [c.name for c in cameras]
         if names != meta["cameras"]:
             raise InputError(f"{path}: checkpoint cameras {meta['cameras']}, given {names}")
-        est = cls(cameras, meta["layout"], meta["people"], model, OnlineConfig.from_json(meta["config"]))
+        est = cls(cameras, meta["layout"], meta["people"], model, OnlineConfig.from_json(meta["config"]), depth)
         if est.model.name != meta["model"]:
             raise InputError(f"{path}: checkpoint body model {meta['model']!r}, given {est.model.name!r}")
         est.first = meta["first"]
@@ -1148,6 +1197,21 @@ class OnlineEstimator:
         if est.last != meta["last"]:
             raise InputError(f"{path}: checkpoint holds frames up to {est.last}, its metadata says {meta['last']}")
         return est
+
+
+def _warmup_depth(depth, cameras) -> tuple:
+    """The depth sources the warm-up of an up-to-scale estimator uses: the first view of each,
+    placed at the window's first frame (a static camera's depth holds for every frame)."""
+    names = {c.name: c for c in cameras}
+    out = []
+    for n, d in enumerate(depth):
+        cam = names.get(getattr(d, "camera", None))
+        if cam is None:
+            raise InputError(f"online depth[{n}]: camera {getattr(d, 'camera', None)!r} is not one of {list(names)}")
+        if not cam.static:
+            raise InputError(f"online depth[{n}]: camera {cam.name!r} moves; the warm-up uses static cameras' depth")
+        out.append(dataclasses.replace(d, frames=np.zeros(1, np.int64), values=d.values[:1], conf=d.conf[:1]))
+    return tuple(out)
 
 
 def _good_people(conf) -> np.ndarray:
