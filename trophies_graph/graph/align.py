@@ -100,22 +100,17 @@ def _names_index(names) -> dict:
 
 
 def bone_scale(points: np.ndarray, names, rest_points: np.ndarray) -> float:
-    """Metric / source scale from bone lengths: ``points`` (T,K,3) triangulated keypoints in
-    source units (NaN = missing), ``rest_points`` (K,3) the model's keypoints at rest (metres)."""
-    idx = _names_index(names)
-    ratios = []
-    for a, b in _BONES:
-        if a not in idx or b not in idx:
-            continue
-        L = np.linalg.norm(rest_points[idx[a]] - rest_points[idx[b]])
-        l_src = np.linalg.norm(points[:, idx[a]] - points[:, idx[b]], axis=-1)
-        ok = np.isfinite(l_src) & (l_src > 0)
-        if ok.sum() >= 3 and L > 0:
-            ratios.append(L / np.median(l_src[ok]))
-    if not ratios:
+    """Metric / source scale from bone lengths (limbs, girdles, torso sides; each seen in ≥ 3
+    frames): ``points`` (T,K,3) triangulated keypoints in source units (NaN = missing),
+    ``rest_points`` (K,3) the model's keypoints at rest (metres);
+    :func:`trophies_graph.graph.selfcal.limb_length_scale`."""
+    from trophies_graph.graph.selfcal import limb_length_scale
+
+    k, seen = limb_length_scale(points, names, rest_points, _BONES, min_frames=3)
+    if not seen:
         raise InputError("alignment: no bone of the layout was triangulated in ≥ 3 frames; the "
                          "metric scale cannot come from the people — give a metric camera source")
-    return float(np.median(ratios))
+    return k
 
 
 def gravity_from_imu(cameras, src_T_c: np.ndarray) -> np.ndarray | None:
@@ -254,20 +249,17 @@ class ScenePatches:
     """Scene points and their per-view patches.
 
     - ``points`` (N,3) initial world positions (m);
-    - per patch (P patches): ``view`` (P,) index into ``views``, ``point`` (P,) scene point index,
-      ``weight`` (P,) summed confidence, ``centroid`` (P,3) camera-frame centroid in the
-      source's own units, ``pixel`` (P,2) mean original-image pixel, ``spread_px`` (P,) rms pixel
-      distance from the mean;
+    - per patch (P patches; a patch = the pixels of one view in one voxel, confidence-weighted):
+      ``view`` (P,) index into ``views``, ``point`` (P,) scene point index, ``centroid`` (P,3)
+      camera-frame centroid in the source's own units, ``pixel`` (P,2) mean original-image pixel;
     - ``views``: list of (depth source index in ``session.depth``, camera index, frame).
     """
 
     points: np.ndarray
     view: np.ndarray
     point: np.ndarray
-    weight: np.ndarray
     centroid: np.ndarray
     pixel: np.ndarray
-    spread_px: np.ndarray
     views: list
 
 
@@ -350,10 +342,8 @@ def scene_patches(session, w_T_c: np.ndarray, init_scale: dict, *, voxel: float 
     W = np.bincount(inv, weights=conf[sel])
     cen = np.stack([np.bincount(inv, weights=conf[sel] * q_all[sel, a]) for a in range(3)], 1) / W[:, None]
     mp = np.stack([np.bincount(inv, weights=conf[sel] * pix[sel, a]) for a in range(2)], 1) / W[:, None]
-    d2 = ((pix[sel] - mp[inv]) ** 2).sum(1)
-    spread = np.sqrt(np.bincount(inv, weights=conf[sel] * d2) / W)
     return ScenePatches(points, (uk // len(order)).astype(np.int64), (uk % len(order)).astype(np.int64),
-                        W, cen, mp, spread, views)
+                        cen, mp, views)
 
 
 def fit_floor(points: np.ndarray, up=(0.0, 0.0, 1.0), *, threshold: float = 0.03, max_tilt_deg: float = 10.0,

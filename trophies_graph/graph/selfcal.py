@@ -53,7 +53,7 @@ from trophies_graph.camera import undistort_pixels
 from trophies_graph.errors import InputError, check_array
 
 __all__ = ["SelfCalibration", "SelfCalibrationWarning", "self_calibrate", "compare_to_calibration",
-           "calibrated_session", "floor_from_keypoints", "stature", "bone_scale"]
+           "calibrated_session", "floor_from_keypoints", "stature", "bone_scale", "limb_length_scale"]
 
 #: Pose source name of the cameras this module writes into a session copy.
 SOURCE = "selfcal"
@@ -185,27 +185,43 @@ def _rest_limb_lengths(model: BodyModel, layout: str, betas=None) -> dict:
             for a, c in LIMBS if a in names and c in names}
 
 
+def limb_length_scale(points, names, rest_points, bones=LIMBS, min_frames: int = 5) -> tuple[float, dict]:
+    """Median over ``bones`` (keypoint name pairs) of rest length / median observed length:
+    ``points`` (…,K,3) observed keypoints (NaN = missing; every leading axis pooled), ``names``
+    their K names, ``rest_points`` (K,3) the model's keypoints at rest (metres). A bone counts when
+    seen ≥ ``min_frames`` times. Returns (factor, {"a-b": observed median length}); (nan, {})
+    when no bone counts."""
+    P = np.asarray(points, dtype=np.float64)
+    idx = {n: k for k, n in enumerate(names)}
+    ratios, seen = [], {}
+    for a, c in bones:
+        if a not in idx or c not in idx:
+            continue
+        L0 = float(np.linalg.norm(rest_points[idx[a]] - rest_points[idx[c]]))
+        d = np.linalg.norm(P[..., idx[a], :] - P[..., idx[c], :], axis=-1).ravel()
+        d = d[np.isfinite(d) & (d > 0)]
+        if len(d) >= min_frames and L0 > 0:
+            seen[f"{a}-{c}"] = float(np.median(d))
+            ratios.append(L0 / np.median(d))
+    return (float(np.median(ratios)), seen) if ratios else (float("nan"), {})
+
+
 def bone_scale(points, layout: str, model: BodyModel, min_frames: int = 5) -> tuple[float, dict]:
     """Factor that makes the limbs of ``points`` (T,H,K,3) (NaN = missing) as long as the mean
-    adult's (``model`` at β = 0): median over limbs of rest length / median observed length.
-    Returns (factor, {limb: observed median length}); raises InputError without any limb seen in
-    ``min_frames`` frames."""
+    adult's (``model`` at β = 0): :func:`limb_length_scale` over :data:`LIMBS`. Returns (factor,
+    {limb: observed median length}); raises InputError without any limb seen in ``min_frames``
+    frames."""
+    from trophies_graph.body.kinematics import prepare_body
     from trophies_graph.body.layouts import layout_names
 
     P = check_array(points, "points (T×H×K×3)", (None, None, None, 3), finite=False)
-    names = layout_names(layout)
-    rest = _rest_limb_lengths(model, layout)
-    ratios, seen = [], {}
-    for (a, c), L0 in rest.items():
-        d = np.linalg.norm(P[:, :, names.index(a)] - P[:, :, names.index(c)], axis=-1).ravel()
-        d = d[np.isfinite(d)]
-        if len(d) >= min_frames:
-            seen[f"{a}-{c}"] = float(np.median(d))
-            ratios.append(L0 / np.median(d))
-    if not ratios:
+    kern = prepare_body(model, layout, np.zeros(model.n_betas))
+    rest = kern.forward_kinematics(np.eye(4)[None], np.zeros((1, kern.n_theta))).points[0]
+    k, seen = limb_length_scale(P, layout_names(layout), rest, LIMBS, min_frames)
+    if not seen:
         raise InputError(f"bone prior: no limb ({', '.join(a + '-' + c for a, c in LIMBS)}) was triangulated in "
                          f"{min_frames} frames; the people must be seen by two cameras")
-    return float(np.median(ratios)), seen
+    return k, seen
 
 
 # ============================================================================ floor and gravity
