@@ -2,15 +2,16 @@
 
     .venv/bin/python scripts/make_docs_figures.py            # both
     .venv/bin/python scripts/make_docs_figures.py real       # docs/real_pose2sim.png only
-    .venv/bin/python scripts/make_docs_figures.py before-after   # docs/before_after_static4.png only
+    .venv/bin/python scripts/make_docs_figures.py before-after   # docs/before_after_{static4,ego4}.png only
 
 - ``docs/real_pose2sim.png`` (issue 8): the vendored Pose2Sim balancing trial solved by
   :func:`trophies_graph.bench.real_pose2sim.solve_ours` (calibration given, cameras frozen), in
   ``Calib_scene.toml``'s world (z up, floor z = 0), and cam01's first video frame with the
   associated detections and our reprojection.
-- ``docs/before_after_static4.png`` (issue 6): ``static4`` (seed 0, 100 frames) from the DUSt3R-like
-  up-to-scale cameras: the initial estimate (front-ends + closed-form alignment) and the batch
-  solve, each SE(3)-aligned to the truth by its cameras.
+- ``docs/before_after_static4.png``, ``docs/before_after_ego4.png`` (issue 6): ``static4`` / ``ego4``
+  (seed 0, 100 frames) from the DUSt3R-like up-to-scale cameras (ego4: with SLAM-like
+  trajectories): the initial estimate (the front-end cameras through the closed-form Sim(3)s)
+  and the batch solve, each SE(3)-aligned to the truth by its cameras.
 """
 
 from __future__ import annotations
@@ -66,24 +67,31 @@ def real_pose2sim(path=DOCS / "real_pose2sim.png", camera: int = 0, frame: int =
               f"our batch solve, median reprojection {median:.1f} px over all {n_obs} observations")
 
 
-def before_after_static4(path=DOCS / "before_after_static4.png", seed: int = 0, frames: int = 100) -> Path:
-    """static4 from DUSt3R-like cameras: initial estimate vs batch solve, against the truth."""
+def before_after(preset: str = "static4", seed: int = 0, frames: int = 100, path=None) -> Path:
+    """``preset`` from DUSt3R-like cameras (and SLAM-like trajectories for ego4's worn cameras):
+    the initial estimate (the front-end cameras through the closed-form Sim(3)s) vs the batch solve."""
     from trophies_graph import synth
     from trophies_graph.graph.builder import ProblemConfig
     from trophies_graph.solvers.batch import SolverConfig, initial_estimate, solve
     from trophies_graph.viz.plots import before_after_figure
 
-    s = synth.generate("static4", seed=seed, frames=frames)
+    path = DOCS / f"before_after_{preset}.png" if path is None else path
+    s = synth.generate(preset, seed=seed, frames=frames)
     init = initial_estimate(s.session, source="dust3r")
     res = solve(s.session, config=SolverConfig(ProblemConfig(camera_source="dust3r"), progress=False))
+    cams = "DUSt3R-like up-to-scale poses" + (" + SLAM-like trajectories (head-mounted)" if preset == "ego4" else "")
     return before_after_figure(
         init, res.estimate, s.truth, path, frames=list(range(0, frames, 25)),
         intrinsics=[c.intrinsics for c in s.session.cameras],
-        title=f"static4 seed {seed}, {frames} frames, cameras from DUSt3R-like up-to-scale poses: "
-              "initial (closed-form alignment) vs optimised; SE(3)-aligned to the truth (grey) by the cameras")
+        title=f"{preset} seed {seed}, {frames} frames, cameras from {cams}:\ninitial (front-end cameras, "
+              "closed-form alignment) vs optimised; SE(3)-aligned to the truth (grey) by the cameras")
 
 
-FIGURES = {"real": real_pose2sim, "before-after": before_after_static4}
+def before_after_both() -> list[Path]:
+    return [before_after("static4"), before_after("ego4")]
+
+
+FIGURES = {"real": real_pose2sim, "before-after": before_after_both}
 
 
 def main(argv=None) -> None:
