@@ -67,34 +67,58 @@ def _row(estimate, truth, wall) -> dict:
     return {**{k: float(m[k]) for k in METRICS if k != "wall_s"}, "wall_s": float(wall)}
 
 
-def run(quick: bool = False, presets=PRESETS, seeds=None, frames: int | None = None) -> dict:
+def _warm() -> None:
+    """Compile the kernels outside the timed runs (once per process)."""
+    warm = synth.generate("static4", seed=99, frames=20)
+    solve(warm.session, config=_config())
+
+
+def _seed_rows(preset: str, seed: int, frames: int, warm: bool = False) -> dict:
+    """Every row of one (preset, seed): {row: metrics}."""
+    if warm:
+        _warm()
+    scene = synth.generate(preset, seed=seed, frames=frames)
+    t0 = time.perf_counter()
+    est = initial_estimate(scene.session, source="dust3r")
+    out = {"init": _row(est, scene.truth, time.perf_counter() - t0)}
+    worn = any(c.worn_by is not None for c in scene.session.cameras)
+    for name, kw in ROWS.items():
+        if name == "no_head_camera" and not worn:
+            continue
+        t0 = time.perf_counter()
+        res = solve(scene.session, config=_config(**kw))
+        out[name] = r = _row(res.estimate, scene.truth, time.perf_counter() - t0)
+        print(f"  {preset} seed {seed} {name}: W-MPJPE {r['w_mpjpe_se3_mm']:.1f} mm, {r['wall_s']:.1f} s",
+              file=sys.stderr, flush=True)
+    return out
+
+
+def run(quick: bool = False, presets=PRESETS, seeds=None, frames: int | None = None, jobs: int = 1) -> dict:
+    """The ablation (module docstring). ``jobs`` > 1 runs the (preset, seed) cases in that many
+    processes (each compiles its kernels first); wall times then carry the others' load."""
     seeds = ([0] if quick else [0, 1, 2]) if seeds is None else list(seeds)
     frames = (100 if quick else 300) if frames is None else frames
-    warm = synth.generate("static4", seed=99, frames=20)
-    solve(warm.session, config=_config())  # compile the kernels outside the timed runs
-    out = {"seeds": seeds, "frames": frames}
     for preset in presets:
         if preset not in PRESETS:
             raise ValueError(f"bench ablation: unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
-        rows = {name: [] for name in ("init", *ROWS)}
-        for seed in seeds:
-            scene = synth.generate(preset, seed=seed, frames=frames)
-            t0 = time.perf_counter()
-            est = initial_estimate(scene.session, source="dust3r")
-            rows["init"].append(_row(est, scene.truth, time.perf_counter() - t0))
-            worn = any(c.worn_by is not None for c in scene.session.cameras)
-            for name, kw in ROWS.items():
-                if name == "no_head_camera" and not worn:
-                    continue
-                t0 = time.perf_counter()
-                res = solve(scene.session, config=_config(**kw))
-                rows[name].append(_row(res.estimate, scene.truth, time.perf_counter() - t0))
-                r = rows[name][-1]
-                print(f"  {preset} seed {seed} {name}: W-MPJPE {r['w_mpjpe_se3_mm']:.1f} mm, "
-                      f"{r['wall_s']:.1f} s", file=sys.stderr, flush=True)
+    cases = [(p, s) for p in presets for s in seeds]
+    if jobs > 1:
+        import multiprocessing as mp
+
+        order = sorted(cases, key=lambda c: c[0] != "ego4")  # the long cases first
+        with mp.get_context("spawn").Pool(min(jobs, len(cases))) as pool:
+            done = pool.starmap(_seed_rows, [(p, s, frames, True) for p, s in order])
+        results = dict(zip(order, done))
+    else:
+        _warm()
+        results = {c: _seed_rows(*c, frames) for c in cases}
+    out = {"seeds": seeds, "frames": frames, "jobs": jobs}
+    for preset in presets:
+        per_seed = [results[(preset, s)] for s in seeds]
+        rows = {name: [r[name] for r in per_seed if name in r] for name in ("init", *ROWS)}
         out[preset] = {name: {k: float(np.median([r[k] for r in rs])) for k in METRICS}
                        for name, rs in rows.items() if rs}
-        out[preset]["_per_seed"] = rows
+        out[preset]["_per_seed"] = {name: rs for name, rs in rows.items() if rs}
     return out
 
 
@@ -106,7 +130,7 @@ _SHOW = (("w_mpjpe_se3_mm", "W-MPJPE", ".1f"), ("wa_mpjpe_mm", "WA-MPJPE", ".1f"
 
 def format_table(result: dict) -> str:
     lines = [f"bench ablation: uncalibrated (DUSt3R-like cameras, SLAM-like trajectories), seeds "
-             f"{result['seeds']}, {result['frames']} frames, median. W-MPJPE: HSfM (SE(3) of the cameras, "
+             f"{result['seeds']}, {result['frames']} frames, {result.get('jobs', 1)} process(es), median. W-MPJPE: HSfM (SE(3) of the cameras, "
              "no scale); WA: WHAM chunks; mm, mm/frame² (Accel), mm/frame (skate)"]
     for preset in PRESETS:
         if preset not in result:
