@@ -158,6 +158,23 @@ def test_no_imu_falls_back_to_the_people_with_a_warning(static4):
     assert np.all(ang < 5.0)   # the people's up: a few degrees
 
 
+def test_no_imu_up_from_the_planted_feet_floor():
+    """ego4 without IMU: the people's up is ~10° off from moving cameras; the floor of the
+    planted feet is the better up and the world is turned to it (floor normal = +z); feet that
+    do not span the floor (the first 60 frames) leave the people's up."""
+    short = synth.generate("ego4", seed=0, frames=60)
+    with pytest.warns(UserWarning, match="no IMU gravity"):
+        assert "up_from" not in initialize_world(short.session, MODEL, use_imu=False).info["alignment"]
+    scene = synth.generate("ego4", seed=0, frames=300)
+    with pytest.warns(UserWarning, match="no IMU gravity"):
+        w = initialize_world(scene.session, MODEL, use_imu=False)
+    assert w.info["alignment"]["up_from"] == "floor"
+    np.testing.assert_allclose(w.floor[0], [0.0, 0.0, 1.0], atol=1e-12)
+    A = align_cameras(w.w_T_c, scene.truth.w_T_c, with_scale=True)
+    up = A.R.T @ np.array([0.0, 0.0, 1.0])  # the truth's up in the estimate's world
+    assert np.degrees(np.arccos(np.clip(up[2], -1, 1))) < 2.0
+
+
 def test_empty_depth_and_no_floor_are_documented_fallbacks(static4):
     """Depth maps whose valid region is empty: no scene points (a warning), the metric scale
     from the bones; no contact probabilities either: no floor — the solve still runs and says

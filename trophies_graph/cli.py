@@ -39,10 +39,10 @@ def _cmd_bench(args) -> None:
     results = {}
     for name in names:
         mod = importlib.import_module(BENCHMARKS[name])
-        kw = {k: v for k, v in (("presets", args.preset), ("jobs", args.jobs)) if v}
+        kw = {k: v for k, v in (("presets", args.preset), ("jobs", args.jobs), ("rows", args.row)) if v}
         unknown = [k for k in kw if k not in inspect.signature(mod.run).parameters]
         if unknown:
-            flag = {"presets": "--preset", "jobs": "--jobs"}[unknown[0]]
+            flag = {"presets": "--preset", "jobs": "--jobs", "rows": "--row"}[unknown[0]]
             raise SystemExit(f"bench {name}: {flag} is not an option of this benchmark")
         result = mod.run(quick=args.quick, **kw)
         print(mod.format_table(result))
@@ -104,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     p.add_argument("--preset", action="append", metavar="NAME",
                    help="only this preset (repeatable; benchmarks with presets, e.g. ablation)")
+    p.add_argument("--row", action="append", metavar="NAME",
+                   help="only this row (repeatable; ablation: re-measure one row)")
     p.add_argument("--jobs", type=int, metavar="N",
                    help="run the benchmark's cases in N processes (ablation; wall times then carry the load)")
     p.set_defaults(func=_cmd_bench)

@@ -73,8 +73,8 @@ def _warm() -> None:
     solve(warm.session, config=_config())
 
 
-def _seed_rows(preset: str, seed: int, frames: int, warm: bool = False) -> dict:
-    """Every row of one (preset, seed): {row: metrics}."""
+def _seed_rows(preset: str, seed: int, frames: int, warm: bool = False, rows=None) -> dict:
+    """The rows (default all) of one (preset, seed): {row: metrics}."""
     if warm:
         _warm()
     scene = synth.generate(preset, seed=seed, frames=frames)
@@ -83,7 +83,7 @@ def _seed_rows(preset: str, seed: int, frames: int, warm: bool = False) -> dict:
     out = {"init": _row(est, scene.truth, time.perf_counter() - t0)}
     worn = any(c.worn_by is not None for c in scene.session.cameras)
     for name, kw in ROWS.items():
-        if name == "no_head_camera" and not worn:
+        if (name == "no_head_camera" and not worn) or (rows is not None and name not in rows):
             continue
         t0 = time.perf_counter()
         res = solve(scene.session, config=_config(**kw))
@@ -93,9 +93,14 @@ def _seed_rows(preset: str, seed: int, frames: int, warm: bool = False) -> dict:
     return out
 
 
-def run(quick: bool = False, presets=PRESETS, seeds=None, frames: int | None = None, jobs: int = 1) -> dict:
+def run(quick: bool = False, presets=PRESETS, seeds=None, frames: int | None = None, jobs: int = 1,
+        rows=None) -> dict:
     """The ablation (module docstring). ``jobs`` > 1 runs the (preset, seed) cases in that many
-    processes (each compiles its kernels first); wall times then carry the others' load."""
+    processes (each compiles its kernels first); wall times then carry the others' load.
+    ``rows``: only these rows (and ``init``), e.g. to re-measure one."""
+    unknown = sorted(set(rows or ()) - set(ROWS))
+    if unknown:
+        raise ValueError(f"bench ablation: unknown row(s) {unknown}; rows: {', '.join(ROWS)}")
     seeds = ([0] if quick else [0, 1, 2]) if seeds is None else list(seeds)
     frames = (100 if quick else 300) if frames is None else frames
     for preset in presets:
@@ -107,11 +112,11 @@ def run(quick: bool = False, presets=PRESETS, seeds=None, frames: int | None = N
 
         order = sorted(cases, key=lambda c: c[0] != "ego4")  # the long cases first
         with mp.get_context("spawn").Pool(min(jobs, len(cases))) as pool:
-            done = pool.starmap(_seed_rows, [(p, s, frames, True) for p, s in order])
+            done = pool.starmap(_seed_rows, [(p, s, frames, True, rows) for p, s in order])
         results = dict(zip(order, done))
     else:
         _warm()
-        results = {c: _seed_rows(*c, frames) for c in cases}
+        results = {c: _seed_rows(*c, frames, False, rows) for c in cases}
     out = {"seeds": seeds, "frames": frames, "jobs": jobs}
     for preset in presets:
         per_seed = [results[(preset, s)] for s in seeds]
@@ -142,6 +147,8 @@ def format_table(result: dict) -> str:
                 continue
             lines.append(f"{row:<16}" + "".join(f"{vals[k]:>10{fmt}}" for k, _, fmt in _SHOW))
         r = result[preset]
+        if not {"full", "per_frame", "no_contact", "init"} <= set(r):
+            continue
         f, p, nc, i = r["full"], r["per_frame"], r["no_contact"], r["init"]
         lines.append(f"full ÷ per_frame: W-MPJPE {f['w_mpjpe_se3_mm'] / p['w_mpjpe_se3_mm']:.3f}, Accel "
                      f"{f['accel_mm'] / p['accel_mm']:.3f};  full ÷ init s-TE {f['s_te_m'] / i['s_te_m']:.3f};  "

@@ -510,6 +510,15 @@ def _planted_points(session, points_by_person, threshold) -> np.ndarray:
     return P[np.isfinite(P).all(1)]
 
 
+def _spans_plane(cand, floor, min_spread: float = 0.25) -> bool:
+    """Whether the floor's inliers (RANSAC over ``cand``) determine its normal: an rms spread of
+    ≥ ``min_spread`` m along both in-plane axes (feet along one line leave it free to roll)."""
+    P = np.concatenate(cand)
+    P = P[np.isfinite(P).all(1)][floor[2]]
+    sv = np.linalg.svd(P - P.mean(0), compute_uv=False) / np.sqrt(len(P))
+    return bool(sv[1] >= min_spread)
+
+
 def initialize_world(session, model, source: str = "dust3r", *, use_imu: bool = True, voxel: float = 0.3,
                      max_points: int = 250, contact_threshold: float = 0.5) -> WorldInit:
     """Initial world of the uncalibrated setting (module docstring): cameras from the
@@ -605,12 +614,28 @@ def initialize_world(session, model, source: str = "dust3r", *, use_imu: bool = 
                 p = np.nan_to_num(session.contact[:, h][:, feet]) >= contact_threshold
                 cand.append(pts[:, feet][p & r.present[:, None]])
     cand = [c for c in cand if len(c)]
-    if sum(len(c) for c in cand) < 8 and scene is not None:
+    from_feet = sum(len(c) for c in cand) >= 8
+    if not from_feet and scene is not None:
         cand = [scene.points]
     floor = fit_floor(np.concatenate(cand)) if cand else None
     if floor is None and not cand:
         warnings.warn("floor: no scene points and no planted feet; no floor plane (fallback: no plane "
                       "factors)", stacklevel=2)
+    if floor is not None and from_feet and A.info["gravity_from"] != "imu" and _spans_plane(cand, floor):
+        # without IMU gravity the planted feet's plane is the better up (measured on ego4: the
+        # people's up 10° off, the feet's floor 0.6°): turn the world so its normal is +z
+        Rf = rotation_between(np.asarray(floor[0], dtype=np.float64), np.array([0.0, 0.0, 1.0]))
+        w_T_c = np.array(w_T_c)
+        w_T_c[..., :3, :] = np.einsum("ij,...jk->...ik", Rf, w_T_c[..., :3, :])
+        for p in people.values():
+            p["w_T_root"] = np.array(p["w_T_root"])
+            p["w_T_root"][..., :3, :] = np.einsum("ij,...jk->...ik", Rf, p["w_T_root"][..., :3, :])
+        if scene is not None:
+            scene.points = scene.points @ Rf.T
+        alignments = {f: SourceAlignment(a.scale, Rf @ a.R, Rf @ a.t, {**a.info, "up_from": "floor"} if f == frame_id
+                                         else a.info) for f, a in alignments.items()}
+        A = alignments[frame_id]
+        floor = (np.array([0.0, 0.0, 1.0]), float(floor[1]))
     if floor is not None:  # put the floor at z = 0: shift the whole world by its height
         dz = floor[1] / floor[0][2]
         w_T_c = w_T_c.copy()
