@@ -37,3 +37,19 @@ def test_bench_synth_quick_writes_json(tmp_path):
     assert main(["bench", "synth", "--quick", "--json", str(path)]) == 0
     result = json.loads(path.read_text())
     assert result["synth_static4_s"] > 0 and result["frames"] == 300
+
+
+def test_bench_options_a_benchmark_lacks_are_named():
+    with pytest.raises(SystemExit, match="--preset is not an option"):
+        main(["bench", "synth", "--quick", "--preset", "static4"])
+    with pytest.raises(SystemExit, match="--row is not an option"):
+        main(["bench", "synth", "--quick", "--row", "full"])
+
+
+def test_bench_ablation_rejects_unknown_rows_and_presets():
+    from trophies_graph.bench import ablation
+
+    with pytest.raises(ValueError, match="unknown row"):
+        ablation.run(rows=["fulll"])
+    with pytest.raises(ValueError, match="unknown preset"):
+        ablation.run(presets=["static5"])
