@@ -151,7 +151,9 @@ def people_up(points: np.ndarray, names) -> np.ndarray | None:
     pairs = [("left_shoulder", "right_shoulder")]
     if not all(n in idx for n in pairs[0]):
         return None
-    top = np.nanmean(points[:, [idx["left_shoulder"], idx["right_shoulder"]]], axis=1)
+    with warnings.catch_warnings():  # frames without both shoulders: NaN, dropped below
+        warnings.simplefilter("ignore", RuntimeWarning)
+        top = np.nanmean(points[:, [idx["left_shoulder"], idx["right_shoulder"]]], axis=1)
     for lo in ("ankle", "knee", "hip"):
         ks = [idx[f"{side}_{lo}"] for side in ("left", "right") if f"{side}_{lo}" in idx]
         if not ks:
@@ -187,7 +189,8 @@ def align_source(points_by_person: list[np.ndarray], names, rest_points: np.ndar
         up = people_up(np.concatenate(pts), names)
         if up is not None:
             warnings.warn("alignment: no IMU gravity (none in the session, or not used); the up direction comes from the "
-                          "people (lower body → shoulders), good to a few degrees", stacklevel=2)
+                          "planted feet's floor where they span it, else the people (lower body → shoulders), good "
+                          "to a few degrees", stacklevel=2)
         elif src_T_c is not None:
             up = cameras_up(src_T_c)
             warnings.warn("alignment: no IMU gravity and too few upright people triangulated; the up "
