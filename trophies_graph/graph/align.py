@@ -24,8 +24,8 @@ against the ``d`` keyframes (``align_trajectory``).
 
 Scene patches (:func:`scene_patches`): the valid, confident pixels of every depth source, mapped
 to the world with the initial cameras and scales, voxelised; a voxel seen by ≥ 2 cameras is a
-scene point, and each (view, voxel) pair is one patch summarised by its sufficient statistics
-(weight, camera-frame centroid, mean pixel; see ``factors.alignment.patch_statistics``).
+scene point, and each (view, voxel) pair is one patch summarised by its confidence-weighted
+camera-frame centroid and mean pixel (:class:`ScenePatches`).
 
 The floor (:func:`fit_floor`): RANSAC over the planted feet (else the scene points) with the
 normal within ``max_tilt`` of up; a floor that cannot be found is reported (``None``) with a warning and the
@@ -148,8 +148,7 @@ def people_up(points: np.ndarray, names) -> np.ndarray | None:
     """Median up direction (unit) of triangulated people (T,K,3): lower body (ankles, else
     knees, else hips) → shoulders, over the frames that have both; None with < 3 frames."""
     idx = _names_index(names)
-    pairs = [("left_shoulder", "right_shoulder")]
-    if not all(n in idx for n in pairs[0]):
+    if "left_shoulder" not in idx or "right_shoulder" not in idx:
         return None
     with warnings.catch_warnings():  # frames without both shoulders: NaN, dropped below
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -624,32 +623,27 @@ def initialize_world(session, model, source: str = "dust3r", *, use_imu: bool = 
     if floor is None and not cand:
         warnings.warn("floor: no scene points and no planted feet; no floor plane (fallback: no plane "
                       "factors)", stacklevel=2)
-    if floor is not None and from_feet and A.info["gravity_from"] != "imu" and _spans_plane(cand, floor):
-        # without IMU gravity the planted feet's plane is the better up (measured on ego4: the
-        # people's up 10° off, the feet's floor 0.6°): turn the world so its normal is +z
-        Rf = rotation_between(np.asarray(floor[0], dtype=np.float64), np.array([0.0, 0.0, 1.0]))
-        w_T_c = np.array(w_T_c)
-        w_T_c[..., :3, :] = np.einsum("ij,...jk->...ik", Rf, w_T_c[..., :3, :])
+    if floor is not None:
+        # one rigid move of the whole world: without IMU gravity the planted feet's plane is the
+        # better up (measured on ego4: the people's up 10° off, the feet's floor 0.6°), so turn
+        # its normal to +z; then put the floor at z = 0
+        n, d = np.asarray(floor[0], dtype=np.float64), float(floor[1])
+        M = np.eye(4)
+        if from_feet and A.info["gravity_from"] != "imu" and _spans_plane(cand, floor):
+            M[:3, :3] = rotation_between(n, np.array([0.0, 0.0, 1.0]))
+            n = np.array([0.0, 0.0, 1.0])
+            A = SourceAlignment(A.scale, A.R, A.t, {**A.info, "up_from": "floor"})
+            alignments[frame_id] = A
+        M[2, 3] = d / n[2]
+        w_T_c = M @ w_T_c
         for p in people.values():
-            p["w_T_root"] = np.array(p["w_T_root"])
-            p["w_T_root"][..., :3, :] = np.einsum("ij,...jk->...ik", Rf, p["w_T_root"][..., :3, :])
+            p["w_T_root"] = M @ p["w_T_root"]
         if scene is not None:
-            scene.points = scene.points @ Rf.T
-        alignments = {f: SourceAlignment(a.scale, Rf @ a.R, Rf @ a.t, {**a.info, "up_from": "floor"} if f == frame_id
-                                         else a.info) for f, a in alignments.items()}
+            scene.points = scene.points @ M[:3, :3].T + M[:3, 3]
+        alignments = {f: SourceAlignment(a.scale, M[:3, :3] @ a.R, M[:3, :3] @ a.t + M[:3, 3], a.info)
+                      for f, a in alignments.items()}
         A = alignments[frame_id]
-        floor = (np.array([0.0, 0.0, 1.0]), float(floor[1]))
-    if floor is not None:  # put the floor at z = 0: shift the whole world by its height
-        dz = floor[1] / floor[0][2]
-        w_T_c = w_T_c.copy()
-        w_T_c[..., 2, 3] += dz
-        for p in people.values():
-            p["w_T_root"] = p["w_T_root"].copy()
-            p["w_T_root"][..., 2, 3] += dz
-        if scene is not None:
-            scene.points[:, 2] += dz
-        alignments = {f: SourceAlignment(a.scale, a.R, a.t + [0.0, 0.0, dz], a.info) for f, a in alignments.items()}
-        floor = (floor[0], float(floor[1] - floor[0][2] * dz))
+        floor = (n, d - n[2] * M[2, 3])
     return WorldInit(w_T_c, alignments, source, frame_id, {i: p for i, (_, p) in traj.items()}, people, depth_scale,
                      scene, None if floor is None else (floor[0], floor[1]),
                      {"alignment": A.info, "scale_init": A.scale, "floor_scale": scale_info, "trajectory_frames": {i: f for i, (f, _) in traj.items()}},
