@@ -39,11 +39,13 @@ def _cmd_bench(args) -> None:
     results = {}
     for name in names:
         mod = importlib.import_module(BENCHMARKS[name])
-        kw = {k: v for k, v in (("presets", args.preset), ("jobs", args.jobs), ("rows", args.row)) if v}
-        unknown = [k for k in kw if k not in inspect.signature(mod.run).parameters]
-        if unknown:
-            flag = {"presets": "--preset", "jobs": "--jobs", "rows": "--row"}[unknown[0]]
-            raise SystemExit(f"bench {name}: {flag} is not an option of this benchmark")
+        kw = {}
+        for param, flag, value in (("presets", "--preset", args.preset), ("jobs", "--jobs", args.jobs),
+                                   ("rows", "--row", args.row)):
+            if value and param not in inspect.signature(mod.run).parameters:
+                raise SystemExit(f"bench {name}: {flag} is not an option of this benchmark")
+            if value:
+                kw[param] = value
         result = mod.run(quick=args.quick, **kw)
         print(mod.format_table(result))
         results[name] = result

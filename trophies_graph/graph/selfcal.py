@@ -174,13 +174,12 @@ def stature(model: BodyModel, betas) -> float:
 
 
 def _rest_limb_lengths(model: BodyModel, layout: str, betas=None) -> dict:
-    from trophies_graph.body.kinematics import prepare_body
     from trophies_graph.body.layouts import layout_names
+    from trophies_graph.graph.init import _rest_keypoints
 
     names = layout_names(layout)
     b = np.zeros(model.n_betas) if betas is None else model.check_betas(betas)
-    kern = prepare_body(model, layout, b)
-    p = kern.forward_kinematics(np.eye(4)[None], np.zeros((1, kern.n_theta))).points[0]
+    p = _rest_keypoints(model, layout, b)
     return {(a, c): float(np.linalg.norm(p[names.index(a)] - p[names.index(c)]))
             for a, c in LIMBS if a in names and c in names}
 
@@ -211,12 +210,11 @@ def bone_scale(points, layout: str, model: BodyModel, min_frames: int = 5) -> tu
     adult's (``model`` at β = 0): :func:`limb_length_scale` over :data:`LIMBS`. Returns (factor,
     {limb: observed median length}); raises InputError without any limb seen in ``min_frames``
     frames."""
-    from trophies_graph.body.kinematics import prepare_body
     from trophies_graph.body.layouts import layout_names
+    from trophies_graph.graph.init import _rest_keypoints
 
     P = check_array(points, "points (T×H×K×3)", (None, None, None, 3), finite=False)
-    kern = prepare_body(model, layout, np.zeros(model.n_betas))
-    rest = kern.forward_kinematics(np.eye(4)[None], np.zeros((1, kern.n_theta))).points[0]
+    rest = _rest_keypoints(model, layout, np.zeros(model.n_betas))
     k, seen = limb_length_scale(P, layout_names(layout), rest, LIMBS, min_frames)
     if not seen:
         raise InputError(f"bone prior: no limb ({', '.join(a + '-' + c for a, c in LIMBS)}) was triangulated in "

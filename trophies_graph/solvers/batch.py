@@ -229,7 +229,7 @@ def _initialize_any(session, model, source, gravity: bool = True, contact_thresh
     """:func:`initialize` plus the world: for an up-to-scale ``source`` (the uncalibrated setting)
     the alignment stage's :class:`~trophies_graph.graph.align.WorldInit` (cameras (T,C,4,4)),
     else None."""
-    if is_up_to_scale(session, source):
+    if is_up_to_scale(session.cameras, source):
         from trophies_graph.graph.align import initialize_world
 
         world = initialize_world(session, model, source, use_imu=gravity, contact_threshold=contact_threshold)
@@ -237,9 +237,10 @@ def _initialize_any(session, model, source, gravity: bool = True, contact_thresh
     return (*initialize(session, model, source), None)
 
 
-def is_up_to_scale(session, source: str) -> bool:
-    """True when ``source`` gives the cameras up to scale (the alignment stage is needed)."""
-    return any(c.has_pose(source) and c.pose(source).up_to_scale for c in session.cameras)
+def is_up_to_scale(cameras, source: str) -> bool:
+    """True when ``source`` gives the cameras (``CameraInfo`` records, e.g. ``session.cameras``)
+    up to scale: the alignment stage is needed."""
+    return any(c.has_pose(source) and c.pose(source).up_to_scale for c in cameras)
 
 
 def initial_estimate(session, model: BodyModel | None = None, source: str = "rig") -> Estimate:
@@ -304,7 +305,7 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
         w_T_c0, measured, cam_sigmas, people_init, world = _initialize_any(session, model, cfg.problem.camera_source,
                                                                               cfg.problem.gravity,
                                                                               cfg.problem.contact_threshold)
-    elif is_up_to_scale(session, cfg.problem.camera_source):
+    elif is_up_to_scale(session.cameras, cfg.problem.camera_source):
         raise InputError("people_init with an up-to-scale camera source: the alignment stage initialises "
                          "the people itself (leave people_init None)")
     else:

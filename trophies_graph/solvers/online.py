@@ -121,7 +121,7 @@ from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack
 from trophies_graph.graph import keys as K
 from trophies_graph.graph.builder import N_THETA, ProblemConfig, build_problem, reduced_hinge_spec
-from trophies_graph.solvers.batch import initial_cameras
+from trophies_graph.solvers.batch import initial_cameras, is_up_to_scale
 from trophies_graph.storage import load_npz, save_npz
 
 log = logging.getLogger(__name__)
@@ -313,7 +313,7 @@ class OnlineEstimator:
         self.A = len(self.active)
         self.n_theta = 3 * (self.J - 1)
         src = self.cfg.problem.camera_source
-        self.up_to_scale = any(c.has_pose(src) and c.pose(src).up_to_scale for c in self.cameras)
+        self.up_to_scale = is_up_to_scale(self.cameras, src)
         if self.up_to_scale:  # placed in the metric world by the warm-up's alignment stage
             self.measured, self.cam_sigmas = None, None
         else:
