@@ -71,13 +71,14 @@ def before_after(preset: str = "static4", seed: int = 0, frames: int = 100, path
     """``preset`` from DUSt3R-like cameras (and SLAM-like trajectories for ego4's worn cameras):
     the initial estimate (the front-end cameras through the closed-form Sim(3)s) vs the batch solve."""
     from trophies_graph import synth
-    from trophies_graph.graph.builder import ProblemConfig
-    from trophies_graph.solvers.batch import SolverConfig, initial_estimate, solve
+    from trophies_graph.config import ProblemConfig
+    from trophies_graph.init import initial_estimate
+    from trophies_graph.solvers.batch import SolverConfig, solve
     from trophies_graph.viz.plots import before_after_figure
 
     path = DOCS / f"before_after_{preset}.png" if path is None else path
     s = synth.generate(preset, seed=seed, frames=frames)
-    init = initial_estimate(s.session, source="dust3r")
+    init = initial_estimate(s.session, config=ProblemConfig(camera_source="dust3r"))
     res = solve(s.session, config=SolverConfig(ProblemConfig(camera_source="dust3r"), progress=False))
     cams = "DUSt3R-like up-to-scale poses" + (" + SLAM-like trajectories (head-mounted)" if preset == "ego4" else "")
     return before_after_figure(

@@ -1,4 +1,4 @@
-"""The alignment stage (issue 6): closed-form world, the uncalibrated graph, bad input.
+"""The alignment stage: closed-form world, the uncalibrated graph, bad input.
 
 Sessions come from ``trophies_graph.synth`` with their DUSt3R-like (up-to-scale) camera poses as
 the only camera source; tolerances are stated per assertion.
@@ -17,9 +17,13 @@ from trophies_graph import synth
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
-from trophies_graph.graph import keys as K
-from trophies_graph.graph.align import fit_floor, floor_height_scale, initialize_world, rotation_between
-from trophies_graph.graph.builder import ProblemConfig, build_problem
+from trophies_graph import keys as K
+from trophies_graph.geometry import rotation_between
+from trophies_graph.init import initialize
+from trophies_graph.init.floor import fit_floor
+from trophies_graph.init.world import floor_height_scale, initialize_world
+from trophies_graph.config import ProblemConfig
+from trophies_graph.graph.builder import build_problem
 from trophies_graph.metrics import align_cameras
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.synth.scene import head_T_camera
@@ -99,8 +103,8 @@ def test_uncalibrated_graph_is_well_posed(static4, kw):
     gravity, people; and with groups switched off) succeeds: every variable is determined
     (DESIGN.md gauge rule: LM's damping would hide an undetermined one)."""
     s = static4.session.subset(frames=np.arange(12))
-    w = initialize_world(s, MODEL)
-    prob = build_problem(s, MODEL, w.w_T_c, w.people, ProblemConfig(camera_source="dust3r", **kw), world=w)
+    cfg = ProblemConfig(camera_source="dust3r", **kw)
+    prob = build_problem(s, MODEL, initialize(s, MODEL, cfg), cfg)
     kinds = {K.describe(k)[0] for k in prob.values.keys()}
     assert {"plane", "root", "theta", "shape"} <= kinds
     if not kw:
@@ -160,19 +164,18 @@ def test_no_imu_falls_back_to_the_people_with_a_warning(static4):
 
 def test_no_imu_up_from_the_planted_feet_floor():
     """ego4 without IMU: the people's up is ~10° off from moving cameras; the floor of the
-    planted feet is the better up and the world is turned to it (floor normal = +z); feet that
-    do not span the floor (the first 60 frames) leave the people's up."""
-    short = synth.generate("ego4", seed=0, frames=60)
-    with pytest.warns(UserWarning, match="no IMU gravity"):
-        assert "up_from" not in initialize_world(short.session, MODEL, use_imu=False).info["alignment"]
-    scene = synth.generate("ego4", seed=0, frames=300)
-    with pytest.warns(UserWarning, match="no IMU gravity"):
-        w = initialize_world(scene.session, MODEL, use_imu=False)
-    assert w.info["alignment"]["up_from"] == "floor"
-    np.testing.assert_allclose(w.floor[0], [0.0, 0.0, 1.0], atol=1e-12)
-    A = align_cameras(w.w_T_c, scene.truth.w_T_c, with_scale=True)
-    up = A.R.T @ np.array([0.0, 0.0, 1.0])  # the truth's up in the estimate's world
-    assert np.degrees(np.arccos(np.clip(up[2], -1, 1))) < 2.0
+    planted feet (each keypoint at its own height, the balance cue where the feet do not span
+    it) is the better up and the world is turned to it (floor normal = +z): within 2° of the
+    truth after 60 frames, within 0.5° after 300."""
+    for frames, tol in ((60, 2.0), (300, 0.5)):
+        scene = synth.generate("ego4", seed=0, frames=frames)
+        with pytest.warns(UserWarning, match="no IMU gravity"):
+            w = initialize_world(scene.session, MODEL, use_imu=False)
+        assert w.info["alignment"]["up_from"] == "floor"
+        np.testing.assert_allclose(w.floor[0], [0.0, 0.0, 1.0], atol=1e-12)
+        A = align_cameras(w.w_T_c, scene.truth.w_T_c, with_scale=True)
+        up = A.R.T @ np.array([0.0, 0.0, 1.0])  # the truth's up in the estimate's world
+        assert np.degrees(np.arccos(np.clip(up[2], -1, 1))) < tol
 
 
 def test_empty_depth_and_no_floor_are_documented_fallbacks(static4):

@@ -19,7 +19,7 @@ from trophies_graph.body.anny import PHENOTYPES, REFERENCE_BETAS, AnnyBody  # no
 from trophies_graph.body.kinematics import forward_kinematics  # noqa: E402
 from trophies_graph.body.layouts import LAYOUTS, layout_names  # noqa: E402
 from trophies_graph.body.model import SMPL24_JOINTS, upright_rotation  # noqa: E402
-from trophies_graph.body.so3 import exp_so3  # noqa: E402
+from trophies_graph.geometry import exp_so3  # noqa: E402
 from trophies_graph.errors import InputError  # noqa: E402
 
 N_CASES = 100

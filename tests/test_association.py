@@ -1,4 +1,4 @@
-"""Person association (trophies_graph.graph.association) on real and synthetic detections.
+"""Person association (trophies_graph.init.association) on real and synthetic detections.
 
 Real: the vendored Pose2Sim balancing trial (tests/data/pose2sim_demo, BSD-3-Clause), where cam01
 sees a bystander and splits the person into two detections in one frame. Synthetic: static4 /
@@ -15,7 +15,7 @@ import pytest
 from trophies_graph import synth
 from trophies_graph.camera import project, undistort_pixels
 from trophies_graph.errors import InputError
-from trophies_graph.graph.association import associate, reprojection_errors, triangulate_views
+from trophies_graph.init.association import associate, associated_session, reprojection_errors, triangulate_views
 from trophies_graph.io import read_pose2sim_trial, to_session
 
 DEMO = Path(__file__).parent / "data" / "pose2sim_demo"
@@ -112,7 +112,7 @@ def test_real_trial_bystander_is_a_second_person_seen_by_two_cameras(trial):
 def test_to_session_associate_on_real_trial(trial, real_association):
     d, cal = trial.detections, trial.calibration
     s_best = to_session(d, cal, person="best", min_confidence=0.3)
-    s_assoc = to_session(d, cal, person="associate", min_confidence=0.3)
+    s_assoc = associated_session(d, cal, min_confidence=0.3)
     s_pre = to_session(d, cal, person=real_association, min_confidence=0.3)
     assert s_assoc.info["person_policy"] == "associate" and s_assoc.people == ("p0",)
     np.testing.assert_array_equal(s_assoc.uv, s_pre.uv)

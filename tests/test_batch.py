@@ -13,10 +13,12 @@ from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import active_theta
 from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
-from trophies_graph.graph import keys as K
-from trophies_graph.graph.builder import ProblemConfig, build_problem
+from trophies_graph import keys as K
+from trophies_graph.config import ProblemConfig
+from trophies_graph.graph.builder import build_problem
 from trophies_graph.graph.projector import PersonProjector
-from trophies_graph.solvers.batch import SolverConfig, initial_estimate, initialize, solve
+from trophies_graph.init import initial_estimate, initialize
+from trophies_graph.solvers.batch import SolverConfig, solve
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +44,7 @@ def _quiet(**kw):
 def test_graph_is_well_posed(scene, model, init, cfg):
     """Gauss–Newton (unlike LM) fails on an indeterminate system: every variant must pass it,
     and the marginals must exist."""
-    w_T_c, measured, sig, people = init
-    prob = build_problem(scene.session, model, w_T_c, people, ProblemConfig(**cfg), sig, camera_prior=measured)
+    prob = build_problem(scene.session, model, init, ProblemConfig(**cfg))
     params = gtsam.GaussNewtonParams()
     params.setMaxIterations(1)
     gtsam.GaussNewtonOptimizer(prob.graph, prob.values, params).optimize()
@@ -79,8 +80,7 @@ def test_reduced_theta_holds_every_entry_that_moves_a_keypoint(scene, model):
 
 
 def test_projector_cache_never_serves_stale_values(scene, model, init):
-    w_T_c, measured, sig, people = init
-    prob = build_problem(scene.session, model, w_T_c, people, ProblemConfig(), sig)
+    prob = build_problem(scene.session, model, init, ProblemConfig())
     proj = prob.projectors[0]
     uv0, _, J0 = proj(prob.values, 10, True)
     moved = gtsam.Values(prob.values)
@@ -118,10 +118,10 @@ def test_bad_sessions_get_clear_errors_or_documented_skips(scene, model):
     # the empty frames are bridged smoothly: no jump larger than the motion around them
     step = np.linalg.norm(np.diff(res.estimate.people[0].joints[15:32, 0], axis=0), axis=-1)
     assert step.max() < 0.1
-    # moving cameras and missing calibrations are refused with the reason
+    # a pose source the cameras lack is refused with the reason
     ego = synth.generate("ego4", seed=0, frames=10).session
-    with pytest.raises(InputError, match="rig"):
-        solve(ego, model, _quiet())
+    with pytest.raises(InputError, match="no 'rig' pose"):
+        solve(ego, model, _quiet(camera_source="rig"))
     with pytest.raises(InputError, match="no 'nope' pose"):
         solve(s, model, _quiet(camera_source="nope"))
     with pytest.raises(InputError, match="cameras"):
@@ -142,10 +142,10 @@ def test_stationary_contact_factor_contract_and_effect(scene, model, init):
     """The body-level contact factor passes the factor contract (FK Jacobians of two frames and
     the shape), and with it planted feet slide less than without."""
     from tests.factor_contract import check_factor
-    from trophies_graph.graph.contact import foot_keypoints, stationary_contact_blocks
+    from trophies_graph.body.layouts import foot_keypoints
+    from trophies_graph.graph.contact import stationary_contact_blocks
 
-    w_T_c, measured, sig, people = init
-    prob = build_problem(scene.session, model, w_T_c, people, ProblemConfig(), sig)
+    prob = build_problem(scene.session, model, init, ProblemConfig())
     blocks = stationary_contact_blocks(scene.session, model, 0, prob.frames, prob.active,
                                        lambda t: (K.root(0, t), K.theta(0, t), K.shape(0)), model.n_betas)
     assert len(blocks) > 10 and len(foot_keypoints(scene.session.keypoint_names)) == 8

@@ -15,7 +15,7 @@ import torch
 from tests.test_frontends_native import (detector_frames, droid_rows, dust3r_output, hmr2_output,
                                          metric_depth_maps, segmenter_labels, specific_force)
 from trophies_graph import synth
-from trophies_graph.body.so3 import exp_so3, log_so3
+from trophies_graph.geometry import exp_so3, log_so3
 from trophies_graph.frontends import (FrontendError, body_views, dust3r_affine, from_frontends, read_depth,
                                       read_gravity, read_keypoints, read_masks, read_pointmaps, read_trajectory)
 from trophies_graph.frontends._common import as_float
@@ -110,7 +110,7 @@ def test_coco17_results_solve_like_the_synthetic_coco17_session(scene, tmp_path)
         paths.append(p)
     kp = read_keypoints(paths, cameras=s.camera_names, layout="coco17", max_people=1)
     assert close(kp.uv, s17.uv, 1e-9) and close(kp.conf, s17.conf, 1e-12)
-    built = Session.from_frontends(s.cameras, keypoints=kp, times=s.times, contact=s17.contact)
+    built = from_frontends(s.cameras, keypoints=kp, times=s.times, contact=s17.contact)
     assert_same_estimate(solve_quiet(built), solve_quiet(s17))
 
 

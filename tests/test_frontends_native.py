@@ -16,7 +16,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from trophies_graph import synth
-from trophies_graph.body.so3 import exp_so3
+from trophies_graph.geometry import exp_so3
 from trophies_graph.camera import project
 from trophies_graph.frontends import dust3r_affine, read_pointmaps
 from trophies_graph.frontends.keypoints import NATIVE_LAYOUTS

@@ -1,4 +1,4 @@
-"""Body initialisation: robust triangulation, skeleton IK, gap filling (trophies_graph.graph.init).
+"""Body initialisation: robust triangulation, skeleton IK, gap filling (trophies_graph.init).
 
 Figures on synth ``static4`` (seed 0) are printed (``pytest -s``) so a run doubles as a report.
 Thresholds sit a margin above the measured values (see each test).
@@ -16,15 +16,11 @@ from trophies_graph import synth
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.errors import InputError
-from trophies_graph.graph import init as gi
-from trophies_graph.graph.init import (
-    SOURCES,
-    camera_poses,
-    fit_body,
-    initialize_people,
-    theta_observed,
-    triangulate,
-)
+from trophies_graph.init import SOURCES, initialize_people
+from trophies_graph.init.bodyfit import fit_body, theta_observed
+from trophies_graph.init.cameras import metric_cameras
+from trophies_graph.init.people import _slerp_fill
+from trophies_graph.init.triangulation import refine_static_cameras, triangulate
 from trophies_graph.metrics import mpjpe, pa_mpjpe  # both in millimetres
 
 T_FRAMES = 80
@@ -52,7 +48,7 @@ def true_cams(scene):
 
 @pytest.fixture(scope="module")
 def rig(scene):
-    return camera_poses(scene.session, "rig")
+    return metric_cameras(scene.session.cameras, "rig")[0]
 
 
 @pytest.fixture(scope="module")
@@ -247,7 +243,7 @@ def test_theta_observed_marks_unseen_legs(model):
 
 def test_initialize_people_true_and_rig_cameras(scene, model, init_true, rig):
     p = scene.truth.people[0]
-    r_rig = initialize_people(scene.session, model)[0]  # rig cameras from the session by default
+    r_rig = initialize_people(scene.session, model, rig)[0]  # the session's rig cameras
     for name, r in (("true", init_true), ("rig", r_rig)):
         assert r.person_id == "person0"
         assert r.w_T_root.shape == (T_FRAMES, 4, 4) and r.theta.shape == (T_FRAMES, 69)
@@ -271,7 +267,7 @@ def test_initialize_people_true_and_rig_cameras(scene, model, init_true, rig):
 def test_refine_cameras_makes_the_rig_consistent(scene, model, intr, rig, true_cams):
     from trophies_graph.metrics import rotation_angle_deg
 
-    cc, info = gi.refine_static_cameras(scene.session, rig, intr)
+    cc, info = refine_static_cameras(scene.session, rig, intr)
     before = rotation_angle_deg(rig[:, :3, :3], true_cams[:, :3, :3])
     after = rotation_angle_deg(cc[:, :3, :3], true_cams[:, :3, :3])
     p = scene.truth.people[0]
@@ -285,7 +281,7 @@ def test_refine_cameras_makes_the_rig_consistent(scene, model, intr, rig, true_c
     assert np.allclose(r.w_T_c, cc)
     assert mpjpe(J, p.joints) < 60.0 and pa_mpjpe(J, p.joints) < 15.0
     with pytest.raises(InputError, match="static"):
-        gi.refine_static_cameras(scene.session, np.broadcast_to(rig, (T_FRAMES, 4, 4, 4)), intr)
+        refine_static_cameras(scene.session, np.broadcast_to(rig, (T_FRAMES, 4, 4, 4)), intr)
 
 
 def test_one_camera_missing_for_a_burst_stays_triangulated(scene, model, true_cams, init_true):
@@ -388,7 +384,7 @@ def test_bad_input(scene, model, true_cams, intr):
     with pytest.raises(InputError, match="threshold_px"):
         triangulate(S, true_cams, intr, 0, threshold_px=-1)
     with pytest.raises(InputError, match="up to scale"):
-        camera_poses(S, "dust3r")
+        metric_cameras(S.cameras, "dust3r")
 
 
 def test_person_never_seen_by_two_cameras(scene, model, true_cams):
@@ -404,7 +400,7 @@ def test_person_never_seen_by_two_cameras(scene, model, true_cams):
 
 
 def test_slerp_fill_interpolates_on_the_manifold():
-    from trophies_graph.body.so3 import exp_so3
+    from trophies_graph.geometry import exp_so3
 
     T = 5
     roots = np.tile(np.eye(4), (T, 1, 1))
@@ -415,10 +411,10 @@ def test_slerp_fill_interpolates_on_the_manifold():
     theta = np.zeros((T, 69))
     theta[4] = 1.0
     good = np.array([True, False, False, False, True])
-    r, th, kind = gi._slerp_fill(roots, theta, good)
+    r, th, kind = _slerp_fill(roots, theta, good)
     assert list(kind) == [0, 1, 1, 1, 0]
     for t in (1, 2, 3):
         assert np.allclose(r[t, :3, :3], exp_so3(axis * 0.4 * t), atol=1e-12)
         assert np.allclose(r[t, :3, 3], (t, 2.0 * t, 0.0)) and np.allclose(th[t], t / 4)
-    r, th, kind = gi._slerp_fill(roots, theta, np.array([False, True, False, False, False]))
+    r, th, kind = _slerp_fill(roots, theta, np.array([False, True, False, False, False]))
     assert list(kind) == [2, 0, 2, 2, 2] and np.allclose(r[0], roots[1]) and np.allclose(r[4], roots[1])

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from trophies_graph.body.layouts import LAYOUTS
-from trophies_graph.body.so3 import exp_so3
+from trophies_graph.geometry import exp_so3
 from trophies_graph.camera import Intrinsics, project
 from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack

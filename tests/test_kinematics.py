@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import assert_jac_close, num_jac, num_jac_pose
-from trophies_graph.body import so3
+from trophies_graph import geometry
 from trophies_graph.body.kinematics import forward_kinematics, prepare_body
 from trophies_graph.body.model import upright_rotation
 from trophies_graph.errors import InputError
@@ -27,49 +27,49 @@ def _axis_angles(rng, n):
 
 def test_exp_log_match_gtsam():
     w = _axis_angles(np.random.default_rng(0), 40)
-    R = so3.exp_so3(w)
+    R = geometry.exp_so3(w)
     for wi, Ri in zip(w, R):
         assert np.abs(Ri - gtsam.Rot3.Expmap(wi).matrix()).max() < 1e-15
-    back = so3.log_so3(R)
+    back = geometry.log_so3(R)
     for wi, bi, Ri in zip(w, back, R):
         if np.linalg.norm(wi) < np.pi - 1e-6:
             assert np.abs(bi - wi).max() < 1e-13
-        assert np.abs(so3.exp_so3(bi) - Ri).max() < 1e-14  # same rotation (±axis at exactly π)
+        assert np.abs(geometry.exp_so3(bi) - Ri).max() < 1e-14  # same rotation (±axis at exactly π)
     assert np.isfinite(back).all() and np.abs(np.linalg.norm(back, axis=1)).max() <= np.pi + 1e-15
-    assert so3.log_so3(np.eye(3)).tolist() == [0.0, 0.0, 0.0]
-    assert so3.exp_so3(np.zeros((2, 5, 3))).shape == (2, 5, 3, 3)
+    assert geometry.log_so3(np.eye(3)).tolist() == [0.0, 0.0, 0.0]
+    assert geometry.exp_so3(np.zeros((2, 5, 3))).shape == (2, 5, 3, 3)
 
 
 def test_jacobians_of_exp():
     w = _axis_angles(np.random.default_rng(1), 20)
     for wi in w:
-        Jl, Jr = so3.left_jacobian(wi), so3.right_jacobian(wi)
-        R = so3.exp_so3(wi)
+        Jl, Jr = geometry.left_jacobian(wi), geometry.right_jacobian(wi)
+        R = geometry.exp_so3(wi)
         # Exp(w + δ) ≈ Exp(J_l δ) Exp(w) = Exp(w) Exp(J_r δ): differentiate the logs
-        numl = num_jac(lambda d: so3.log_so3(so3.exp_so3(wi + d) @ R.T), np.zeros(3))
-        numr = num_jac(lambda d: so3.log_so3(R.T @ so3.exp_so3(wi + d)), np.zeros(3))
+        numl = num_jac(lambda d: geometry.log_so3(geometry.exp_so3(wi + d) @ R.T), np.zeros(3))
+        numr = num_jac(lambda d: geometry.log_so3(R.T @ geometry.exp_so3(wi + d)), np.zeros(3))
         assert_jac_close(Jl, numl, what="J_l")
         assert_jac_close(Jr, numr, what="J_r")
         assert np.abs(Jr - Jl.T).max() < 1e-15
         if np.linalg.norm(wi) < np.pi - 1e-4:
-            assert np.abs(so3.left_jacobian_inv(wi) @ Jl - np.eye(3)).max() < 1e-12
-            assert np.abs(so3.right_jacobian_inv(wi) @ Jr - np.eye(3)).max() < 1e-12
-    assert np.array_equal(so3.left_jacobian(np.zeros(3)), np.eye(3))
-    assert np.array_equal(so3.left_jacobian_inv(np.zeros(3)), np.eye(3))
+            assert np.abs(geometry.left_jacobian_inv(wi) @ Jl - np.eye(3)).max() < 1e-12
+            assert np.abs(geometry.right_jacobian_inv(wi) @ Jr - np.eye(3)).max() < 1e-12
+    assert np.array_equal(geometry.left_jacobian(np.zeros(3)), np.eye(3))
+    assert np.array_equal(geometry.left_jacobian_inv(np.zeros(3)), np.eye(3))
 
 
 def test_check_poses_accepts_pose3_and_rejects_bad():
     P = gtsam.Pose3(gtsam.Rot3.Expmap([0.1, 0.2, 0.3]), [1.0, 2.0, 3.0])
-    assert np.array_equal(so3.check_poses(P, "p", ()), P.matrix())
-    assert so3.check_poses([P, P], "p", (2,)).shape == (2, 4, 4)
+    assert np.array_equal(geometry.check_poses(P, "p", ()), P.matrix())
+    assert geometry.check_poses([P, P], "p", (2,)).shape == (2, 4, 4)
     bad = np.tile(np.eye(4), (3, 1, 1))
     bad[2, 3, 0] = 1.0
     with pytest.raises(InputError, match=r"my poses: last row .*\(at index \(2,\)\)"):
-        so3.check_poses(bad, "my poses", (None,))
+        geometry.check_poses(bad, "my poses", (None,))
     bad = np.eye(4)
     bad[:3, :3] = -np.eye(3)  # det −1
     with pytest.raises(InputError, match="my pose: rotation block"):
-        so3.check_poses(bad, "my pose", ())
+        geometry.check_poses(bad, "my pose", ())
 
 
 # ---------------------------------------------------------------------- forward kinematics
@@ -98,7 +98,7 @@ def _reference(model, layout, w_T_root, theta, betas):
 def _roots(rng, T):
     out = np.tile(np.eye(4), (T, 1, 1))
     for t in range(T):
-        out[t, :3, :3] = upright_rotation(rng.uniform(-np.pi, np.pi)) @ so3.exp_so3(rng.normal(0, 0.2, 3))
+        out[t, :3, :3] = upright_rotation(rng.uniform(-np.pi, np.pi)) @ geometry.exp_so3(rng.normal(0, 0.2, 3))
         out[t, :3, 3] = rng.normal(0, 2, 3) + [0, 0, 0.95]
     return out
 

@@ -12,9 +12,10 @@ from trophies_graph.bench import covariance as bench
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.errors import InputError
-from trophies_graph.graph import keys as K
+from trophies_graph import keys as K
 from trophies_graph.graph.builder import build_problem
-from trophies_graph.solvers.batch import initialize, solve
+from trophies_graph.init import initialize
+from trophies_graph.solvers.batch import solve
 from trophies_graph.solvers.marginals import (BatchCovariances, isam_from_problem, isam_replay,
                                               newest_frame_keys, online_marginals)
 
@@ -35,7 +36,7 @@ def solved(calib):
     sc = _scene(3)
     session = bench.calibrated_session(sc.session, calib)
     model = BuiltinBody()
-    init = initialize(session, model)
+    init = initialize(session, model, bench.calibrated_config(calib).problem)
     res = solve(session, model, bench.calibrated_config(calib))
     return sc, session, model, init, res, BatchCovariances(res, model=model)
 
@@ -87,9 +88,8 @@ def test_joint_blocks_match_marginals(solved):
 
 def test_frozen_cameras_have_no_covariance(solved, calib):
     _, session, model, init, _, _ = solved
-    w0, measured, sig, people = init
     cfg = bench.calibrated_config(calib, cameras="frozen").problem
-    prob = build_problem(session, model, w0, people, cfg, sig, camera_prior=measured)
+    prob = build_problem(session, model, init, cfg)
     cov = BatchCovariances(problem=prob, values=prob.values, model=model)
     with pytest.raises(InputError, match="frozen"):
         cov.camera_pose(0)
@@ -161,11 +161,10 @@ def _without_cameras(session, drop):
 
 def test_uncertainty_shrinks_with_views_and_grows_when_a_camera_drops(solved, calib):
     _, session, model, init, res, cov_all = solved
-    w0, measured, sig, people = init
     cfg = bench.calibrated_config(calib).problem
     covs = [cov_all]
     for drop in ([3], [2, 3]):
-        prob = build_problem(_without_cameras(session, drop), model, w0, people, cfg, sig, camera_prior=measured)
+        prob = build_problem(_without_cameras(session, drop), model, init, cfg)
         covs.append(BatchCovariances(problem=prob, values=cov_all.values, model=model))
     t = T // 2
     # same linearisation point, fewer factors ⇒ Σ grows in the PSD order

@@ -14,8 +14,8 @@ from trophies_graph import synth
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
-from trophies_graph.graph import keys as K
-from trophies_graph.graph.builder import ProblemConfig
+from trophies_graph import keys as K
+from trophies_graph.config import ProblemConfig
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator
 
@@ -122,10 +122,10 @@ def test_linear_factors_are_the_linearised_graph(online):
                 max(K.describe(k)[2] for k in f.keys()) == t:
             ours.add(f)
     assert ours.size() == 3
-    prior, cam = est._vars[(0, t)]
-    z, w = est._meas(t, 0)
+    prior, _ = est._vars[(0, t)]
+    z, w = est.log.meas(t, 0)
     graph = gtsam.NonlinearFactorGraph()
-    for f in est._nonlinear(0, t, prior, est._cam_sets[cam], z, w):
+    for f in est.nonlinear_factors(0, t, prior, est.frame_cameras(t), z, w):
         graph.add(f)
     L1, e1 = _hessian(ours, point, keys)
     L2, e2 = _hessian(graph, point, keys)
@@ -333,7 +333,7 @@ def test_cameras_variable_stay_out_of_the_cliques(scene, model):
     frozen = OnlineEstimator.from_session(scene.session, model, OnlineConfig(cameras="frozen"))
     list(frozen.stream(scene.session))
     cams_f = frozen.online_estimate().w_T_c
-    assert frozen.counter["camera_steps"] == 0 and (cams_f == frozen.warm["cams"]).all()
+    assert frozen.counter["camera_steps"] == 0 and (cams_f == frozen.warm.cams).all()
 
 
 def test_window_restarts_change_nothing_but_the_tree_size(scene, model, online):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import assert_jac_close, look_at, num_jac, num_jac_pose
-from trophies_graph.body import so3
+from trophies_graph import geometry
 from trophies_graph.body.kinematics import forward_kinematics, prepare_body
 from trophies_graph.body.model import upright_rotation
 from trophies_graph.body.projection import BodyProjection, project_body, project_prepared
@@ -18,7 +18,7 @@ from trophies_graph.errors import InputError
 def _state(rng, T, regime="generic"):
     roots = np.tile(np.eye(4), (T, 1, 1))
     for t in range(T):
-        roots[t, :3, :3] = upright_rotation(rng.uniform(-np.pi, np.pi)) @ so3.exp_so3(rng.normal(0, 0.1, 3))
+        roots[t, :3, :3] = upright_rotation(rng.uniform(-np.pi, np.pi)) @ geometry.exp_so3(rng.normal(0, 0.1, 3))
         roots[t, :3, 3] = rng.normal(0, 0.3, 3) + [0, 0, 0.95]
     if regime == "zero":
         theta = np.zeros((T, 69))

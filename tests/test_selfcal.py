@@ -1,4 +1,4 @@
-"""graph.selfcal: camera poses, floor and metric scale from the people alone (no checkerboard).
+"""init.selfcal: camera poses, floor and metric scale from the people alone (no checkerboard).
 
 Synthetic static4 (100 frames, the rig poses discarded) against its ground truth, and the real
 Pose2Sim balancing trial (vendored in tests/data/pose2sim_demo, BSD-3-Clause) against
@@ -15,11 +15,16 @@ import pytest
 
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.errors import InputError
-from trophies_graph.graph.selfcal import (
-    SelfCalibration, SelfCalibrationWarning, _rest_limb_lengths, bone_scale, calibrated_session,
-    compare_to_calibration, floor_from_keypoints, self_calibrate, stature,
+from trophies_graph.body.layouts import LIMBS, layout_names
+from trophies_graph.config import ProblemConfig
+from trophies_graph.init.bodyfit import rest_keypoints
+from trophies_graph.init.floor import floor_from_keypoints
+from trophies_graph.init.selfcal import (
+    SelfCalibration, SelfCalibrationWarning, calibrated_session, compare_to_calibration, self_calibrate,
 )
+from trophies_graph.init.world import model_bone_scale, stature
 from trophies_graph.metrics import align_cameras
+from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.synth import generate
 
 DEMO = Path(__file__).parent / "data" / "pose2sim_demo"
@@ -37,6 +42,13 @@ def _edit(session, uv, conf, cameras=None):
     conf = np.where(np.isnan(uv[..., 0]), 0.0, conf)
     return dataclasses.replace(session, uv=uv, conf=conf, body_init=None, contact=None, masks=(), depth=(),
                                cameras=session.cameras if cameras is None else cameras)
+
+
+def _rest_limb_lengths(model, layout, betas=None) -> dict:
+    names = layout_names(layout)
+    p = rest_keypoints(model, layout, np.zeros(model.n_betas) if betas is None else betas)
+    return {(a, c): float(np.linalg.norm(p[names.index(a)] - p[names.index(c)]))
+            for a, c in LIMBS if a in names and c in names}
 
 
 def _aligned(cal: SelfCalibration, ref: np.ndarray, with_scale: bool):
@@ -87,29 +99,30 @@ def test_synthetic_cameras_floor_and_metric_scale(scene, synth_cal, builtin_body
 
 
 def test_synthetic_people_init_matches_truth(scene, synth_cal, builtin_body):
-    """The body initialisation comes back in the calibrated world (usable as people_init)."""
+    """The body initialisation comes back in the calibrated world."""
     person = synth_cal.people[0]
     T = scene.session.n_frames
-    assert person["w_T_root"].shape == (T, 4, 4) and person["theta"].shape == (T, 69)
-    joints = forward_kinematics(builtin_body, person["w_T_root"], person["theta"], person["betas"]).joints
+    assert person.w_T_root.shape == (T, 4, 4) and person.theta.shape == (T, 69)
+    joints = forward_kinematics(builtin_body, person.w_T_root, person.theta, person.betas).joints
     S = align_cameras(synth_cal.w_T_c, scene.truth.w_T_c[0], with_scale=False)
     err = np.linalg.norm(joints @ S.R.T + S.t - scene.truth.people[0].joints, axis=-1)
     assert err.mean() < 0.03  # m, world MPJPE through the cameras' SE(3) alignment only
 
 
-def test_body_bundle_adjustment_keeps_the_cameras(scene, builtin_body):
-    """refine_with_bodies: the people found are a valid people_init for solvers.batch.solve with
-    the cameras as variables, and the bodies-as-calibration-object pass keeps the targets."""
-    height = stature(builtin_body, scene.truth.people[0].betas)
-    cal = self_calibrate(_without_poses(scene.session), builtin_body, height_m=height, refine_with_bodies=True,
-                         max_iterations=5)
-    ba = cal.info["body_bundle_adjustment"]
-    assert ba["median_px"] < 3.0 and ba["rejected_fraction"] < 0.3  # σ = 2 px, 10 % outliers
-    assert max(ba["rotation_change_deg"]) < 0.5
+def test_body_bundle_adjustment_keeps_the_cameras(scene, synth_cal, builtin_body):
+    """The self-calibrated cameras as a session's pose source: a batch solve with the cameras as
+    variables under a loose prior (the bodies as the calibration object) keeps the targets."""
+    sess = calibrated_session(_without_poses(scene.session), synth_cal.w_T_c, sigma_rot=0.05, sigma_trans=0.1)
+    res = solve(sess, builtin_body, SolverConfig(ProblemConfig(camera_source="selfcal", sigma_px=3.0),
+                                                 max_iterations=5, progress=False))
+    assert res.residuals["median_px"] < 3.0 and res.residuals["rejected_fraction"] < 0.3  # σ = 2 px, 10 % outliers
+    moved = [np.degrees(np.arccos(np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1, 1)))
+             for a, b in zip(synth_cal.w_T_c, res.estimate.w_T_c[0])]
+    assert max(moved) < 0.5
+    cal = dataclasses.replace(synth_cal, w_T_c=res.estimate.w_T_c[0])
     figs = compare_to_calibration(cal, scene.truth.w_T_c[0])
     assert figs["selfcal_rot_err_deg"] < 0.5 and figs["selfcal_center_err_cm"] < 2.0
     assert figs["selfcal_floor_normal_err_deg"] < 0.5
-    assert abs(cal.info["stature_m"] - height) < 0.02
 
 
 def test_bone_prior_gives_the_mean_adult_scale(scene, builtin_body):
@@ -129,7 +142,7 @@ def test_bone_prior_gives_the_mean_adult_scale(scene, builtin_body):
 
 # ====================================================================== real data
 def test_real_balancing_trial_targets():
-    """Issue 8 targets: rotation ≤ 2°, centre ≤ 5 cm after Sim(3), floor normal ≤ 3° vs
+    """Targets: rotation ≤ 2°, centre ≤ 5 cm after Sim(3), floor normal ≤ 3° vs
     Calib_scene.toml; the person balances on one foot on a beam, so the feet alone do not span
     the floor and the documented warning is raised."""
     from trophies_graph.io import read_calibration, read_pose2sim_trial, to_session
@@ -220,7 +233,7 @@ def test_calibrated_session_and_bone_scale_helpers(scene, synth_cal, builtin_bod
     # the scale-1 truth: limbs of the mean adult give factor 1, twice as long give ½
     kp = forward_kinematics(builtin_body, np.eye(4)[None], np.zeros((1, 69)), np.zeros(builtin_body.n_betas),
                             layout="coco23").points[:, None]
-    assert bone_scale(kp, "coco23", builtin_body, min_frames=1)[0] == pytest.approx(1.0, rel=1e-9)
-    assert bone_scale(2.0 * kp, "coco23", builtin_body, min_frames=1)[0] == pytest.approx(0.5, rel=1e-9)
+    assert model_bone_scale(kp, "coco23", builtin_body, min_frames=1) == pytest.approx(1.0, rel=1e-9)
+    assert model_bone_scale(2.0 * kp, "coco23", builtin_body, min_frames=1) == pytest.approx(0.5, rel=1e-9)
     with pytest.raises(InputError, match="bone prior: no limb"):
-        bone_scale(np.full((5, 1, 23, 3), np.nan), "coco23", builtin_body)
+        model_bone_scale(np.full((5, 1, 23, 3), np.nan), "coco23", builtin_body)

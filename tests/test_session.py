@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import trophies_graph.folder_store as store
 import trophies_graph.session as session_mod
+from trophies_graph.session.fields import equal
 from trophies_graph.body.layouts import LAYOUTS
 from trophies_graph.camera import Intrinsics
 from trophies_graph.errors import InputError
@@ -169,7 +171,7 @@ def test_round_trip_every_field(saved):
     assert r == s
     # spot-check the comparison is meaningful, field by field
     for f in dataclasses.fields(Session):
-        assert session_mod._equal(getattr(r, f.name), getattr(s, f.name)), f.name
+        assert equal(getattr(r, f.name), getattr(s, f.name)), f.name
     assert r.info == {"preset": "test", "seed": 0, "tuple": [1, 2], "nested": {"a": [1.5, None]}}
     assert r.cameras[2].poses[1].frames.tolist() == [0, 3, 5]
     assert r.cameras[2].worn_by == "bob" and r.cameras[0].pose("dust3r").up_to_scale
@@ -236,7 +238,7 @@ def test_overwrite_replaces_and_cleans_up(tmp_path):
 
 
 def test_overwrite_without_atomic_exchange(tmp_path, monkeypatch):
-    monkeypatch.setattr(session_mod, "_exchange", lambda a, b: False)
+    monkeypatch.setattr(store, "exchange_paths", lambda a, b: False)
     folder = full_session().save(tmp_path / "s")
     other = minimal_session()
     other.save(folder)
@@ -248,7 +250,7 @@ def test_interrupted_write_leaves_previous_session(tmp_path, monkeypatch):
     old = minimal_session()
     folder = old.save(tmp_path / "s")
     before = {p.name: p.read_bytes() for p in folder.iterdir()}
-    real, calls = session_mod._write_npz, []
+    real, calls = store.write_npz, []
 
     def crash_after_first(*args, **kwargs):
         if calls:
@@ -256,7 +258,7 @@ def test_interrupted_write_leaves_previous_session(tmp_path, monkeypatch):
         calls.append(args[0])
         real(*args, **kwargs)
 
-    monkeypatch.setattr(session_mod, "_write_npz", crash_after_first)
+    monkeypatch.setattr(store, "write_npz", crash_after_first)
     with pytest.raises(OSError, match="simulated"):
         full_session().save(folder)
     assert len(calls) == 1
@@ -272,13 +274,13 @@ def test_killed_process_leaves_previous_session(tmp_path):
     script = textwrap.dedent(f"""
         import os, sys
         sys.path.insert(0, {str(Path(__file__).parent)!r})
-        import trophies_graph.session as sm
+        import trophies_graph.folder_store as sm
         from test_session import full_session
-        real = sm._write_npz
+        real = sm.write_npz
         def die(*a, **k):
             real(*a, **k)
             os._exit(3)
-        sm._write_npz = die
+        sm.write_npz = die
         full_session().save({str(folder)!r})
     """)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)

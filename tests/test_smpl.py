@@ -199,7 +199,7 @@ def test_joints_match_smplx_100_random_poses_and_shapes(files):
 def test_joints_exact_to_rounding_without_smplx_rodrigues_epsilon(files, monkeypatch):
     """The ≈ 2e-8 m above is smplx's own ``norm(rotvec + 1e-8)`` in batch_rodrigues; without it
     the joints agree to rounding (the fixture's arrays are float32, which smplx also uses)."""
-    from trophies_graph.body.so3 import exp_so3
+    from trophies_graph.geometry import exp_so3
 
     monkeypatch.setattr(smplx.lbs, "batch_rodrigues",
                         lambda rv, epsilon=0.0: torch.tensor(exp_so3(rv.numpy())))
@@ -283,7 +283,7 @@ def test_smpl_params_round_trip(files):
     W, th = m.from_smpl_params(go, bp, tr, betas[0])
     np.testing.assert_allclose(W[:, :3, 3], tr + m.root_offset(betas[0]), atol=1e-15)
     go2, bp2, tr2 = m.to_smpl_params(W, th, betas[0])
-    from trophies_graph.body.so3 import exp_so3
+    from trophies_graph.geometry import exp_so3
 
     assert (np.linalg.norm(go2, axis=1) <= np.pi + 1e-12).all()
     np.testing.assert_allclose(exp_so3(go2), exp_so3(go), atol=1e-12)

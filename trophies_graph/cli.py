@@ -80,7 +80,7 @@ def _cmd_demo(args) -> None:
 
 def _cmd_solve(args) -> None:
     from trophies_graph.body import load_model
-    from trophies_graph.graph.builder import ProblemConfig
+    from trophies_graph.config import ProblemConfig
     from trophies_graph.session import Session
     from trophies_graph.solvers.batch import SolverConfig, solve
 

@@ -14,8 +14,9 @@ from pathlib import Path
 
 from trophies_graph import synth
 from trophies_graph.evaluate import evaluate
-from trophies_graph.graph.builder import ProblemConfig
-from trophies_graph.solvers.batch import SolverConfig, initial_estimate, solve
+from trophies_graph.config import ProblemConfig
+from trophies_graph.init import initial_estimate
+from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.viz.plots import trajectories_and_errors
 
 ROWS = ("w_mpjpe_mm", "w_mpjpe_se3_mm", "wa_mpjpe_mm", "pa_mpjpe_mm", "accel_mm", "te_m", "rot_err_deg", "rra_5")

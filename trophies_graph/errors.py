@@ -7,6 +7,7 @@ segfault the process).
 
 from __future__ import annotations
 
+import os
 from typing import Sequence
 
 import numpy as np
@@ -18,6 +19,19 @@ class TrophiesGraphError(Exception):
 
 class InputError(TrophiesGraphError, ValueError):
     """An input (array, file, name, config) is malformed; the message says which and how."""
+
+
+class SessionFieldError(InputError):
+    """A session field is invalid. ``field`` is its path (``cameras[1].poses[0].w_T_c``),
+    ``file`` the file it was read from (None in memory); the message names both."""
+
+    def __init__(self, field: str, detail: str, file: str | os.PathLike | None = None):
+        self.field, self.detail, self.file = field, detail, None if file is None else str(file)
+        where = f"{self.file}: {field}" if file is not None else f"session {field}"
+        super().__init__(f"{where}: {detail}")
+
+    def within(self, prefix: str) -> "SessionFieldError":
+        return SessionFieldError(f"{prefix}.{self.field}" if prefix else self.field, self.detail, self.file)
 
 
 def check_array(

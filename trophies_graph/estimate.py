@@ -17,15 +17,15 @@ Frames and shapes (T frames, C cameras, J joints, B shape parameters):
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from trophies_graph.errors import InputError, check_array
-from trophies_graph.storage import load_npz, save_npz
+from trophies_graph.storage import load_npz_meta, save_npz_meta
 
+FORMAT = "trophies_graph.estimate"
 FORMAT_VERSION = 1
 
 
@@ -90,7 +90,7 @@ class Estimate:
 
     # ------------------------------------------------------------------ persistence
     def save(self, path) -> Path:
-        """Write to ``path`` (.npz), atomically and deterministically (``storage.save_npz``)."""
+        """Write to ``path`` (.npz), atomically and deterministically (``storage.save_npz_meta``)."""
         arrays = {
             "w_T_c": self.w_T_c, "camera_static": self.camera_static, "times": self.times,
             "gravity": self.gravity,
@@ -106,29 +106,14 @@ class Estimate:
                     arrays[f"person{i}/{name}"] = value
         for name, cov in self.covariances.items():
             arrays[f"cov/{name}"] = cov
-        meta = {
-            "format": "trophies_graph.estimate", "version": FORMAT_VERSION,
-            "camera_names": list(self.camera_names), "people": people_meta,
-            "info": _info_to_json(self.info, arrays),
-        }
-        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-        return save_npz(path, arrays)
+        meta = {"camera_names": list(self.camera_names), "people": people_meta,
+                "info": _info_to_json(self.info, arrays)}
+        return save_npz_meta(path, arrays, meta, FORMAT, FORMAT_VERSION)
 
     @classmethod
     def load(cls, path) -> "Estimate":
         path = Path(path)
-        data = load_npz(path, "trophies_graph estimate")
-        try:
-            meta = json.loads(bytes(data["meta"]).decode())
-        except (KeyError, ValueError) as exc:
-            raise InputError(f"{path}: estimate has no readable manifest 'meta' ({exc})") from None
-        if meta.get("format") != "trophies_graph.estimate":
-            raise InputError(f"{path}: not a trophies_graph estimate (format {meta.get('format')!r})")
-        if meta.get("version", 0) > FORMAT_VERSION:
-            raise InputError(
-                f"{path}: estimate format version {meta['version']} is newer than this library's "
-                f"{FORMAT_VERSION}; upgrade trophies_graph"
-            )
+        data, meta = load_npz_meta(path, FORMAT, FORMAT_VERSION, "trophies_graph estimate")
 
         def get(key):
             if key not in data:

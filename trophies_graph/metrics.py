@@ -20,11 +20,10 @@ Alignments are :class:`Similarity` objects mapping a predicted point ``p`` to ``
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.geometry import Similarity, project_to_so3, rotation_angle_deg, umeyama, umeyama_batch
 
 __all__ = [
     "Similarity", "umeyama", "procrustes", "align_cameras", "DEGENERATE_TOL",
@@ -38,7 +37,7 @@ M2MM = 1000.0
 #: Relative size of the second singular value of the centred camera centres below which the
 #: centres count as collinear (or coincident) and :func:`align_cameras` falls back to poses.
 DEGENERATE_TOL = 1e-3
-_TINY_VAR = 1e-18  # m²: spread below which a point set counts as a single point
+_TINY_VAR = 1e-18  # m²: spread below which a point set counts as a single point (as geometry.umeyama)
 
 
 # =============================================================================== input checks
@@ -114,118 +113,12 @@ def _masked(err: np.ndarray, valid: np.ndarray, reduce: bool):
 
 
 # =============================================================================== alignment
-@dataclass(frozen=True)
-class Similarity:
-    """p ↦ s·R·p + t. ``s = 1`` for an SE(3) alignment. Maps predicted coordinates to ground truth."""
-
-    s: float
-    R: np.ndarray
-    t: np.ndarray
-
-    @classmethod
-    def identity(cls) -> "Similarity":
-        return cls(1.0, np.eye(3), np.zeros(3))
-
-    @property
-    def matrix(self) -> np.ndarray:
-        """4×4 homogeneous matrix [[s·R, t], [0, 1]]."""
-        M = np.eye(4)
-        M[:3, :3] = self.s * self.R
-        M[:3, 3] = self.t
-        return M
-
-    def apply(self, points) -> np.ndarray:
-        """Points (..., 3) → s·R·p + t."""
-        p = np.asarray(points, dtype=np.float64)
-        return self.s * p @ self.R.T + self.t
-
-    def apply_poses(self, w_T_c) -> np.ndarray:
-        """Poses (..., 4, 4): rotation R·R_c, centre s·R·c + t (camera axes are not scaled)."""
-        P = np.array(w_T_c, dtype=np.float64)
-        P[..., :3, :3] = self.R @ P[..., :3, :3]
-        P[..., :3, 3] = self.apply(P[..., :3, 3])
-        return P
-
-    def apply_directions(self, v) -> np.ndarray:
-        """Directions (..., 3) → R·v (unit length preserved; scale does not act on directions)."""
-        return np.asarray(v, dtype=np.float64) @ self.R.T
-
-    def apply_plane(self, plane) -> np.ndarray:
-        """Plane (4,) [n, d] with n·x + d = 0 → the transformed plane [R·n, s·d − (R·n)·t]."""
-        pl = check_array(plane, "plane", (4,))
-        n = self.R @ pl[:3]
-        return np.concatenate([n, [self.s * pl[3] - n @ self.t]])
-
-
-def _umeyama_batch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_scale: bool):
-    """Batched weighted Umeyama: src, dst (B, N, 3), w (B, N) ≥ 0 → s (B,), R (B,3,3), t (B,3).
-
-    Minimises Σ_n w_n ‖dst_n − (s·R·src_n + t)‖². Batches with zero total weight give NaN.
-    Coincident source points give s = 1.
-    """
-    w = np.where(np.isfinite(w), w, 0.0)
-    use = w > 0
-    src = np.where(use[..., None], src, 0.0)
-    dst = np.where(use[..., None], dst, 0.0)
-    wsum = w.sum(-1)
-    ok = wsum > 0
-    wn = w / np.where(ok, wsum, 1.0)[:, None]
-    mu_s = np.einsum("bn,bnk->bk", wn, src)
-    mu_d = np.einsum("bn,bnk->bk", wn, dst)
-    xs = src - mu_s[:, None]
-    xd = dst - mu_d[:, None]
-    cov = np.einsum("bn,bni,bnj->bij", wn, xd, xs)
-    U, D, Vt = np.linalg.svd(cov)
-    sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
-    sign[sign == 0] = 1.0
-    S = np.ones_like(D)
-    S[:, 2] = sign
-    R = U @ (S[:, :, None] * Vt)
-    if with_scale:
-        var = np.einsum("bn,bn->b", wn, (xs ** 2).sum(-1))
-        big = var > _TINY_VAR
-        s = np.where(big, (D * S).sum(-1) / np.where(big, var, 1.0), 1.0)
-    else:
-        s = np.ones(len(w))
-    t = mu_d - s[:, None] * np.einsum("bij,bj->bi", R, mu_s)
-    s = np.where(ok, s, np.nan)
-    R = np.where(ok[:, None, None], R, np.nan)
-    t = np.where(ok[:, None], t, np.nan)
-    return s, R, t
-
-
-def umeyama(src, dst, weights=None, with_scale: bool = True) -> Similarity:
-    """Least-squares Sim(3) (``with_scale``) or SE(3) mapping ``src`` (N,3) onto ``dst`` (N,3).
-
-    Umeyama (1991) with reflection correction; ``weights`` (N,) ≥ 0 (zero-weight points may be
-    NaN). Minimises Σ w‖dst − (s·R·src + t)‖². One point gives R = I, s = 1; collinear points
-    leave the rotation about their line arbitrary (residuals do not depend on it).
-    """
-    src = _points(src, "umeyama src", 3, ndim=2)
-    dst = _same_shape(dst, "umeyama dst", src)
-    w = np.ones(len(src)) if weights is None else check_array(weights, "umeyama weights", (len(src),))
-    if (w < 0).any():
-        raise InputError("umeyama weights: must be non-negative")
-    _require_finite(src, w > 0, "umeyama src")
-    _require_finite(dst, w > 0, "umeyama dst")
-    if not (w > 0).any():
-        raise InputError("umeyama: no point with positive weight")
-    s, R, t = _umeyama_batch(src[None], dst[None], w[None], with_scale)
-    return Similarity(float(s[0]), R[0], t[0])
-
-
 def procrustes(pred, gt, mask=None) -> np.ndarray:
     """Per-frame Sim(3) Procrustes: pred (T, J, 3) aligned onto gt frame by frame (masked joints
     excluded from the fit). Frames with no valid joint come back as NaN."""
     p, g, m = _joint_pair(pred, gt, mask, "pred joints", "gt joints")
-    s, R, t = _umeyama_batch(p, g, m.astype(float), with_scale=True)
+    s, R, t = umeyama_batch(p, g, m.astype(float), with_scale=True)
     return s[:, None, None] * np.einsum("tij,tkj->tki", R, np.where(m[..., None], p, 0.0)) + t[:, None]
-
-
-def _so3_project(M: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(M)
-    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
-    return U @ S @ Vt
 
 
 def _degenerate(points: np.ndarray, tol: float) -> bool:
@@ -259,7 +152,7 @@ def align_cameras(pred_w_T_c, gt_w_T_c, mask=None, with_scale: bool = False,
     cp, cg = p[:, :3, 3], g[:, :3, 3]
     if not (_degenerate(cp, degenerate_tol) or _degenerate(cg, degenerate_tol)):
         return umeyama(cp, cg, with_scale=with_scale)
-    R = _so3_project(np.einsum("nij,nkj->ik", g[:, :3, :3], p[:, :3, :3]))
+    R = project_to_so3(np.einsum("nij,nkj->ik", g[:, :3, :3], p[:, :3, :3]))
     mu_p, mu_g = cp.mean(0), cg.mean(0)
     s = 1.0
     if with_scale:
@@ -294,7 +187,7 @@ def _chunked_sim3(pred, gt, mask, chunk: int, align_frames: int | None, reduce: 
     for frames in _chunks(m.any(1), int(chunk)):
         fit = frames if align_frames is None else frames[:int(align_frames)]
         w = m[fit].ravel().astype(float)
-        s, R, t = _umeyama_batch(p[fit].reshape(1, -1, 3), g[fit].reshape(1, -1, 3), w[None], True)
+        s, R, t = umeyama_batch(p[fit].reshape(1, -1, 3), g[fit].reshape(1, -1, 3), w[None], True)
         aligned = s[0] * p[frames] @ R[0].T + t[0]
         err = np.linalg.norm(aligned - g[frames], axis=-1) * M2MM
         out[frames] = np.where(m[frames], err, np.nan)
@@ -366,13 +259,6 @@ def accel_error(pred, gt, mask=None, reduce: bool = True):
 
 
 # =============================================================================== cameras
-def rotation_angle_deg(Ra, Rb) -> np.ndarray:
-    """Geodesic angle (deg) between rotations (..., 3, 3), via the chordal distance
-    ‖Ra − Rb‖_F = 2√2·sin(θ/2) (exact 0 for equal inputs)."""
-    d = np.linalg.norm(np.asarray(Ra) - np.asarray(Rb), axis=(-2, -1))
-    return np.degrees(2.0 * np.arcsin(np.clip(d / (2.0 * np.sqrt(2.0)), 0.0, 1.0)))
-
-
 def translation_error(pred_w_T_c, gt_w_T_c, mask=None, with_scale: bool = False, reduce: bool = True):
     """TE (``with_scale=False``) / s-TE (``True``), metres: mean camera-centre error after the
     SE(3) / Sim(3) alignment of :func:`align_cameras` (Umeyama on centres; pose fallback when

@@ -3,11 +3,13 @@
 ``np.savez`` stamps each zip entry with the current time, so the same data written twice gives
 different bytes; :func:`save_npz` writes fixed timestamps (same arrays → same bytes) into a temp
 file beside the target, fsyncs it, then renames it over the target: a crash mid-write leaves the
-previous file intact.
+previous file intact. Typed files (estimates, exports, checkpoints) add a JSON manifest with
+their format name and version (:func:`save_npz_meta` / :func:`load_npz_meta`).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import zipfile
@@ -56,3 +58,49 @@ def load_npz(path, what: str = "file") -> dict[str, np.ndarray]:
             return {k: data[k] for k in data.files}
     except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError ...
         raise InputError(f"{path}: {what} is truncated or corrupt ({type(exc).__name__}: {exc})") from None
+
+
+#: The entry of a typed ``.npz`` holding its JSON manifest (:func:`save_npz_meta`).
+META_KEY = "meta"
+
+
+def save_npz_meta(path, arrays: dict[str, np.ndarray], meta: dict, fmt: str, version: int,
+                  compress: bool = False) -> Path:
+    """:func:`save_npz` of ``arrays`` plus the JSON manifest ``meta`` under :data:`META_KEY`,
+    stamped with its format name ``fmt`` and ``version`` (the one version rule: a reader accepts
+    its own version and older ones, :func:`load_npz_meta`)."""
+    if META_KEY in arrays:
+        raise InputError(f"{path}: an array may not be called {META_KEY!r} (the manifest's entry)")
+    manifest = {**meta, "format": fmt, "version": int(version)}
+    text = json.dumps(manifest, sort_keys=True, default=_json_default)
+    return save_npz(path, {**arrays, META_KEY: np.frombuffer(text.encode(), dtype=np.uint8)}, compress)
+
+
+def load_npz_meta(path, fmt: str, version: int, what: str) -> tuple[dict[str, np.ndarray], dict]:
+    """(arrays, manifest) of a file :func:`save_npz_meta` wrote with format ``fmt``. Raises
+    :class:`InputError` naming the file for a missing / corrupt file, a missing or unreadable
+    manifest, another format, or a version newer than ``version``."""
+    data = load_npz(path, what)
+    try:
+        meta = json.loads(bytes(data.pop(META_KEY)).decode())
+        if not isinstance(meta, dict):
+            raise ValueError("the manifest is not a JSON object")
+    except (KeyError, ValueError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: {what} has no readable manifest {META_KEY!r} ({exc})") from None
+    if meta.get("format") != fmt:
+        raise InputError(f"{path}: not a {what} (format {meta.get('format')!r}, expected {fmt!r})")
+    v = meta.get("version")
+    if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+        raise InputError(f"{path}: {what} has no valid format version ({v!r})")
+    if v > version:
+        raise InputError(f"{path}: {what} format version {v} is newer than this library's {version}; "
+                         "upgrade trophies_graph")
+    return data, meta
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")

@@ -40,8 +40,9 @@ import numpy as np
 
 from trophies_graph import synth
 from trophies_graph.evaluate import evaluate
-from trophies_graph.graph.builder import ProblemConfig
-from trophies_graph.solvers.batch import SolverConfig, initial_estimate, solve
+from trophies_graph.config import ProblemConfig
+from trophies_graph.init import initial_estimate
+from trophies_graph.solvers.batch import SolverConfig, solve
 
 METRICS = ("w_mpjpe_se3_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "pa_mpjpe_mm", "accel_mm", "te_m", "s_te_m",
            "rra_5", "cca_10", "s_cca_10", "penetration_p95_mm", "foot_skate_mm", "gravity_err_deg",
@@ -79,7 +80,7 @@ def _seed_rows(preset: str, seed: int, frames: int, warm: bool = False, rows=Non
         _warm()
     scene = synth.generate(preset, seed=seed, frames=frames)
     t0 = time.perf_counter()
-    est = initial_estimate(scene.session, source="dust3r")
+    est = initial_estimate(scene.session, config=ProblemConfig(camera_source="dust3r"))
     out = {"init": _row(est, scene.truth, time.perf_counter() - t0)}
     worn = any(c.worn_by is not None for c in scene.session.cameras)
     for name, kw in ROWS.items():

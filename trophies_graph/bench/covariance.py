@@ -42,8 +42,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from trophies_graph import synth
-from trophies_graph.graph import keys as K
-from trophies_graph.graph.builder import ProblemConfig
+from trophies_graph import keys as K
+from trophies_graph.config import ProblemConfig
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.marginals import BatchCovariances, isam_replay
 

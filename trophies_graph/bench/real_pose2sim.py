@@ -6,7 +6,7 @@ Data: the vendored Pose2Sim demo (``tests/data/pose2sim_demo``, BSD-3-Clause): 4
 
 Shared inputs, computed once and given to both sides:
 
-- **person selection**: :func:`trophies_graph.graph.association.associate` (multi-view geometry +
+- **person selection**: :func:`trophies_graph.init.association.associate` (multi-view geometry +
   temporal continuity; keypoints with confidence < ``THRESHOLD`` ignored while associating);
 - **confidence threshold** ``THRESHOLD`` = 0.3 (Pose2Sim's default): the associated keypoints
   with confidence ≤ 0.3 are missing for everybody (:func:`trophies_graph.io.to_session`'s rule);
@@ -25,7 +25,7 @@ BODY_25B keypoints of the body model, not free points. Every BODY_25B keypoint h
 the built-in body, but by anatomical convention (e.g. ``neck`` = midpoint of the shoulders, where
 BODY_25B's neck sits ≈ 5 cm higher), so the person gets constant keypoint offsets in the joint
 frames: initialisation with the calibration as given
-(:func:`~trophies_graph.graph.init.initialize_people`, ``refine_cameras=False``), then per
+(:func:`~trophies_graph.init.people.initialize_people`, the cameras not refined), then per
 keypoint the median over frames of its triangulated position relative to the fitted body
 (:func:`estimate_keypoint_offsets`, :class:`KeypointOffsetBody`; midpoint keypoints re-attached
 to their joints' common ancestor), then the batch solve (:func:`trophies_graph.solvers.batch.solve`)
@@ -46,7 +46,7 @@ call in a fresh Python process (aniposelib imported before the clock starts; its
 import, jit and numba compilation inside the call, as a user running it once per trial sees it).
 
 Other helpers' figures, when their modules are there: ``selfcal_*`` from
-:func:`trophies_graph.graph.selfcal.self_calibrate` on the same session (cameras from the people
+:func:`trophies_graph.init.selfcal.self_calibrate` on the same session (cameras from the people
 alone) compared with ``Calib_scene.toml`` (``compare_to_calibration``), ``video_*`` from
 :func:`trophies_graph.detect.run_video_pipeline` on the trial's videos; null (with a note) when
 a module or its optional dependency is missing.
@@ -54,6 +54,7 @@ a module or its optional dependency is missing.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -66,11 +67,21 @@ from pathlib import Path
 
 import numpy as np
 
+from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.model import BodyModel, LinearBodyModel
 from trophies_graph.camera import project, w_T_c_to_opencv
-from trophies_graph.errors import InputError, check_array
-from trophies_graph.metrics import rotation_angle_deg
+from trophies_graph.config import ProblemConfig
+from trophies_graph.detect import run_video_pipeline
+from trophies_graph.errors import InputError, TrophiesGraphError, check_array
+from trophies_graph.geometry import rotation_angle_deg
+from trophies_graph.init import CameraInit, Initialization, initialize_people
+from trophies_graph.init.association import associate
+from trophies_graph.init.bodyfit import fit_body
+from trophies_graph.init.cameras import metric_cameras
+from trophies_graph.init.selfcal import compare_to_calibration, self_calibrate
+from trophies_graph.io import read_pose2sim_trial, to_session
+from trophies_graph.solvers.batch import SolverConfig, solve
 
 #: The vendored Pose2Sim demo and the balancing trial.
 DEMO = Path(__file__).resolve().parents[2] / "tests" / "data" / "pose2sim_demo"
@@ -106,9 +117,6 @@ class RealTrial:
 def load_trial(frames: int | None = None, threshold: float = THRESHOLD, trial=TRIAL,
                calibration=CALIBRATION) -> RealTrial:
     """Read the trial (first ``frames`` frames), associate the person, build the Session."""
-    from trophies_graph.graph.association import associate
-    from trophies_graph.io import read_pose2sim_trial, to_session
-
     if not Path(trial).is_dir():
         raise InputError(f"{trial}: the Pose2Sim balancing trial is missing (vendored under tests/data/pose2sim_demo)")
     tr = read_pose2sim_trial(trial, calibration, frames=None if frames is None else slice(0, int(frames)))
@@ -270,18 +278,13 @@ def solve_ours(session, calibration, cameras: str = "frozen", config: OursConfig
                model: LinearBodyModel | None = None) -> OursResult:
     """Our body estimate of the session's first person with ``calibration``'s cameras given
     (``cameras="frozen"``) or refined under the session's stated camera prior (``"variable"``)."""
-    from trophies_graph.body.builtin import BuiltinBody
-    from trophies_graph.graph.builder import ProblemConfig
-    from trophies_graph.graph.init import fit_body, initialize_people
-    from trophies_graph.solvers.batch import SolverConfig, solve
-
     cfg = config or OursConfig()
     base = model or BuiltinBody()
     layout = session.layout
     intr = [c.intrinsics for c in session.cameras]
     body = KeypointOffsetBody(base, layout)
-    inits = initialize_people(session, body, calibration.w_T_c, intr, refine_cameras=False, **cfg.init)
-    people = {}
+    inits = initialize_people(session, body, calibration.w_T_c, intr, **cfg.init)
+    people = []
     delta = np.zeros((session.n_keypoints, 3))
     for h, r in enumerate(inits):
         roots, theta, betas = r.w_T_root, r.theta, r.betas
@@ -294,11 +297,13 @@ def solve_ours(session, calibration, cameras: str = "frozen", config: OursConfig
                 roots = np.where(good[:, None, None], fit.w_T_root, roots)
                 theta = np.where(good[:, None], fit.theta, theta)
                 betas = fit.betas
-        people[h] = {"w_T_root": roots, "theta": theta, "betas": betas}
-    problem = ProblemConfig(cameras=cameras, camera_source=session.cameras[0].pose_sources[0],
-                            sigma_px=cfg.sigma_px, loss=cfg.loss, **cfg.problem)
+        people.append(dataclasses.replace(r, w_T_root=roots, theta=theta, betas=betas))
+    source = session.cameras[0].pose_sources[0]
+    measured, sigmas = metric_cameras(session.cameras, source)
+    init = Initialization(CameraInit(measured, measured, sigmas, source), people)
+    problem = ProblemConfig(cameras=cameras, camera_source=source, sigma_px=cfg.sigma_px, loss=cfg.loss, **cfg.problem)
     res = solve(session, body, SolverConfig(problem, max_iterations=cfg.max_iterations,
-                                            relative_tol=cfg.relative_tol, progress=False), people_init=people)
+                                            relative_tol=cfg.relative_tol, progress=False), init=init)
     p = res.estimate.people[0]
     pts = forward_kinematics(body, p.w_T_root, p.theta, p.betas, layout=layout).points
     return OursResult(pts, res.estimate.w_T_c[0], res.estimate, body, res.iterations, delta)
@@ -373,39 +378,29 @@ def _timed(fn, repeats):
     return out, walls
 
 
-# ============================================================================ other helpers' figures
+# ============================================================================ self-calibration and videos
 def _selfcal(session, calibration, notes) -> dict:
     keys = ("selfcal_rot_err_deg", "selfcal_center_err_cm", "selfcal_floor_normal_err_deg")
     try:
-        from trophies_graph.graph.selfcal import compare_to_calibration, self_calibrate
-    except ImportError as exc:
-        notes.append(f"selfcal: module not available ({exc})")
-        return dict.fromkeys(keys)
-    try:
         t0 = time.perf_counter()
         sc = self_calibrate(session)
-        out = {k: float(v) for k, v in compare_to_calibration(sc, calibration.w_T_c).items() if k in keys}
-        out["selfcal_wall_s"] = time.perf_counter() - t0
-        return {**dict.fromkeys(keys), **out}
-    except Exception as exc:  # another helper's module: report, do not abort the benchmark
-        notes.append(f"selfcal: {type(exc).__name__}: {exc}")
+    except TrophiesGraphError as exc:  # reported in the table's notes; the other figures stand
+        notes.append(f"selfcal: {exc}")
         return dict.fromkeys(keys)
+    out = {k: float(v) for k, v in compare_to_calibration(sc, calibration.w_T_c).items() if k in keys}
+    out["selfcal_wall_s"] = time.perf_counter() - t0
+    return {**dict.fromkeys(keys), **out}
 
 
 def _video(calibration, frames, notes) -> dict:
     keys = ("video_reproj_median_px", "video_frontend_ms_per_frame")
-    try:
-        from trophies_graph.detect import run_video_pipeline
-    except ImportError as exc:
-        notes.append(f"video: module not available ({exc})")
-        return dict.fromkeys(keys)
     videos = [VIDEOS / f"{n}.mp4" for n in calibration.names]
     try:
         r = run_video_pipeline(videos, calibration, frames=frames)
-        return {k: (float(r[k]) if r.get(k) is not None else None) for k in keys}
-    except Exception as exc:  # e.g. MediaPipe not installed
-        notes.append(f"video: {type(exc).__name__}: {exc}")
+    except TrophiesGraphError as exc:  # e.g. MediaPipe not installed (DetectorNotInstalled)
+        notes.append(f"video: {exc}")
         return dict.fromkeys(keys)
+    return {k: (float(r[k]) if r.get(k) is not None else None) for k in keys}
 
 
 # ============================================================================ the benchmark

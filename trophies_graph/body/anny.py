@@ -86,7 +86,7 @@ import numpy as np
 
 from trophies_graph.body.layouts import JOINTS_LAYOUT
 from trophies_graph.body.model import SMPL24_JOINTS, SMPL24_PARENTS, BodyModel, KeypointMap
-from trophies_graph.body.so3 import check_poses, exp_so3, log_so3
+from trophies_graph.geometry import check_poses, exp_so3, log_so3
 from trophies_graph.errors import InputError, check_array
 
 #: Anny's phenotype parameters, in the order of β.

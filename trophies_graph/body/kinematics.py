@@ -41,7 +41,7 @@ import numpy as np
 from numba import njit
 
 from trophies_graph.body.model import BodyModel, check_parents
-from trophies_graph.body.so3 import ORTHO_TOL, check_poses, exp_jl_kernel, pose_code_kernel
+from trophies_graph.geometry import ORTHO_TOL, check_poses, exp_jl_kernel, pose_code_kernel
 from trophies_graph.errors import InputError, check_array
 
 # ---------------------------------------------------------------------------------- kernels

@@ -10,6 +10,8 @@ OpenPose BODY_25 / BODY_25B / COCO-18, MediaPipe Pose (33 landmarks), AlphaPose 
 
 from __future__ import annotations
 
+import numpy as np
+
 from trophies_graph.errors import check_name
 
 _COCO17 = (
@@ -84,3 +86,34 @@ def mirror_index(layout: str) -> tuple[int, ...]:
     names = layout_names(layout)
     pos = {n: i for i, n in enumerate(names)}
     return tuple(pos[MIRROR.get(n, n)] for n in names)
+
+
+# --------------------------------------------------------------------------- keypoint groups
+# Body parts by canonical name (each with a ``left_`` and a ``right_`` keypoint); the estimator
+# selects them from any layout by name, so every layout that has them gets the same treatment.
+
+#: Foot keypoints that touch the floor when a foot is planted (floor contact, floor fitting).
+SOLE_PARTS: tuple[str, ...] = ("heel", "big_toe", "small_toe", "foot_index")
+#: Foot keypoints: the soles and the ankle (stationary contact, penetration, planted feet).
+FOOT_PARTS: tuple[str, ...] = ("ankle",) + SOLE_PARTS
+#: Limbs (keypoint name pairs) rigid enough for a body-size prior on their lengths.
+LIMBS: tuple[tuple[str, str], ...] = tuple(
+    (f"{s}_{a}", f"{s}_{b}") for s in ("left", "right")
+    for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle")))
+#: Keypoints on the head (centre of mass, up direction).
+HEAD_KEYPOINTS: tuple[str, ...] = ("nose", "left_eye", "right_eye", "left_ear", "right_ear", "head_top")
+
+
+def _sided(names, parts) -> np.ndarray:
+    return np.array([k for k, n in enumerate(names) if n.startswith(("left_", "right_"))
+                     and n.split("_", 1)[1] in parts], dtype=np.int64)
+
+
+def sole_keypoints(names) -> np.ndarray:
+    """Indices (layout order) of the sole keypoints (:data:`SOLE_PARTS`) among ``names``."""
+    return _sided(names, SOLE_PARTS)
+
+
+def foot_keypoints(names) -> np.ndarray:
+    """Indices (layout order) of the foot keypoints (:data:`FOOT_PARTS`) among ``names``."""
+    return _sided(names, FOOT_PARTS)

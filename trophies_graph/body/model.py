@@ -35,6 +35,8 @@ SMPL24_JOINTS: tuple[str, ...] = (
 SMPL24_PARENTS: tuple[int, ...] = (
     -1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21,
 )
+#: Entries of θ (axis-angle of every non-root SMPL-24 joint in its parent frame): 3 · 23.
+N_THETA: int = 3 * (len(SMPL24_JOINTS) - 1)
 
 
 def check_parents(parents, joint_names) -> np.ndarray:

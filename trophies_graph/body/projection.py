@@ -23,7 +23,7 @@ kernel), 300 frames ≈ 19 µs per frame. ∂uv/∂θ is computed from the non-z
 non-temporal stores and recycle their output block (see ``_jacobian_arrays``).
 
 Numba caches each kernel on disk next to its source file and does not notice edits to kernels
-it calls from other files (``so3.py``, ``camera.py``, ``kinematics.py``): after editing those,
+it calls from other files (``geometry.py``, ``camera.py``, ``kinematics.py``): after editing those,
 delete the ``*.nbi`` / ``*.nbc`` files in ``__pycache__`` (or ``$NUMBA_CACHE_DIR``).
 """
 
@@ -41,7 +41,7 @@ from numba.extending import intrinsic
 
 from trophies_graph.body.kinematics import BodyKernel, fk_frame_kernel, prepare_body, unpack_constants
 from trophies_graph.body.model import BodyModel
-from trophies_graph.body.so3 import ORTHO_TOL, as_pose_array, check_poses, pose_code_kernel
+from trophies_graph.geometry import ORTHO_TOL, as_pose_array, check_poses, pose_code_kernel
 from trophies_graph.camera import intrinsics_array, project_point_scalar
 from trophies_graph.errors import InputError
 

@@ -64,7 +64,7 @@ from pathlib import Path
 import numpy as np
 
 from trophies_graph.body.model import SMPL24_JOINTS, SMPL24_PARENTS, LinearBodyModel, check_parents
-from trophies_graph.body.so3 import check_poses, exp_so3, log_so3
+from trophies_graph.geometry import check_poses, exp_so3, log_so3
 from trophies_graph.errors import InputError, check_array
 
 #: Skinning weights below this (after renormalising) are dropped from vertex keypoints.

@@ -2,7 +2,8 @@
 
 :func:`run_video_pipeline` is what the real-data benchmark calls: detect (:func:`.frontend.detect_videos`),
 initialise the bodies in the *given* cameras (no camera refinement), batch-solve with the cameras
-frozen at the calibration (``ProblemConfig(cameras="frozen", camera_source="calibration")``;
+frozen at the calibration (``ProblemConfig(cameras="frozen", refine_cameras=False,
+camera_source="calibration")``;
 "calibration" is the pose source ``Calibration.camera_infos`` writes), and measure:
 
 - ``video_reproj_median_px``: median over every (camera, frame, keypoint) detection with
@@ -19,7 +20,12 @@ import time
 
 import numpy as np
 
+from trophies_graph.body.builtin import BuiltinBody
+from trophies_graph.body.projection import project_body
+from trophies_graph.config import ProblemConfig
+from trophies_graph.detect.frontend import detect_videos
 from trophies_graph.errors import InputError
+from trophies_graph.solvers.batch import SolverConfig, solve
 
 __all__ = ["CALIBRATION_SOURCE", "REPROJ_MIN_CONFIDENCE", "reprojection_errors", "run_video_pipeline"]
 
@@ -33,8 +39,6 @@ def reprojection_errors(session, estimate, model) -> np.ndarray:
     """(C, T, H, K) pixel distance between ``session``'s detections and ``estimate``'s keypoints
     (layout of the session) projected through the estimate's cameras; NaN where no detection or
     the keypoint is behind the camera. Static cameras only."""
-    from trophies_graph.body.projection import project_body
-
     if not np.all(estimate.camera_static):
         raise InputError("reprojection_errors: only static cameras")
     intr = [c.intrinsics for c in session.cameras]
@@ -62,12 +66,6 @@ def run_video_pipeline(videos, calibration, frames=None, *, detector="mediapipe"
     noise of the detector (MediaPipe on 1920-px frames of the demo: 8.6 px median reprojection
     at 5 px, 8.9 at 2, 9.4 at 10). ``model``: a body model (default the built-in one).
     """
-    from trophies_graph.body.builtin import BuiltinBody
-    from trophies_graph.detect.frontend import detect_videos
-    from trophies_graph.graph.builder import ProblemConfig
-    from trophies_graph.graph.init import initialize_people
-    from trophies_graph.solvers.batch import SolverConfig, solve
-
     if calibration is None:
         raise InputError("run_video_pipeline: a calibration is required (the cameras are frozen at it)")
     det = detect_videos(videos, detector, calibration, frames=frames, fit=fit, progress=progress,
@@ -75,11 +73,9 @@ def run_video_pipeline(videos, calibration, frames=None, *, detector="mediapipe"
     session = det.session
     model = model or BuiltinBody()
     t0 = time.perf_counter()
-    inits = initialize_people(session, model, pose_source=CALIBRATION_SOURCE, refine_cameras=False)
-    people_init = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
-    cfg = SolverConfig(ProblemConfig(cameras="frozen", camera_source=CALIBRATION_SOURCE, sigma_px=sigma_px),
-                       progress=progress)
-    res = solve(session, model, cfg, people_init=people_init)
+    cfg = SolverConfig(ProblemConfig(cameras="frozen", refine_cameras=False, camera_source=CALIBRATION_SOURCE,
+                                     sigma_px=sigma_px), progress=progress)
+    res = solve(session, model, cfg)
     solve_s = time.perf_counter() - t0
     err = reprojection_errors(session, res.estimate, model)
     use = (session.conf >= REPROJ_MIN_CONFIDENCE) & np.isfinite(err)

@@ -18,7 +18,7 @@ module                    front-ends                        gives
 :mod:`.imu`               Aria, phone IMUs                   :class:`Gravity` (camera frame)
 ========================= ================================= =====================================
 
-:func:`from_frontends` (also ``Session.from_frontends``) assembles them with the cameras.
+:func:`from_frontends` assembles them with the cameras.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from trophies_graph.body.so3 import exp_so3
+from trophies_graph.geometry import exp_so3
 from trophies_graph.errors import InputError
 
 #: max |RᵀR − I| of an accepted rotation matrix (float32 network outputs are ≈ 1e-7 off).

@@ -41,10 +41,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from trophies_graph.body.so3 import log_so3
+from trophies_graph.geometry import log_so3
 from trophies_graph.frontends._common import (FrontendError, as_float, as_int, maybe_load, pick,
                                               rotation_matrices)
-from trophies_graph.session import BodyInit, THETA_DIM
+from trophies_graph.body.model import N_THETA
+from trophies_graph.session import BodyInit
 
 _DEG = np.pi / 180.0
 FRONTENDS = ("hmr2", "4dhumans", "tram", "gvhmr", "smpl")
@@ -87,7 +88,7 @@ class BodyViews:
     def to_body_init(self, cameras: Sequence[str], n_frames: int, people: Sequence[str]) -> BodyInit:
         """Scatter into a :class:`BodyInit` over ``cameras`` × ``n_frames`` × ``people``."""
         C, T, H, B = len(cameras), n_frames, len(people), self.betas.shape[1]
-        out = {"c_T_root": np.full((C, T, H, 4, 4), np.nan), "theta": np.full((C, T, H, THETA_DIM), np.nan),
+        out = {"c_T_root": np.full((C, T, H, 4, 4), np.nan), "theta": np.full((C, T, H, N_THETA), np.nan),
                "betas": np.full((C, T, H, B), np.nan), "rot_sigma": np.full((C, T, H), np.nan),
                "trans_sigma": np.full((C, T, H, 3), np.nan), "theta_sigma": np.full((C, T, H), np.nan),
                "betas_sigma": np.full((C, T, H), np.nan)}
@@ -247,7 +248,7 @@ def body_views(frontend: str, output, *, camera: str, person=None, frames=None, 
         n = int(np.argmax(c_T_root[:, 2, 3] <= 0))
         raise FrontendError(fe, "translation", f"row {n}: pelvis at depth {c_T_root[n, 2, 3]:.3g} m (behind the camera)",
                             "pass camera-frame translations (OpenCV axes, z forward)")
-    theta = log_so3(R_body).reshape(N, THETA_DIM) if N else np.zeros((0, THETA_DIM))
+    theta = log_so3(R_body).reshape(N, N_THETA) if N else np.zeros((0, N_THETA))
     if trans_sigma is not None:
         tsig = _sigma(trans_sigma, N, fe, "trans_sigma", (3,))
     else:

@@ -22,15 +22,7 @@ import numpy as np
 
 from factors.displacement import DisplacementBlock
 from trophies_graph.body.kinematics import prepare_body
-
-_FOOT = ("ankle", "heel", "big_toe", "small_toe", "foot_index")
-
-
-def foot_keypoints(names) -> np.ndarray:
-    """Indices of the foot keypoints (ankles, heels, toes, foot index) among ``names``."""
-    return np.array([k for k, n in enumerate(names)
-                     if n.startswith(("left_", "right_")) and n.split("_", 1)[1] in _FOOT], dtype=np.int64)
-
+from trophies_graph.body.layouts import foot_keypoints
 
 class BodySize:
     """u(β) = L₀ / L(β) and ∂u/∂β: metres → body sizes of the mean body (L(β) the rest distance

@@ -1,8 +1,8 @@
 """The alignment-stage factor groups of the graph: Sim(3) sources, gravity, scene, floor, contact.
 
 Added by :func:`trophies_graph.graph.builder.build_problem` when the cameras come from an
-up-to-scale source (the uncalibrated setting, :func:`trophies_graph.graph.align.initialize_world`).
-Variables (keys from :mod:`trophies_graph.graph.keys`):
+up-to-scale source (the uncalibrated setting, :func:`trophies_graph.init.world.initialize_world`).
+Variables (keys from :mod:`trophies_graph.keys`):
 
 - ``s(k)`` Similarity3 of source frame k (source → world): the camera source's frame (DUSt3R)
   and every per-camera trajectory frame (SLAM). Camera-source poses enter through
@@ -47,6 +47,7 @@ Variables (keys from :mod:`trophies_graph.graph.keys`):
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
@@ -56,21 +57,8 @@ from factors.head_camera import HeadCameraFactor, mean_offset
 from factors.jacobians import custom_factor
 from factors.plane import PlaneContactBlock, plane_from_nd, plane_normal_prior
 from trophies_graph.body.kinematics import forward_kinematics, prepare_body
-from trophies_graph.graph import keys as K
-
-_SOLE = ("heel", "big_toe", "small_toe", "foot_index")
-
-
-def sole_keypoints(names) -> np.ndarray:
-    """Indices of the keypoints that touch the floor when a foot is planted (heels, toes)."""
-    return np.array([k for k, n in enumerate(names) if n.startswith(("left_", "right_"))
-                     and n.split("_", 1)[1] in _SOLE], dtype=np.int64)
-
-
-def foot_keypoints_all(names) -> np.ndarray:
-    return np.array([k for k, n in enumerate(names) if n.startswith(("left_", "right_"))
-                     and n.split("_", 1)[1] in _SOLE + ("ankle",)], dtype=np.int64)
-
+from trophies_graph.body.layouts import foot_keypoints, sole_keypoints
+from trophies_graph import keys as K
 
 class _FrameFeet:
     """World positions of selected keypoints of one person in one frame, with Jacobians wrt
@@ -102,21 +90,34 @@ def _plane_height_prior(key, d0: float, sigma: float):
     return evaluate
 
 
+@dataclass
+class WorldKeys:
+    """The alignment-stage variables of a graph: source frame id → Similarity3 key (``sim3``),
+    (depth source, frame) → log-scale key (``depth_scale``), the scene point keys, whether there
+    is a floor plane ``K.plane(0)``, worn camera index → head-to-camera offset key."""
+
+    sim3: dict = field(default_factory=dict)
+    depth_scale: dict = field(default_factory=dict)
+    point_keys: list = field(default_factory=list)
+    plane: bool = False
+    head_camera: dict = field(default_factory=dict)
+
+
 def camera_key_fn(session):
     """Key of camera i in frame t: one per static camera, one per frame for a moving one."""
     static = session.static
     return lambda i, t: K.camera(i, 0 if static[i] else int(t))
 
 
-def add_world(graph, values, session, model, world, config, frames, shape_key, active, units) -> dict:
-    """Add the alignment-stage variables and factors (module docstring) for ``frames``; returns a
-    summary (variable keys per group) for the estimate. ``units``: the world-scale units of the
+def add_world(graph, values, session, model, world, config, frames, shape_key, active, units) -> WorldKeys:
+    """Add the alignment-stage variables and factors (module docstring) for ``frames``; returns
+    their keys (:class:`WorldKeys`) for the estimate. ``units``: the world-scale units of the
     metric contact residuals (``graph.contact.source_units``)."""
     T = session.n_frames
     cam_key = camera_key_fn(session)
     A = len(active)
     B = model.n_betas
-    out = {"sim3": {}, "depth_scale": {}, "points": 0, "plane": False}
+    out = WorldKeys()
     if config.cameras == "variable":
         _add_cameras_and_scene(graph, values, session, world, config, frames, cam_key, out)
         if config.head_camera:
@@ -126,7 +127,7 @@ def add_world(graph, values, session, model, world, config, frames, shape_key, a
         gk = K.plane(0)
         n, d = world.floor
         values.insert(gk, plane_from_nd(n, d))
-        out["plane"] = True
+        out.plane = True
         if config.gravity:
             graph.add(plane_normal_prior(gk, np.array([0.0, 0.0, 1.0]), config.floor_normal_sigma))
         else:  # the normal must stay determined: a weak prior at its initial value
@@ -135,7 +136,7 @@ def add_world(graph, values, session, model, world, config, frames, shape_key, a
         # prior at its initial value (σ 0.5 m), which contact then overrides
         graph.add(custom_factor([gk], 1, (3,), _plane_height_prior(gk, d, 0.5), "floor height prior"))
         names = session.keypoint_names
-        sole, feet = sole_keypoints(names), foot_keypoints_all(names)
+        sole, feet = sole_keypoints(names), foot_keypoints(names)
         if len(feet):
             sel = np.concatenate([sole, np.setdiff1d(feet, sole)])
             contact = np.zeros((T, session.n_people, len(sel)))
@@ -161,7 +162,6 @@ def _add_head_cameras(graph, values, session, model, config, frames, cam_key, sh
     without a ``head`` joint gets no tie (a warning)."""
     worn = [(i, session.person_index(c.worn_by)) for i, c in enumerate(session.cameras)
             if c.worn_by is not None and not session.static[i]]
-    out["head_camera"] = {}
     if not worn:
         return
     names = list(model.joint_names)
@@ -191,7 +191,7 @@ def _add_head_cameras(graph, values, session, model, config, frames, cam_key, sh
                                  model.parents, active, n_theta, config.head_camera_sigma_rot,
                                  config.head_camera_sigma_trans, name=f"head camera {i} person {h} frame {t}")
             graph.add(f.factor(B, units))
-        out["head_camera"][i] = ek
+        out.head_camera[i] = ek
 
 
 def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_key, out):
@@ -203,7 +203,7 @@ def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_ke
     for fid, al in world.alignments.items():
         R, t, s = al.gtsam_parts()
         values.insert(K.sim3(src_index[fid]), gtsam.Similarity3(gtsam.Rot3(R), t, s))
-        out["sim3"][fid] = K.sim3(src_index[fid])
+        out.sim3[fid] = K.sim3(src_index[fid])
     cam_fid = None
     for n, cam in enumerate(session.cameras):
         rec = cam.pose(world.camera_source)
@@ -271,7 +271,7 @@ def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_ke
                     values.insert(k, np.array([a0]))
                     sig = src.rel_error if src.scale_known else config.unknown_scale_sigma
                     graph.add(gtsam.PriorFactorVector(k, np.array([a0]), gtsam.noiseModel.Isotropic.Sigma(1, sig)))
-            out["depth_scale"][(s_idx, int(t))] = k
+            out.depth_scale[(s_idx, int(t))] = k
         used = np.zeros(len(scene.points), bool)
         projected = set()
         for m in range(len(scene.view)):
@@ -298,5 +298,4 @@ def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_ke
                 else:
                     cal = gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy)
                     graph.add(gtsam.GenericProjectionFactorCal3_S2(z, noise, cam_key(i, t), lk, cal))
-        out["points"] = int(used.sum())
-        out["point_keys"] = [K.point(j) for j in np.where(used)[0]]
+        out.point_keys = [K.point(j) for j in np.where(used)[0]]

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trophies_graph.body.so3 import exp_so3, log_so3
+from trophies_graph.geometry import exp_so3, log_so3
 from trophies_graph.errors import InputError, check_array
 from trophies_graph.storage import load_npz, save_npz
 

@@ -9,9 +9,8 @@ We keep every detection: :class:`OpenPoseDetections.keypoints` (C, T, P, K, 3) =
 P the most people seen in any (camera, frame), NaN for a missing keypoint or an unused person slot
 (c = 0 is read as missing); a detection whose keypoints are all zero is dropped. Which detection
 is the tracked person: :func:`to_session` takes a fixed index, the highest total confidence per
-camera and frame (``"best"``), or the multi-view, temporally consistent association of
-:mod:`trophies_graph.graph.association` (``"associate"``, or a precomputed ``Association`` for
-one or several people).
+camera and frame (``"best"``), or a selection made beforehand — the multi-view, temporally consistent association of
+:mod:`trophies_graph.init.association` (``associated_session``) for one or several people.
 """
 
 from __future__ import annotations
@@ -27,7 +26,8 @@ import numpy as np
 from trophies_graph.body.layouts import LAYOUTS
 from trophies_graph.errors import InputError
 
-__all__ = ["OpenPoseDetections", "read_openpose_json", "read_openpose_folders", "to_session", "OPENPOSE_LAYOUTS"]
+__all__ = ["OpenPoseDetections", "read_openpose_json", "read_openpose_folders", "session_cameras", "to_session",
+           "OPENPOSE_LAYOUTS"]
 
 #: Layouts OpenPose writes that we read (name → number of keypoints).
 OPENPOSE_LAYOUTS = {"body25": 25, "body25b": 25, "coco18": 18}
@@ -77,7 +77,7 @@ class OpenPoseDetections:
         fewer). ``"best"``: the detection with the highest summed confidence. This is a simple,
         documented policy, not an association: with bystanders in view it can pick the wrong
         person in some views (the multi-view association is
-        :func:`trophies_graph.graph.association.associate`, ``to_session(person="associate")``).
+        :func:`trophies_graph.init.association.associated_session`).
         """
         C, T, P = self.keypoints.shape[:3]
         if isinstance(person, str):
@@ -200,55 +200,49 @@ def read_openpose_folders(folders: Sequence, layout: str = "body25b", *, camera_
 
 
 # ============================================================================ to a Session
+def session_cameras(dets: OpenPoseDetections, calibration) -> tuple[tuple, str]:
+    """The ``CameraInfo`` records of the detections' cameras, in their order, and the
+    calibration's name: ``calibration`` a :class:`~trophies_graph.io.calibration.Calibration`
+    (paired with the detection cameras by name or camera number, see ``match_cameras``; a camera
+    on one side only raises :class:`InputError`) or a sequence of ``CameraInfo``."""
+    from trophies_graph.io.calibration import Calibration, match_cameras
+
+    if isinstance(calibration, Calibration):
+        calib = match_cameras(calibration, dets.camera_names, "detections")
+        return calib.camera_infos(), str(calib.source)
+    cameras = tuple(calibration)
+    names = tuple(c.name for c in cameras)
+    if names != dets.camera_names:
+        raise InputError(f"cameras {list(names)} do not match the detections' cameras {list(dets.camera_names)}")
+    return cameras, "cameras"
+
+
 def to_session(dets: OpenPoseDetections, calibration, *, person="best", person_id="p0",
                fps: float | None = None, min_confidence: float = 0.0, info: dict | None = None):
     """A :class:`~trophies_graph.session.Session` of the tracked person(s) in ``dets``.
 
-    ``calibration``: a :class:`~trophies_graph.io.calibration.Calibration` (paired with the
-    detection cameras by name or camera number, see ``match_cameras``; a camera on one side only
-    raises :class:`InputError`) or a sequence of ``CameraInfo`` in the detections' camera order.
-    ``person``: which detection per camera and frame — an index or ``"best"`` (highest summed
-    confidence, :meth:`OpenPoseDetections.select`), ``"associate"`` (one person by multi-view
-    geometry and temporal continuity, :func:`trophies_graph.graph.association.associate` with
-    the calibration's cameras; needs ≥ 2 cameras), or an ``Association`` computed beforehand
-    (one Session person per associated person; ``person_id`` then a sequence of ids, default
-    ``p0, p1, …``). Keypoints with confidence ≤ ``min_confidence`` become missing. ``fps`` gives
+    ``calibration``: see :func:`session_cameras`. ``person``: which detection per camera and
+    frame — an index or ``"best"`` (highest summed confidence, :meth:`OpenPoseDetections.select`),
+    or a selection made beforehand with ``uv`` (C,T,H,K,2) and ``conf`` (C,T,H,K) (e.g. the
+    multi-view association's :class:`~trophies_graph.init.association.Association`; one Session
+    person per selected person; ``person_id`` then a sequence of ids, default ``p0, p1, …``).
+    Keypoints with confidence ≤ ``min_confidence`` become missing. ``fps`` gives
     ``times = frame_numbers / fps`` (s).
     A detected keypoint outside the calibrated image (by more than 1 px) raises
     :class:`InputError`: the detections were made on images of another size.
     """
-    from trophies_graph.graph.association import Association, associate
-    from trophies_graph.io.calibration import Calibration, match_cameras
     from trophies_graph.session import Session
 
-    if isinstance(calibration, Calibration):
-        calib = match_cameras(calibration, dets.camera_names, "detections")
-        cameras = calib.camera_infos()
-        src = calib.source
-    else:
-        cameras = tuple(calibration)
-        names = tuple(c.name for c in cameras)
-        if names != dets.camera_names:
-            raise InputError(f"cameras {list(names)} do not match the detections' cameras {list(dets.camera_names)}")
-        src = "cameras"
+    cameras, src = session_cameras(dets, calibration)
     C, T, _, K, _ = dets.keypoints.shape
-    if isinstance(person, str) and person == "associate":
-        for cam in cameras:
-            if not cam.static or not cam.poses or cam.poses[0].w_T_c.ndim != 2:
-                raise InputError(f"person='associate': camera {cam.name!r} needs a static calibrated pose")
-        person = associate(dets, [c.intrinsics for c in cameras], np.stack([c.poses[0].w_T_c for c in cameras]),
-                           n_people=1, min_confidence=min_confidence)
-        policy = "associate"
-    elif isinstance(person, Association):
+    if hasattr(person, "uv") and hasattr(person, "conf"):
         policy = "association"
-    else:
-        policy = str(person)
-    if isinstance(person, Association):
         if person.uv.shape[:2] != (C, T) or person.uv.shape[3] != K:
-            raise InputError(f"person: an Association of shape {person.uv.shape[:4]} does not fit detections of "
+            raise InputError(f"person: a selection of shape {person.uv.shape[:4]} does not fit detections of "
                              f"{C} cameras × {T} frames × {K} keypoints")
         kp = np.concatenate([person.uv, np.where(person.conf > 0, person.conf, np.nan)[..., None]], axis=-1)
     else:
+        policy = str(person)
         idx = dets.select(person)  # (C, T)
         kp = np.full((C, T, 1, K, 3), np.nan)
         ok = idx >= 0

@@ -1,6 +1,6 @@
 """Batch smoothing of a recorded session: initialise, build the graph, Levenberg–Marquardt.
 
-``solve(session, config)`` returns a :class:`BatchResult`: the :class:`Estimate` (plain numpy),
+``solve(session, model, config)`` starts from :func:`trophies_graph.init.initialize` and returns a :class:`BatchResult`: the :class:`Estimate` (plain numpy),
 convergence information and residual statistics per camera and keypoint (median pixel error of
 the detections the robust loss kept, fraction it rejected). ``config.per_frame`` is the
 HSfM-style ablation: every frame solved on its own (no temporal terms, per-frame shape) against
@@ -9,6 +9,7 @@ the initial cameras, frozen.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -16,14 +17,20 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from factors.plane import plane_to_nd
+from trophies_graph import keys as K
+from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.model import BodyModel
 from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack
-from trophies_graph.graph import keys as K
-from trophies_graph.graph.builder import Problem, ProblemConfig, build_problem
+from trophies_graph.config import ProblemConfig
+from trophies_graph.graph.builder import Problem, build_problem
+from trophies_graph.init import Initialization, initialize
 from trophies_graph.solvers.lm import levenberg_marquardt
-from factors.plane import plane_to_nd
+
+
+OPTIMIZERS = ("lm", "dogleg")
 
 
 @dataclass
@@ -33,6 +40,17 @@ class SolverConfig:
     max_iterations: int = 30
     relative_tol: float = 1e-3      # stop when an iteration lowers the cost by less than 0.1 %
     progress: bool = True
+
+    def __post_init__(self):
+        if not isinstance(self.problem, ProblemConfig):
+            raise InputError(f"solver config problem: a ProblemConfig, got {type(self.problem).__name__}")
+        if self.optimizer not in OPTIMIZERS:
+            raise InputError(f"solver config optimizer: one of {', '.join(map(repr, OPTIMIZERS))}, got {self.optimizer!r}")
+        if isinstance(self.max_iterations, bool) or not isinstance(self.max_iterations, (int, np.integer)) \
+                or self.max_iterations < 1:
+            raise InputError(f"solver config max_iterations: a positive integer, got {self.max_iterations!r}")
+        if not (isinstance(self.relative_tol, (int, float)) and 0 < self.relative_tol < 1):
+            raise InputError(f"solver config relative_tol: a number in (0, 1), got {self.relative_tol!r}")
 
 
 @dataclass
@@ -45,23 +63,6 @@ class BatchResult:
     init_wall_s: float
     residuals: dict          # per_camera / per_keypoint statistics (see residual_stats)
     problem: Problem
-
-
-def initial_cameras(cameras, source: str = "rig") -> tuple[np.ndarray, tuple[float, float]]:
-    """(C,4,4) static poses of ``source`` for ``cameras`` (a session's ``CameraInfo`` records)
-    and the source's stated (σ_rot rad, σ_trans m); metric sources only."""
-    poses, s_rot, s_tr = [], [], []
-    for cam in cameras:
-        if not cam.has_pose(source):
-            raise InputError(f"camera {cam.name!r} has no {source!r} pose; sources: {cam.pose_sources}")
-        rec = cam.pose(source)
-        if rec.up_to_scale:
-            raise InputError(f"camera {cam.name!r}: pose source {source!r} is up to scale; this "
-                             "estimator needs metric cameras (the Sim(3) alignment stage handles it)")
-        poses.append(np.asarray(rec.w_T_c, dtype=np.float64))
-        s_rot.append(rec.sigma_rot)
-        s_tr.append(rec.sigma_trans)
-    return np.stack(poses), (float(np.median(s_rot)), float(np.median(s_tr)))
 
 
 def elimination_ordering(problem: Problem) -> gtsam.Ordering:
@@ -101,8 +102,6 @@ def optimize(problem: Problem, cfg: SolverConfig) -> tuple[gtsam.Values, int, fl
         values, rep = levenberg_marquardt(problem.graph, problem.values, ordering, cfg.max_iterations,
                                           cfg.relative_tol, progress=cfg.progress)
         return values, rep.iterations, rep.initial_error, rep.final_error
-    if cfg.optimizer != "dogleg":
-        raise InputError(f"optimizer: 'lm' or 'dogleg', got {cfg.optimizer!r}")
     params = gtsam.DoglegParams()
     params.setOrdering(ordering)
     params.setMaxIterations(cfg.max_iterations)
@@ -153,16 +152,14 @@ def to_estimate(problem: Problem, values: gtsam.Values, session, model: BodyMode
     floor, info = None, {}
     w = problem.world
     if w is not None:
-        if w["plane"]:
+        if w.plane:
             n, d = plane_to_nd(values.atOrientedPlane3(K.plane(0)))
             floor = np.r_[n, d]
-        info["source_scales"] = {fid: float(values.atSimilarity3(k).scale()) for fid, k in w["sim3"].items()}
-        info["depth_scales"] = {f"{s}/{t}": float(np.exp(values.atVector(k)[0]))
-                                for (s, t), k in w["depth_scale"].items()}
-        info["scene_points"] = np.stack([np.asarray(values.atPoint3(k)) for k in w.get("point_keys", [])]) \
-            if w.get("point_keys") else np.zeros((0, 3))
-        info["head_camera"] = {session.camera_names[i]: values.atPose3(k).matrix()
-                               for i, k in w.get("head_camera", {}).items()}
+        info["source_scales"] = {fid: float(values.atSimilarity3(k).scale()) for fid, k in w.sim3.items()}
+        info["depth_scales"] = {f"{s}/{t}": float(np.exp(values.atVector(k)[0])) for (s, t), k in w.depth_scale.items()}
+        info["scene_points"] = np.stack([np.asarray(values.atPoint3(k)) for k in w.point_keys]) \
+            if w.point_keys else np.zeros((0, 3))
+        info["head_camera"] = {session.camera_names[i]: values.atPose3(k).matrix() for i, k in w.head_camera.items()}
     est = Estimate(session.camera_names, cams, np.asarray(session.static, bool), people,
                    np.asarray(times, dtype=float), floor=floor)
     est.info.update(info)
@@ -204,78 +201,13 @@ def residual_stats(problem: Problem, values: gtsam.Values, session) -> dict:
     }
 
 
-def initialize(session, model: BodyModel, source: str = "rig"):
-    """Initial cameras, the measured ones with their stated σ, and the initial bodies.
-
-    Returns (w_T_c_init (C,4,4), w_T_c_measured (C,4,4), (σ_rot, σ_trans), people: h → arrays).
-    A metric source only; an up-to-scale one goes through :func:`_initialize_any`.
-    The initial cameras are the measured ones made consistent with the people by the
-    initialisation's small bundle adjustment (``refine_cameras``); the graph's camera prior stays
-    centred on the measured poses.
-    """
-    from trophies_graph.graph.init import initialize_people
-
-    measured, cam_sigmas = initial_cameras(session.cameras, source)
-    inits = initialize_people(session, model, measured, [c.intrinsics for c in session.cameras],
-                              refine_cameras=session.n_cameras >= 2)
-    people = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
-    w_T_c = np.asarray(inits[0].w_T_c) if inits else measured
-    if w_T_c.ndim == 4:
-        w_T_c = w_T_c[0]
-    return w_T_c, measured, cam_sigmas, people
-
-
-def _initialize_any(session, model, source, gravity: bool = True, contact_threshold: float = 0.5):
-    """:func:`initialize` plus the world: for an up-to-scale ``source`` (the uncalibrated setting)
-    the alignment stage's :class:`~trophies_graph.graph.align.WorldInit` (cameras (T,C,4,4)),
-    else None."""
-    if is_up_to_scale(session.cameras, source):
-        from trophies_graph.graph.align import initialize_world
-
-        world = initialize_world(session, model, source, use_imu=gravity, contact_threshold=contact_threshold)
-        return world.w_T_c, world.w_T_c, (np.nan, np.nan), world.people, world
-    return (*initialize(session, model, source), None)
-
-
-def is_up_to_scale(cameras, source: str) -> bool:
-    """True when ``source`` gives the cameras (``CameraInfo`` records, e.g. ``session.cameras``)
-    up to scale: the alignment stage is needed."""
-    return any(c.has_pose(source) and c.pose(source).up_to_scale for c in cameras)
-
-
-def initial_estimate(session, model: BodyModel | None = None, source: str = "rig") -> Estimate:
-    """What the front-ends and the initialisation give before any optimisation, as an Estimate.
-
-    Uncalibrated (up-to-scale ``source``): the cameras are the front-end's poses through the
-    closed-form Sim(3) (``WorldInit.w_T_c_frontend``), the bodies the initialisation's fit."""
-    from trophies_graph.body.builtin import BuiltinBody
-
-    model = model or BuiltinBody()
-    w_T_c0, _, _, people_init, world = _initialize_any(session, model, source)
-    T = session.n_frames
-    if world is not None:  # the front-end's cameras, not the initialisation's refined ones
-        w_T_c0 = world.w_T_c_frontend
-    cams = w_T_c0 if w_T_c0.ndim == 4 else np.repeat(w_T_c0[None], T, axis=0)
-    people = []
-    for h, init in people_init.items():
-        joints = forward_kinematics(model, init["w_T_root"], init["theta"], init["betas"]).joints
-        present = np.isfinite(session.uv[:, :, h, :, 0]).any(axis=(0, 2))
-        people.append(PersonTrack(session.people[h], model.name, init["w_T_root"], init["theta"],
-                                  init["betas"], joints, present))
-    times = session.times if session.times is not None else np.arange(T, dtype=float)
-    floor = None if world is None or world.floor is None else np.r_[world.floor[0], world.floor[1]]
-    return Estimate(session.camera_names, cams, np.asarray(session.static, bool), people,
-                    np.asarray(times, dtype=float), floor=floor)
-
-
-def _solve_frames(session, model, w_T_c0, people_init, cfg: SolverConfig, cam_sigmas, measured, world=None):
+def _solve_frames(session, model, init: Initialization, cfg: SolverConfig):
     """Every frame its own problem and its own LM run (the per-frame baseline); merged result."""
-    quiet = SolverConfig(cfg.problem, cfg.optimizer, cfg.max_iterations, cfg.relative_tol, progress=False)
+    quiet = dataclasses.replace(cfg, progress=False)
     values, merged = gtsam.Values(), None
     iters, e0, e1 = [], 0.0, 0.0
     for t in range(session.n_frames):
-        prob = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas, frames=[t],
-                             camera_prior=measured, world=world)
+        prob = build_problem(session, model, init, cfg.problem, frames=[t])
         v, n, a, b = optimize(prob, quiet)
         values.insert(v)
         iters.append(n)
@@ -292,32 +224,21 @@ def _solve_frames(session, model, w_T_c0, people_init, cfg: SolverConfig, cam_si
 
 
 def solve(session, model: BodyModel | None = None, config: SolverConfig | None = None,
-          people_init: dict | None = None) -> BatchResult:
+          init: Initialization | None = None) -> BatchResult:
     """Batch estimate of every camera and person of ``session``: metric cameras (a rig; static)
-    or, with an up-to-scale ``camera_source``, the alignment stage (static and moving cameras)."""
-    from trophies_graph.body.builtin import BuiltinBody
-
+    or, with an up-to-scale camera source, the alignment stage (static and moving cameras).
+    ``init``: an :class:`~trophies_graph.init.result.Initialization` to start from (default
+    :func:`trophies_graph.init.initialize` with ``config.problem``)."""
     model = model or BuiltinBody()
     cfg = config or SolverConfig()
     t0 = time.perf_counter()
-    world = None
-    if people_init is None:
-        w_T_c0, measured, cam_sigmas, people_init, world = _initialize_any(session, model, cfg.problem.camera_source,
-                                                                              cfg.problem.gravity,
-                                                                              cfg.problem.contact_threshold)
-    elif is_up_to_scale(session.cameras, cfg.problem.camera_source):
-        raise InputError("people_init with an up-to-scale camera source: the alignment stage initialises "
-                         "the people itself (leave people_init None)")
-    else:
-        measured, cam_sigmas = initial_cameras(session.cameras, cfg.problem.camera_source)
-        w_T_c0 = measured
+    if init is None:
+        init = initialize(session, model, cfg.problem)
     t_init = time.perf_counter() - t0
     if cfg.problem.per_frame:
-        problem, values, iters, e0, e1 = _solve_frames(session, model, w_T_c0, people_init, cfg, cam_sigmas,
-                                                       measured, world)
+        problem, values, iters, e0, e1 = _solve_frames(session, model, init, cfg)
     else:
-        problem = build_problem(session, model, w_T_c0, people_init, cfg.problem, cam_sigmas,
-                                camera_prior=measured, world=world)
+        problem = build_problem(session, model, init, cfg.problem)
         values, iters, e0, e1 = optimize(problem, cfg)
     estimate = to_estimate(problem, values, session, model)
     wall = time.perf_counter() - t0

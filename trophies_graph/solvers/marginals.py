@@ -33,7 +33,7 @@ import numpy as np
 
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.errors import InputError
-from trophies_graph.graph import keys as K
+from trophies_graph import keys as K
 
 N_THETA = 69
 

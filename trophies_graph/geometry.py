@@ -1,4 +1,11 @@
-"""SO(3) utilities: exp/log of axis-angle vectors and the left/right Jacobians.
+"""Geometry in one place: SO(3) exp/log and Jacobians, rigid-pose checks, similarities.
+
+Everything that rotates, moves or scales points comes from here (as keys come from
+``keys``): ``hat``, ``exp_so3`` / ``log_so3`` and their Jacobians (numba kernels for reuse
+inside other kernels), ``check_poses``, ``rotation_between``, ``rotation_angle_deg``,
+``look_at``, and :class:`Similarity` (p ↦ s·R·p + t) with ``umeyama``.
+
+SO(3) conventions
 
 Conventions (gtsam's): a rotation vector ω (rad, axis·angle) maps to ``R = Exp(ω)``;
 ``Exp(ω + δ) ≈ Exp(J_l(ω)·δ)·Exp(ω) = Exp(ω)·Exp(J_r(ω)·δ)``, with ``J_r(ω) = J_l(−ω) = J_l(ω)ᵀ``.
@@ -20,6 +27,7 @@ reuse inside other kernels; the numpy wrappers take (..., 3) / (..., 3, 3) float
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -322,8 +330,175 @@ def check_poses(x, name: str, lead: tuple) -> np.ndarray:
     return a
 
 
+# --------------------------------------------------------------------------- rotations
+
+def rotation_between(a, b) -> np.ndarray:
+    """The smallest rotation R with R·a ∥ b (any non-zero 3-vectors; 180° about a perpendicular
+    axis when they are opposite)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    v, c = np.cross(a, b), float(a @ b)
+    if c < -1 + 1e-12:
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    V = hat(v)
+    return np.eye(3) + V + V @ V / (1.0 + c)
+
+
+def rotation_angle_deg(Ra, Rb=None) -> np.ndarray:
+    """Geodesic angle (deg) between rotations (..., 3, 3) — of ``Ra`` itself when ``Rb`` is None —
+    via the chordal distance ‖Ra − Rb‖_F = 2√2·sin(θ/2) (exact 0 for equal inputs)."""
+    Ra = np.asarray(Ra, dtype=np.float64)
+    Rb = np.eye(3) if Rb is None else np.asarray(Rb, dtype=np.float64)
+    d = np.linalg.norm(Ra - Rb, axis=(-2, -1))
+    return np.degrees(2.0 * np.arcsin(np.clip(d / (2.0 * np.sqrt(2.0)), 0.0, 1.0)))
+
+
+def project_to_so3(M) -> np.ndarray:
+    """The rotation nearest to a 3×3 matrix (Frobenius; SVD with the determinant fixed to +1)."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=np.float64))
+    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    return U @ S @ Vt
+
+
+def look_at(centre, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """``w_T_c`` (4×4) of an OpenCV camera (x right, y down, z forward) at ``centre`` looking at
+    ``target``, its x axis horizontal with respect to ``up`` (world z up by default)."""
+    centre, target = np.asarray(centre, float), np.asarray(target, float)
+    z = target - centre
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, y, z])
+    T[:3, 3] = centre
+    return T
+
+
+# --------------------------------------------------------------------------- similarities
+
+_TINY_VAR = 1e-18  # m²: spread below which a point set counts as a single point
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """p ↦ s·R·p + t (``s = 1``: a rigid motion). Note the order: scale applied to the rotated
+    point, unlike ``gtsam.Similarity3``'s s·(R·p + t') — :meth:`gtsam_parts` converts."""
+
+    s: float
+    R: np.ndarray
+    t: np.ndarray
+
+    @classmethod
+    def identity(cls) -> "Similarity":
+        return cls(1.0, np.eye(3), np.zeros(3))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """4×4 homogeneous matrix [[s·R, t], [0, 1]]."""
+        M = np.eye(4)
+        M[:3, :3] = self.s * self.R
+        M[:3, 3] = self.t
+        return M
+
+    def apply(self, points) -> np.ndarray:
+        """Points (..., 3) → s·R·p + t."""
+        p = np.asarray(points, dtype=np.float64)
+        return self.s * p @ self.R.T + self.t
+
+    def apply_poses(self, w_T_c) -> np.ndarray:
+        """Poses (..., 4, 4): rotation R·R_c, centre s·R·c + t (camera axes are not scaled)."""
+        P = np.array(w_T_c, dtype=np.float64)
+        P[..., :3, :3] = self.R @ P[..., :3, :3]
+        P[..., :3, 3] = self.apply(P[..., :3, 3])
+        return P
+
+    def apply_directions(self, v) -> np.ndarray:
+        """Directions (..., 3) → R·v (unit length preserved; scale does not act on directions)."""
+        return np.asarray(v, dtype=np.float64) @ self.R.T
+
+    def apply_plane(self, plane) -> np.ndarray:
+        """Plane (4,) [n, d] with n·x + d = 0 → the transformed plane [R·n, s·d − (R·n)·t]."""
+        pl = check_array(plane, "plane", (4,))
+        n = self.R @ pl[:3]
+        return np.concatenate([n, [self.s * pl[3] - n @ self.t]])
+
+    def compose(self, other: "Similarity") -> "Similarity":
+        """self ∘ other: p ↦ self(other(p))."""
+        return Similarity(self.s * other.s, self.R @ other.R, self.s * self.R @ other.t + self.t)
+
+    def gtsam_parts(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(R, t', s) of ``gtsam.Similarity3`` (which maps p → s·(R·p + t')): t' = t / s."""
+        return self.R, self.t / self.s, self.s
+
+
+def umeyama_batch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, with_scale: bool):
+    """Batched weighted Umeyama: src, dst (B, N, 3), w (B, N) ≥ 0 → s (B,), R (B,3,3), t (B,3).
+
+    Minimises Σ_n w_n ‖dst_n − (s·R·src_n + t)‖². Batches with zero total weight give NaN.
+    Coincident source points give s = 1.
+    """
+    w = np.where(np.isfinite(w), w, 0.0)
+    use = w > 0
+    src = np.where(use[..., None], src, 0.0)
+    dst = np.where(use[..., None], dst, 0.0)
+    wsum = w.sum(-1)
+    ok = wsum > 0
+    wn = w / np.where(ok, wsum, 1.0)[:, None]
+    mu_s = np.einsum("bn,bnk->bk", wn, src)
+    mu_d = np.einsum("bn,bnk->bk", wn, dst)
+    xs = src - mu_s[:, None]
+    xd = dst - mu_d[:, None]
+    cov = np.einsum("bn,bni,bnj->bij", wn, xd, xs)
+    U, D, Vt = np.linalg.svd(cov)
+    sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    sign[sign == 0] = 1.0
+    S = np.ones_like(D)
+    S[:, 2] = sign
+    R = U @ (S[:, :, None] * Vt)
+    if with_scale:
+        var = np.einsum("bn,bn->b", wn, (xs ** 2).sum(-1))
+        big = var > _TINY_VAR
+        s = np.where(big, (D * S).sum(-1) / np.where(big, var, 1.0), 1.0)
+    else:
+        s = np.ones(len(w))
+    t = mu_d - s[:, None] * np.einsum("bij,bj->bi", R, mu_s)
+    s = np.where(ok, s, np.nan)
+    R = np.where(ok[:, None, None], R, np.nan)
+    t = np.where(ok[:, None], t, np.nan)
+    return s, R, t
+
+
+def umeyama(src, dst, weights=None, with_scale: bool = True) -> Similarity:
+    """Least-squares Sim(3) (``with_scale``) or SE(3) mapping ``src`` (N,3) onto ``dst`` (N,3).
+
+    Umeyama (1991) with reflection correction; ``weights`` (N,) ≥ 0 (zero-weight points may be
+    NaN). Minimises Σ w‖dst − (s·R·src + t)‖². One point gives R = I, s = 1; collinear points
+    leave the rotation about their line arbitrary (residuals do not depend on it).
+    """
+    src = check_array(src, "umeyama src", (None, 3), finite=False)
+    dst = check_array(dst, "umeyama dst", src.shape, finite=False)
+    w = np.ones(len(src)) if weights is None else check_array(weights, "umeyama weights", (len(src),))
+    if (w < 0).any():
+        raise InputError("umeyama weights: must be non-negative")
+    for a, name in ((src, "umeyama src"), (dst, "umeyama dst")):
+        bad = (w > 0) & ~np.isfinite(a).all(-1)
+        if bad.any():
+            raise InputError(f"{name}: NaN or inf at index {(int(np.flatnonzero(bad)[0]),)}, which the mask marks valid")
+    if not (w > 0).any():
+        raise InputError("umeyama: no point with positive weight")
+    s, R, t = umeyama_batch(src[None], dst[None], w[None], with_scale)
+    return Similarity(float(s[0]), R[0], t[0])
+
+
 __all__ = [
-    "ORTHO_TOL", "as_pose_array", "check_poses", "coefficients_kernel", "exp_jl_kernel", "exp_kernel",
-    "exp_so3", "hat", "jl_inv_kernel", "left_jacobian", "left_jacobian_inv", "log_kernel", "log_so3",
-    "pose_code_kernel", "right_jacobian", "right_jacobian_inv",
+    "ORTHO_TOL", "Similarity", "as_pose_array", "check_poses", "coefficients_kernel", "exp_jl_kernel", "exp_kernel",
+    "exp_so3", "hat", "jl_inv_kernel", "left_jacobian", "left_jacobian_inv", "log_kernel", "log_so3", "look_at",
+    "pose_code_kernel", "project_to_so3", "right_jacobian", "right_jacobian_inv", "rotation_angle_deg",
+    "rotation_between", "umeyama", "umeyama_batch",
 ]

@@ -41,8 +41,9 @@ import numpy as np
 
 from trophies_graph.camera import Intrinsics, project, undistort_pixels
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.io.openpose import session_cameras, to_session
 
-__all__ = ["Association", "associate", "triangulate_views", "reprojection_errors"]
+__all__ = ["Association", "associate", "associated_session", "reprojection_errors", "triangulate_views"]
 
 
 @dataclass(frozen=True)
@@ -473,3 +474,20 @@ def _result(F, kp, people) -> Association:
             verr[i, :, h] = np.where(index[i, :, h] >= 0, _nanmedian(e, 1), np.nan)
     present = np.isfinite(cost)
     return Association(index, kidx, uv, conf, points, verr, cost, present, merged)
+
+
+def associated_session(dets, calibration, *, n_people: int | None = 1, person_id="p0", fps: float | None = None,
+                       min_confidence: float = 0.0, info: dict | None = None, **options):
+    """The :class:`~trophies_graph.session.Session` of the people :func:`associate` finds in
+    ``dets`` (an ``OpenPoseDetections``, or anything with its ``keypoints`` / ``camera_names`` /
+    ``files`` / ``frame_numbers``) with the static cameras of ``calibration`` (see
+    :func:`trophies_graph.io.openpose.session_cameras`); ``options`` go to :func:`associate`,
+    the rest to :func:`trophies_graph.io.openpose.to_session`."""
+    cameras, _ = session_cameras(dets, calibration)
+    for cam in cameras:
+        if not cam.static or not cam.poses or cam.poses[0].w_T_c.ndim != 2:
+            raise InputError(f"association: camera {cam.name!r} needs a static calibrated pose")
+    assoc = associate(dets, [c.intrinsics for c in cameras], np.stack([c.poses[0].w_T_c for c in cameras]),
+                      n_people=n_people, min_confidence=min_confidence, **options)
+    return to_session(dets, cameras, person=assoc, person_id=person_id, fps=fps, min_confidence=min_confidence,
+                      info={"person_policy": "associate", **(info or {})})

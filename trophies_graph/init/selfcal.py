@@ -2,11 +2,12 @@
 
 Intrinsics known (``session.cameras[i].intrinsics``), extrinsics unknown: the session's camera
 poses are ignored. :func:`self_calibrate` recovers every static camera's ``w_T_c`` (camera →
-world, OpenCV axes, metres) in a world with z up (the floor normal), the floor at z = 0 and a
-metric scale, using the people as the calibration object:
+world, OpenCV axes, metres) up to a similarity from the people's keypoints, and the shared world
+stage (:mod:`trophies_graph.init.world`) does the rest — z up along the floor normal, the floor
+at z = 0, a metric scale:
 
 1. Correspondences: every (frame, person, keypoint) detected (confidence > ``min_confidence``) in
-   two views, undistorted to normalised coordinates (:func:`~trophies_graph.camera.undistort_pixels`).
+   two views, undistorted to normalised coordinates.
 2. Relative pose of every camera pair with enough *distinct* correspondences: essential matrix by
    RANSAC (``cv2.findEssentialMat`` on normalised coordinates, threshold ``threshold_px`` / f),
    ``cv2.recoverPose`` (cheirality), then the confidence-weighted Sampson error of every
@@ -18,23 +19,16 @@ metric scale, using the people as the calibration object:
 4. Centres: the best pair's baseline direction from its correspondences given the rotations,
    its points triangulated, then every other camera's centre from its rays to those points
    (2-point RANSAC, least squares), most shared points first. The world is then scaled so that
-   the limb lengths match the body model's mean adult (the bone prior, :func:`bone_scale`), so
-   every later threshold is in metres.
+   the limb lengths match the body model's mean adult (:func:`~trophies_graph.init.world.bone_scale`),
+   so every later threshold is in metres.
 5. Bundle adjustment of cameras and free points (gtsam ``GenericProjectionFactorCal3_S2`` on
    undistorted pixels, every detection, σ = ``sigma_px`` / confidence, Cauchy loss at 2σ), the
-   points started by the robust triangulation of :func:`trophies_graph.graph.init.triangulate`,
-   twice (inlier threshold 3·``threshold_px``, then ``threshold_px``).
-6. Gravity and floor (:func:`floor_from_keypoints`): planted feet (foot keypoints that stay put
-   for a tenth of a second) lie on the floor, each (person, keypoint) at its own height above it,
-   so heel / toe detector offsets and a raised beam do not tilt it; where the planted feet do not
-   span the floor (a person standing in one place or stepping along a line) the centre of mass
-   over the support (quasi-static balance) fills the missing direction.
-7. Metric scale: ``height_m`` (the stature, :func:`stature`, of the body model fitted to the
-   first person by :func:`~trophies_graph.graph.init.initialize_people`) or, without it, the bone
-   prior of 4 (``scale_source`` says which).
-8. Optional (``refine_with_bodies``): bodies as the calibration object,
-   :func:`trophies_graph.solvers.batch.solve` with the cameras as variables under a loose prior
-   centred on the poses of 5–7, then 6–7 again on the solved cameras.
+   points started by the robust triangulation, twice (inlier threshold 3·``threshold_px``, then
+   ``threshold_px``).
+6. The world stage: gravity and floor from the planted feet
+   (:func:`~trophies_graph.init.world.level`), the metric scale from ``height_m`` (the stature of
+   the body model fitted to the first person) or, without it, the bone prior of 4
+   (``scale_source`` says which).
 
 The output world: z up along the floor normal, floor at z = 0, origin below the first person's
 mean position, +x along camera 0's horizontal viewing direction. Units: metres, radians, pixels.
@@ -42,39 +36,29 @@ mean position, +x along camera 0's horizontal viewing direction. Units: metres, 
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 from dataclasses import dataclass, field
 
+import cv2
+import gtsam
+import networkx as nx
 import numpy as np
+from scipy.optimize import least_squares
 
 from trophies_graph.body.model import BodyModel
 from trophies_graph.camera import undistort_pixels
 from trophies_graph.errors import InputError, check_array
-
-__all__ = ["SelfCalibration", "SelfCalibrationWarning", "self_calibrate", "compare_to_calibration",
-           "calibrated_session", "floor_from_keypoints", "stature", "bone_scale", "limb_length_scale"]
+from trophies_graph.geometry import Similarity, exp_so3, rotation_angle_deg
+from trophies_graph import keys as KEY
+from trophies_graph.init.cameras import with_poses
+from trophies_graph.init.people import initialize_people
+from trophies_graph.init.triangulation import triangulate
+from trophies_graph.init.world import level, model_bone_scale, stature
+from trophies_graph.metrics import align_cameras
+from trophies_graph.session import Session
 
 #: Pose source name of the cameras this module writes into a session copy.
 SOURCE = "selfcal"
-
-#: Limbs (keypoint pairs) whose lengths are rigid enough for the bone prior.
-LIMBS: tuple[tuple[str, str], ...] = tuple(
-    (f"{s}_{a}", f"{s}_{b}") for s in ("left", "right")
-    for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle")))
-
-#: Foot keypoints that can be planted on the floor (canonical names, any side).
-FOOT_KEYPOINTS: tuple[str, ...] = ("ankle", "heel", "big_toe", "small_toe", "foot_index")
-
-#: Segment masses (fraction of body mass, Winter's tables) and where each segment's centre of mass
-#: lies between its proximal and distal keypoints (fraction from proximal).
-_SEGMENTS: tuple[tuple[str, str, float, float], ...] = (
-    ("{s}_shoulder", "{s}_elbow", 0.028, 0.436),
-    ("{s}_elbow", "{s}_wrist", 0.022, 0.682),
-    ("{s}_hip", "{s}_knee", 0.100, 0.433),
-    ("{s}_knee", "{s}_ankle", 0.0465, 0.433),
-)
-_HEAD_KEYPOINTS = ("nose", "left_eye", "right_eye", "left_ear", "right_ear", "head_top")
 
 
 class SelfCalibrationWarning(UserWarning):
@@ -88,8 +72,8 @@ class SelfCalibration:
     - ``w_T_c`` (C,4,4): camera → world (OpenCV camera axes; world z up, floor z = 0, metres).
     - ``floor`` (4,): plane n·x + d = 0 in that world (unit n pointing up): (0, 0, 1, 0).
     - ``scale_source``: "height" (``height_m`` given) or "bone_prior" (mean adult limb lengths).
-    - ``people``: h → {"w_T_root" (T,4,4), "theta" (T,69), "betas" (B,)}, the body
-      initialisation in these cameras (``solvers.batch.solve(..., people_init=people)``).
+    - ``people``: one :class:`~trophies_graph.init.result.PersonInit` per session person, the
+      body initialisation in these cameras.
     - ``info``: pairs used (inliers, shared correspondences), rotation-averaging residuals,
       bundle-adjustment reprojection errors, floor cue details, scale factors, warnings.
     """
@@ -101,51 +85,6 @@ class SelfCalibration:
     info: dict = field(default_factory=dict)
 
 
-# ============================================================================ small helpers
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    from trophies_graph.body.so3 import exp_so3
-
-    return exp_so3(np.asarray(w, dtype=np.float64))
-
-
-def _angle_deg(R: np.ndarray) -> np.ndarray:
-    """Rotation angle (deg) of rotation matrices (...,3,3)."""
-    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
-def _similarity(s: float, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """4×4 of x ↦ s·R·x + t (R rotation, s > 0)."""
-    S = np.eye(4)
-    S[:3, :3] = s * R
-    S[:3, 3] = t
-    return S
-
-
-def _apply_to_cameras(S: np.ndarray, w_T_c: np.ndarray) -> np.ndarray:
-    """Cameras (C,4,4) moved by the similarity S (4×4 with s·R block): rotation R·R_c, centre S·c."""
-    s = np.cbrt(np.linalg.det(S[:3, :3]))
-    R = S[:3, :3] / s
-    out = np.array(w_T_c, dtype=np.float64, copy=True)
-    out[:, :3, :3] = R @ out[:, :3, :3]
-    out[:, :3, 3] = out[:, :3, 3] @ (s * R).T + S[:3, 3]
-    return out
-
-
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Smallest rotation taking unit vector a onto unit vector b."""
-    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
-    v, c = np.cross(a, b), float(a @ b)
-    if np.linalg.norm(v) < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        p = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-        return _rodrigues(np.pi * p / np.linalg.norm(p))
-    return _rodrigues(v / np.linalg.norm(v) * np.arctan2(np.linalg.norm(v), c))
-
-
 def _number(v, name: str, lo: float, hi: float, what: str) -> float:
     """``v`` as a float in [lo, hi], else InputError naming ``name`` and what it should be."""
     try:
@@ -155,244 +94,6 @@ def _number(v, name: str, lo: float, hi: float, what: str) -> float:
     if not (np.isfinite(x) and lo <= x <= hi):
         raise InputError(f"{name}: expected {what} ({lo:g}–{hi:g}), got {x:g}")
     return x
-
-
-# ============================================================================ body-size helpers
-
-
-def stature(model: BodyModel, betas) -> float:
-    """Standing height (m) of ``model`` with shape ``betas``: head top above the soles at rest
-    (θ = 0), measured on the canonical keypoints ``head_top`` and the heels / toes (BODY_25B)."""
-    from trophies_graph.body.kinematics import prepare_body
-    from trophies_graph.body.layouts import layout_names
-
-    names = layout_names("body25b")
-    kern = prepare_body(model, "body25b", model.check_betas(betas))
-    p = kern.forward_kinematics(np.eye(4)[None], np.zeros((1, kern.n_theta))).points[0]
-    sole = [names.index(f"{s}_{n}") for s in ("left", "right") for n in ("heel", "big_toe", "small_toe")]
-    return float(p[names.index("head_top"), 1] - p[sole, 1].min())
-
-
-def _rest_limb_lengths(model: BodyModel, layout: str, betas=None) -> dict:
-    from trophies_graph.body.layouts import layout_names
-    from trophies_graph.graph.init import _rest_keypoints
-
-    names = layout_names(layout)
-    b = np.zeros(model.n_betas) if betas is None else model.check_betas(betas)
-    p = _rest_keypoints(model, layout, b)
-    return {(a, c): float(np.linalg.norm(p[names.index(a)] - p[names.index(c)]))
-            for a, c in LIMBS if a in names and c in names}
-
-
-def limb_length_scale(points, names, rest_points, bones=LIMBS, min_frames: int = 5) -> tuple[float, dict]:
-    """Median over ``bones`` (keypoint name pairs) of rest length / median observed length:
-    ``points`` (…,K,3) observed keypoints (NaN = missing; every leading axis pooled), ``names``
-    their K names, ``rest_points`` (K,3) the model's keypoints at rest (metres). A bone counts when
-    seen ≥ ``min_frames`` times. Returns (factor, {"a-b": observed median length}); (nan, {})
-    when no bone counts."""
-    P = np.asarray(points, dtype=np.float64)
-    idx = {n: k for k, n in enumerate(names)}
-    ratios, seen = [], {}
-    for a, c in bones:
-        if a not in idx or c not in idx:
-            continue
-        L0 = float(np.linalg.norm(rest_points[idx[a]] - rest_points[idx[c]]))
-        d = np.linalg.norm(P[..., idx[a], :] - P[..., idx[c], :], axis=-1).ravel()
-        d = d[np.isfinite(d) & (d > 0)]
-        if len(d) >= min_frames and L0 > 0:
-            seen[f"{a}-{c}"] = float(np.median(d))
-            ratios.append(L0 / np.median(d))
-    return (float(np.median(ratios)), seen) if ratios else (float("nan"), {})
-
-
-def bone_scale(points, layout: str, model: BodyModel, min_frames: int = 5) -> tuple[float, dict]:
-    """Factor that makes the limbs of ``points`` (T,H,K,3) (NaN = missing) as long as the mean
-    adult's (``model`` at β = 0): :func:`limb_length_scale` over :data:`LIMBS`. Returns (factor,
-    {limb: observed median length}); raises InputError without any limb seen in ``min_frames``
-    frames."""
-    from trophies_graph.body.layouts import layout_names
-    from trophies_graph.graph.init import _rest_keypoints
-
-    P = check_array(points, "points (T×H×K×3)", (None, None, None, 3), finite=False)
-    rest = _rest_keypoints(model, layout, np.zeros(model.n_betas))
-    k, seen = limb_length_scale(P, layout_names(layout), rest, LIMBS, min_frames)
-    if not seen:
-        raise InputError(f"bone prior: no limb ({', '.join(a + '-' + c for a, c in LIMBS)}) was triangulated in "
-                         f"{min_frames} frames; the people must be seen by two cameras")
-    return k, seen
-
-
-# ============================================================================ floor and gravity
-
-
-def _static_mask(p: np.ndarray, half: int, tol: float) -> np.ndarray:
-    """(T,) True where the track p (T,3) stays within ``tol`` of its window median (80 % of the
-    frames t−half … t+half with a point), the frame itself observed."""
-    T = len(p)
-    out = np.zeros(T, bool)
-    fin = np.isfinite(p[:, 0])
-    for t in np.flatnonzero(fin):
-        w = p[max(0, t - half):t + half + 1]
-        w = w[np.isfinite(w[:, 0])]
-        if len(w) < max(3, half):
-            continue
-        d = np.linalg.norm(w - np.median(w, axis=0), axis=1)
-        out[t] = np.percentile(d, 80) < tol and np.linalg.norm(p[t] - np.median(w, axis=0)) < tol
-    return out
-
-
-def _centre_of_mass(P: np.ndarray, names) -> np.ndarray:
-    """(T,3) centre of mass of one person's keypoints P (T,K,3) from segment masses (Winter):
-    head, trunk, upper arms, forearms + hands, thighs, shanks; NaN where less than 80 % of the
-    mass is observed."""
-    T = len(P)
-    idx = {n: i for i, n in enumerate(names)}
-    parts = []
-    head = [idx[n] for n in _HEAD_KEYPOINTS if n in idx]
-    if head:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            parts.append((np.nanmean(P[:, head], axis=1), 0.081))
-    sh = [idx.get(f"{s}_shoulder") for s in ("left", "right")]
-    hp = [idx.get(f"{s}_hip") for s in ("left", "right")]
-    if None not in sh and None not in hp:
-        parts.append((0.25 * (P[:, sh[0]] + P[:, sh[1]] + P[:, hp[0]] + P[:, hp[1]]), 0.497))
-    for s in ("left", "right"):
-        for a, b, m, f in _SEGMENTS:
-            ia, ib = idx.get(a.format(s=s)), idx.get(b.format(s=s))
-            if ia is not None and ib is not None:
-                parts.append((P[:, ia] + f * (P[:, ib] - P[:, ia]), m))
-    num, mass = np.zeros((T, 3)), np.zeros(T)
-    for x, m in parts:
-        ok = np.isfinite(x[:, 0])
-        num[ok] += m * x[ok]
-        mass[ok] += m
-    total = sum(m for _, m in parts)
-    com = np.full((T, 3), np.nan)
-    good = (mass >= 0.8 * total) & (mass > 0)
-    com[good] = num[good] / mass[good, None]
-    return com
-
-
-def floor_from_keypoints(points, layout: str, *, fps: float = 30.0, body_size: float = 1.7,
-                         contact=None, window_s: float = 0.1, static_tol: float = 0.02,
-                         sigma_foot: float = 0.02, sigma_balance: float = 0.1,
-                         min_span: float = 0.1) -> tuple[np.ndarray, dict]:
-    """Floor plane n·x + d = 0 (unit n up) from world keypoints ``points`` (T,H,K,3) (NaN = missing).
-
-    Planted feet: a foot keypoint (ankle, heel, toes) that stays within ``static_tol``·``body_size``
-    of its median over ±``window_s`` (and, when ``contact`` (T,H,K) probabilities are given,
-    has contact ≥ 0.5) is on the floor, at a height of its own: each (person, keypoint) gets its
-    own offset, so only its displacement between planted positions constrains the normal
-    (Σ (x − x̄_g)(x − x̄_g)ᵀ / σ_foot², σ_foot = ``sigma_foot``·body_size/1.7). Balance: in every
-    frame with a planted foot the centre of mass lies above the support (mean planted foot
-    point), Σ (I − u uᵀ) / σ_balance² with u the unit support → centre-of-mass direction. The
-    normal is the least eigenvector of the sum, pointing from the feet to the head; d puts the
-    floor at the lowest (person, keypoint) median planted height. Then the fit is repeated once
-    without the (person, keypoint) groups planted more than 0.15·body_size above that and the
-    samples more than 0.04·body_size above their group's median (a raised foot held still).
-
-    Returns (plane (4,), info): ``feet_span`` (m) twice the RMS spread of the planted keypoints
-    about their group means along the weakest in-floor direction, ``feet_only_deg`` /
-    ``balance_only_deg`` (each cue's own normal against the fused one), ``weak`` (True when
-    ``feet_span`` < ``min_span``·body_size: the normal's tilt across the feet's line then rests on
-    the balance cue), ``planted_keypoints`` and ``balance_frames``. Raises InputError for a layout
-    without foot keypoints or when no foot is ever planted.
-    """
-    from trophies_graph.body.layouts import layout_names
-
-    P = check_array(points, "points (T×H×K×3)", (None, None, None, 3), finite=False)
-    names = layout_names(layout)
-    T, H, K, _ = P.shape
-    if contact is not None:
-        contact = check_array(contact, "contact (T×H×K)", (T, H, K), finite=False)
-    foot = [(k, side) for k, n in enumerate(names) for side in ("left", "right")
-            if n in tuple(f"{side}_{f}" for f in FOOT_KEYPOINTS)]
-    if not foot:
-        raise InputError(f"floor: layout {layout!r} has no foot keypoints ({', '.join(FOOT_KEYPOINTS)})")
-    half = max(2, int(round(window_s * fps)))
-    tol = static_tol * body_size
-    planted = np.zeros((T, H, K), bool)
-    for h in range(H):
-        for k, _ in foot:
-            planted[:, h, k] = _static_mask(P[:, h, k], half, tol)
-    if contact is not None:
-        planted &= np.nan_to_num(contact, nan=0.0) >= 0.5
-    coms = np.stack([_centre_of_mass(P[:, h], names) for h in range(H)], axis=1)  # (T,H,3)
-    heads = [names.index(n) for n in _HEAD_KEYPOINTS if n in names]
-    s_f = sigma_foot * body_size / 1.7
-    n = None
-    for rnd in range(2):
-        Mf, Mb = np.zeros((3, 3)), np.zeros((3, 3))
-        groups = []
-        for h in range(H):
-            for k, _ in foot:
-                x = P[planted[:, h, k], h, k]
-                if len(x) >= 2:
-                    groups.append((h, k, x))
-                    xc = x - x.mean(0)
-                    Mf += xc.T @ xc
-        n_bal = 0
-        sides = {s: [k for k, sd in foot if sd == s] for s in ("left", "right")}
-        for h in range(H):
-            for t in range(T):
-                sup = [P[t, h, ks][planted[t, h, ks]].mean(0) for ks in sides.values()
-                       if planted[t, h, ks].any()]
-                if not sup or not np.isfinite(coms[t, h, 0]):
-                    continue
-                u = coms[t, h] - np.mean(sup, axis=0)
-                if np.linalg.norm(u) < 0.2 * body_size:
-                    continue
-                u /= np.linalg.norm(u)
-                Mb += np.eye(3) - np.outer(u, u)
-                n_bal += 1
-        if not groups and n_bal == 0:
-            raise InputError("floor: no planted foot found (no foot keypoint stays in place for "
-                             f"{2 * half + 1} frames); the floor cannot be found from these people")
-        M = Mf / s_f ** 2 + Mb / sigma_balance ** 2
-        w, v = np.linalg.eigh(M)
-        n = v[:, 0]
-        # up: from the feet to the heads
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            up = np.nanmean(P[:, :, heads].reshape(-1, 3), axis=0) - np.nanmean(
-                np.concatenate([g[2] for g in groups]) if groups else coms.reshape(-1, 3), axis=0)
-        if np.isfinite(up).all() and n @ up < 0:
-            n = -n
-        heights = {(h, k): float(np.median(x @ n)) for h, k, x in groups}
-        if not heights:
-            break
-        low = min(heights.values())
-        high = [(h, k) for (h, k), z in heights.items() if z > low + 0.15 * body_size]
-        if rnd == 1:
-            break
-        for h, k in high:
-            planted[:, h, k] = False
-        for h, k, x in groups:
-            z = P[:, h, k] @ n
-            with np.errstate(invalid="ignore"):
-                planted[:, h, k] &= ~(z > heights[(h, k)] + 0.04 * body_size)
-    d = -min(heights.values()) if heights else -float(np.nanmin(P.reshape(-1, 3) @ n))
-    # diagnostics: the planted feet's extent across their weakest in-floor direction, each cue alone
-    n_f = sum(len(g[2]) for g in groups)
-    Q = np.eye(3) - np.outer(n, n)
-    lam = np.linalg.eigvalsh(Q @ Mf @ Q)  # [≈0 (normal), weak, strong]
-    info = {"planted_keypoints": int(planted.sum()), "balance_frames": int(n_bal),
-            "feet_span": float(2.0 * np.sqrt(max(lam[1], 0.0) / max(n_f, 1)))}
-
-    def cue(Mx):
-        if not np.isfinite(Mx).all() or np.allclose(Mx, 0):
-            return float("nan")
-        m = np.linalg.eigh(Mx)[1][:, 0]
-        return float(np.degrees(np.arccos(min(1.0, abs(m @ n)))))
-
-    info["feet_only_deg"] = cue(Mf)
-    info["balance_only_deg"] = cue(Mb)
-    info["weak"] = bool(info["feet_span"] < min_span * body_size)
-    return np.r_[n, d], info
-
-
-# ============================================================================ observations
 
 
 @dataclass
@@ -460,14 +161,9 @@ def _distinct(xa: np.ndarray, xb: np.ndarray, m: np.ndarray, n_tracks: int, cell
     return float(np.minimum(mm.sum(0), 1.0 + ext / cell).sum())
 
 
-# ============================================================================ relative poses
-
-
 def _relative_pose(x1: np.ndarray, x2: np.ndarray, thr: float):
     """Essential matrix by RANSAC and cheirality: (R, t, inlier mask) with x2 ≃ R·x1 + t
     (R = c2_R_c1, ‖t‖ = 1) from normalised coordinates x1, x2 (N,2); ``thr`` normalised units."""
-    import cv2
-
     a = np.ascontiguousarray(x1, dtype=np.float64)
     b = np.ascontiguousarray(x2, dtype=np.float64)
     E, mask = cv2.findEssentialMat(a, b, np.eye(3), method=cv2.RANSAC, prob=0.9999, threshold=thr,
@@ -500,15 +196,13 @@ def _sampson(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np
 def _refine_pair(R0, t0, x1, x2, w, thr):
     """Relative pose (R, unit t) minimising the confidence-weighted Sampson error of every
     correspondence under a Cauchy loss at ``thr`` (normalised units), from (R0, t0)."""
-    from scipy.optimize import least_squares
-
     t0 = t0 / np.linalg.norm(t0)
     B = np.linalg.svd(t0[None])[2][1:]  # (2,3) tangent basis of the unit sphere at t0
     sw = np.sqrt(w)
 
     def unpack(p):
         t = t0 + p[3:] @ B
-        return R0 @ _rodrigues(p[:3]), t / np.linalg.norm(t)
+        return R0 @ exp_so3(p[:3]), t / np.linalg.norm(t)
 
     def fun(p):
         R, t = unpack(p)
@@ -543,18 +237,10 @@ def _pairs(obs: _Obs, threshold_px: float, min_shared: int) -> tuple[list, dict]
     return edges, shared
 
 
-# ============================================================================ rotations
-
-
 def _average_rotations(C: int, edges: list, root: int) -> tuple[np.ndarray, np.ndarray]:
     """c_R_w (C,3,3) of every camera from the relative rotations of ``edges`` (cj_R_ci):
     maximum spanning tree (weights = inliers) from ``root``, then robust averaging (gtsam Rot3,
     Huber) over every edge. Returns rotations and the residual (deg) of every edge."""
-    import gtsam
-    import networkx as nx
-
-    from trophies_graph.graph import keys as KEY
-
     G = nx.Graph()
     G.add_nodes_from(range(C))
     for e, ed in enumerate(edges):
@@ -579,11 +265,8 @@ def _average_rotations(C: int, edges: list, root: int) -> tuple[np.ndarray, np.n
         graph.add(gtsam.BetweenFactorRot3(KEY.camera(i), KEY.camera(j), gtsam.Rot3(ed["R"].T), noise))
     out = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams()).optimize()
     Rw = np.stack([out.atRot3(KEY.camera(i)).matrix().T for i in range(C)])
-    res = np.array([_angle_deg(ed["R"].T @ Rw[ed["pair"][1]] @ Rw[ed["pair"][0]].T) for ed in edges])
+    res = np.array([rotation_angle_deg(ed["R"].T @ Rw[ed["pair"][1]] @ Rw[ed["pair"][0]].T) for ed in edges])
     return Rw, res
-
-
-# ============================================================================ centres
 
 
 def _triangulate_two(d1, c1, d2, c2):
@@ -691,14 +374,9 @@ def _poses(Rcw: np.ndarray, centres: np.ndarray) -> np.ndarray:
     return w_T_c
 
 
-# ============================================================================ bundle adjustment
-
-
 def _robust_points(session, w_T_c, threshold_px: float):
-    """Robust triangulation (graph.init.triangulate) of every person: points (T,H,K,3) and
-    inliers (C,T,H,K) in the cameras ``w_T_c`` (approximately metric)."""
-    from trophies_graph.graph.init import triangulate
-
+    """Robust triangulation (:func:`~trophies_graph.init.triangulation.triangulate`) of every
+    person: points (T,H,K,3) and inliers (C,T,H,K) in the cameras ``w_T_c`` (approximately metric)."""
     intr = [c.intrinsics for c in session.cameras]
     pts, inl = [], []
     for h in range(session.n_people):
@@ -716,10 +394,6 @@ def _bundle_adjust(session, obs: _Obs, w_T_c: np.ndarray, points: np.ndarray, in
     the points with ≥ 2 ``inliers`` (C,N) views. Gauge: the first camera held (σ 1e-6), the others
     under a loose prior (0.3 rad, ``scale`` m) that fixes the overall scale near the initial one.
     Returns cameras, points (NaN where not adjusted) and info (median px, robust σ estimate)."""
-    import gtsam
-
-    from trophies_graph.graph import keys as KEY
-
     C, N = inliers.shape
     pts_ok = ((inliers & obs.seen).sum(0) >= 2) & np.isfinite(points[:, 0])
     use = obs.seen & pts_ok[None]
@@ -776,12 +450,7 @@ def _reprojection_errors(obs: _Obs, w_T_c: np.ndarray, P: np.ndarray) -> np.ndar
     return err
 
 
-# ============================================================================ the pipeline
-
-
 def _check_session(session):
-    from trophies_graph.session import Session
-
     if not isinstance(session, Session):
         raise InputError(f"session: expected a trophies_graph Session, got {type(session).__name__}")
     if session.n_cameras < 2:
@@ -813,8 +482,6 @@ def _cameras_from_keypoints(session, model, *, min_confidence, threshold_px, min
                 "gives the same few correspondences in every frame: people must move through the shared views. "
                 "Otherwise check that the camera sees the same people at the same time (synchronisation, "
                 "person association) or lower min_confidence")
-    import networkx as nx
-
     G = nx.Graph([e["pair"] for e in edges])
     if not nx.is_connected(G) or G.number_of_nodes() < C:
         comps = [[names[i] for i in sorted(c)] for c in nx.connected_components(G)]
@@ -841,7 +508,7 @@ def _cameras_from_keypoints(session, model, *, min_confidence, threshold_px, min
                             if f"{names[i]}-{names[j]}" not in info["pairs"] and (i, j) not in dropped]
     thr = threshold_px / float(np.median(obs.f))
     centres, pts, order = _initial_centres(obs, Rcw, edges, 2.0 * thr, 8, names)
-    s, _ = bone_scale(pts.reshape(T, H, K, 3), session.layout, model)
+    s = model_bone_scale(pts.reshape(T, H, K, 3), session.layout, model)
     w_T_c = _poses(Rcw, s * centres)
     info["registration_order"] = [names[i] for i in order]
     ba = []
@@ -851,65 +518,39 @@ def _cameras_from_keypoints(session, model, *, min_confidence, threshold_px, min
                                        scale=1.0)
         bi["threshold_px"] = tau
         ba.append(bi)
-        s, _ = bone_scale(Pn.reshape(T, H, K, 3), session.layout, model)
-        w_T_c = _apply_to_cameras(_similarity(s, np.eye(3), np.zeros(3)), w_T_c)
+        s = model_bone_scale(Pn.reshape(T, H, K, 3), session.layout, model)
+        w_T_c = Similarity(s, np.eye(3), np.zeros(3)).apply_poses(w_T_c)
     info["bundle_adjustment"] = ba
     P, _ = _robust_points(session, w_T_c, threshold_px)
     return w_T_c, P, info
 
-
-def _fps(session) -> float:
-    if session.times is not None and session.n_frames > 1:
-        dt = np.diff(np.asarray(session.times, dtype=np.float64))
-        dt = dt[np.isfinite(dt) & (dt > 0)]
-        if len(dt):
-            return float(1.0 / np.median(dt))
-    return 30.0
-
-
-def _level(points: np.ndarray, session, w_T_c: np.ndarray, body_size: float) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Similarity (4×4, rigid) taking the world of ``w_T_c`` / ``points`` (T,H,K,3) to the output
-    world: floor normal → +z, floor → z = 0, origin below the first person's median position,
-    camera 0's horizontal viewing direction → +x. Returns (S, plane in the input world, info)."""
-    plane, finfo = floor_from_keypoints(points, session.layout, fps=_fps(session), body_size=body_size,
-                                        contact=session.contact)
-    n, d = plane[:3], plane[3]
-    R = _rotation_between(n, np.array([0.0, 0.0, 1.0]))
-    view = R @ w_T_c[0, :3, 2]
-    yaw = np.arctan2(view[1], view[0]) if np.hypot(view[0], view[1]) > 1e-6 else 0.0
-    R = _rodrigues(np.array([0.0, 0.0, -yaw])) @ R
-    P = points[:, 0].reshape(-1, 3)
-    P = P[np.isfinite(P[:, 0])]
-    centre = np.median(P, axis=0) if len(P) else np.zeros(3)
-    c = R @ centre
-    t = np.array([-c[0], -c[1], d])  # R·x + t: z' = n·x + d
-    return _similarity(1.0, R, t), plane, finfo
 
 
 def calibrated_session(session, w_T_c, *, source: str = SOURCE, sigma_rot: float = 0.05, sigma_trans: float = 0.1):
     """A copy of ``session`` whose cameras carry ``w_T_c`` (C,4,4) as their only pose source
     ``source`` (metric, stated σ ``sigma_rot`` rad / ``sigma_trans`` m), e.g. to pass
     :func:`self_calibrate`'s cameras to ``solvers.batch.solve`` (``camera_source=source``)."""
-    from trophies_graph.session import CameraPoses
-
-    W = check_array(w_T_c, f"camera poses w_T_c ({session.n_cameras}×4×4)", (session.n_cameras, 4, 4))
-    cams = tuple(dataclasses.replace(cam, poses=(CameraPoses(source, W[i], sigma_rot, sigma_trans),))
-                 for i, cam in enumerate(session.cameras))
-    return dataclasses.replace(session, cameras=cams)
+    return with_poses(session, w_T_c, source, sigma_rot, sigma_trans)
 
 
-def _people(session, model, w_T_c) -> tuple[dict, list]:
-    from trophies_graph.graph.init import initialize_people
+def _people(session, model, w_T_c) -> list:
+    return initialize_people(session, model, w_T_c, [c.intrinsics for c in session.cameras])
 
-    inits = initialize_people(session, model, w_T_c, [c.intrinsics for c in session.cameras])
-    return {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}, inits
+
+def _check_options(height_m, min_confidence, threshold_px, sigma_px, max_edge_deg, min_shared):
+    if height_m is not None:
+        height_m = _number(height_m, "height_m", 0.5, 2.6, "the first person's stature in metres")
+    _number(min_confidence, "min_confidence", 0.0, 0.999, "a detector confidence")
+    _number(threshold_px, "threshold_px", 0.1, 1e3, "a threshold in pixels")
+    _number(sigma_px, "sigma_px", 0.1, 1e3, "a keypoint σ in pixels")
+    _number(max_edge_deg, "max_edge_deg", 0.1, 90.0, "an angle in degrees")
+    _number(min_shared, "min_shared", 8, 1e9, "a number of correspondences")
+    return height_m
 
 
 def self_calibrate(session, model: BodyModel | None = None, *, height_m: float | None = None,
                    min_confidence: float = 0.5, threshold_px: float = 12.0, min_shared: int = 50,
-                   max_edge_deg: float = 5.0, sigma_px: float = 3.0, refine_with_bodies: bool = False,
-                   camera_sigma: tuple[float, float] = (0.05, 0.1), max_iterations: int = 20,
-                   progress: bool = False) -> SelfCalibration:
+                   max_edge_deg: float = 5.0, sigma_px: float = 3.0) -> SelfCalibration:
     """Static camera poses, floor and metric scale of ``session`` from its people alone.
 
     ``session``: a :class:`~trophies_graph.session.Session` with ≥ 2 static cameras whose
@@ -920,73 +561,37 @@ def self_calibrate(session, model: BodyModel | None = None, *, height_m: float |
     threshold (px). ``min_shared``: distinct correspondences a camera pair needs.
     ``max_edge_deg``: a pair whose relative rotation disagrees more with the averaged rotations is
     dropped. ``sigma_px``: keypoint σ (px, at confidence 1) of the free-point bundle adjustment
-    (Cauchy loss at 2σ).
-
-    ``refine_with_bodies``: finish with the body bundle adjustment (``solvers.batch.solve``, every
-    camera a variable under a prior ``camera_sigma`` = (rad, m) centred on the free-point
-    solution, keypoint σ from its residuals), then level and scale again. Off by default: on
-    static4 it changes nothing that matters (0.06 → 0.09°, 0.4 → 0.6 cm) and on the real
-    balancing trial it moves the cameras away from ``Calib_scene.toml`` (3.6 → 5.2 cm,
-    0.8 → 1.0°), the built-in body's keypoint placement being less accurate than the detections.
-    ``progress``: the body solver's progress lines.
+    (Cauchy loss at 2σ). Refining the cameras further with the bodies as the calibration object is
+    a batch solve with the cameras as variables (``camera_source="selfcal"`` on
+    :func:`calibrated_session`).
 
     Raises :class:`InputError` for fewer than 2 cameras, moving cameras, a camera that shares
     fewer than ``min_shared`` distinct correspondences with every other (named, with the count; a
     person standing still gives the same few), cameras in groups that share nobody, no planted
     foot. Warns (:class:`SelfCalibrationWarning`, also in ``info["warnings"]``) when the planted
     feet do not span the floor, so that the floor normal rests partly on the body's balance (see
-    :func:`floor_from_keypoints`).
+    :func:`~trophies_graph.init.floor.floor_from_keypoints`).
     """
-    from trophies_graph.body.builtin import BuiltinBody
+    from trophies_graph.body.builtin import BuiltinBody  # the default model, built only when none is given
 
     _check_session(session)
     model = model or BuiltinBody()
     if not isinstance(model, BodyModel):
         raise InputError(f"body model: expected a BodyModel, got {type(model).__name__}")
-    if height_m is not None:
-        height_m = _number(height_m, "height_m", 0.5, 2.6, "the first person's stature in metres")
-    _number(min_confidence, "min_confidence", 0.0, 0.999, "a detector confidence")
-    _number(threshold_px, "threshold_px", 0.1, 1e3, "a threshold in pixels")
-    _number(sigma_px, "sigma_px", 0.1, 1e3, "a keypoint σ in pixels")
-    _number(max_edge_deg, "max_edge_deg", 0.1, 90.0, "an angle in degrees")
-    _number(min_shared, "min_shared", 8, 1e9, "a number of correspondences")
+    height_m = _check_options(height_m, min_confidence, threshold_px, sigma_px, max_edge_deg, min_shared)
     w_T_c, P, info = _cameras_from_keypoints(session, model, min_confidence=min_confidence,
                                              threshold_px=threshold_px, min_shared=int(min_shared),
                                              max_edge_deg=max_edge_deg, sigma_px=sigma_px)
-    size0 = stature(model, np.zeros(model.n_betas))
-
-    def level_and_scale(w_T_c, P, label):
-        """Floor → z = 0 (normal +z), then the metric scale about the origin (on the floor)."""
-        S, _, finfo = _level(P, session, w_T_c, size0)
-        w_T_c = _apply_to_cameras(S, w_T_c)
-        if height_m is not None:
-            people, _ = _people(calibrated_session(session, w_T_c), model, w_T_c)
-            s = height_m / stature(model, people[0]["betas"])
-        else:
-            Pt, _ = _robust_points(session, w_T_c, threshold_px)
-            s, _ = bone_scale(Pt, session.layout, model)
-        info[label] = {"floor": finfo, "scale_factor": float(s)}
-        return _apply_to_cameras(_similarity(s, np.eye(3), np.zeros(3)), w_T_c), finfo
-
-    w_T_c, finfo = level_and_scale(w_T_c, P, "level_free_points")
-    if refine_with_bodies:
-        from trophies_graph.graph.builder import ProblemConfig
-        from trophies_graph.solvers.batch import SolverConfig, solve
-
-        sess = calibrated_session(session, w_T_c, sigma_rot=camera_sigma[0], sigma_trans=camera_sigma[1])
-        people, _ = _people(sess, model, w_T_c)
-        sig = max(info["bundle_adjustment"][-1]["sigma_px"], 1.0)
-        cfg = SolverConfig(problem=ProblemConfig(camera_source=SOURCE, sigma_px=sig), max_iterations=max_iterations,
-                           progress=progress)
-        res = solve(sess, model, cfg, people_init=people)
-        w_new = np.asarray(res.estimate.w_T_c[0])
-        info["body_bundle_adjustment"] = {
-            "iterations": int(res.iterations), "sigma_px": sig, "median_px": res.residuals["median_px"],
-            "rejected_fraction": res.residuals["rejected_fraction"],
-            "rotation_change_deg": _angle_deg(np.einsum("cji,cjk->cik", w_T_c[:, :3, :3], w_new[:, :3, :3])).tolist(),
-            "centre_change_m": np.linalg.norm(w_new[:, :3, 3] - w_T_c[:, :3, 3], axis=1).tolist()}
-        P, _ = _robust_points(session, w_new, threshold_px)
-        w_T_c, finfo = level_and_scale(w_new, P, "level_bodies")
+    # the world stage: floor → z = 0 (normal +z), then the metric scale about the origin (on the floor)
+    S, _, finfo = level(P, session, w_T_c, stature(model, np.zeros(model.n_betas)))
+    w_T_c = S.apply_poses(w_T_c)
+    if height_m is not None:
+        s = height_m / stature(model, _people(calibrated_session(session, w_T_c), model, w_T_c)[0].betas)
+    else:
+        Pt, _ = _robust_points(session, w_T_c, threshold_px)
+        s = model_bone_scale(Pt, session.layout, model)
+    info["level_free_points"] = {"floor": finfo, "scale_factor": float(s)}
+    w_T_c = Similarity(s, np.eye(3), np.zeros(3)).apply_poses(w_T_c)
     info["warnings"] = []
     if finfo["weak"]:
         msg = (f"self-calibration: the planted feet span only {finfo['feet_span']:.3f} m across their line, so the "
@@ -994,10 +599,10 @@ def self_calibrate(session, model: BodyModel | None = None, *, height_m: float |
                "support); expect a few degrees of floor error. People walking around the floor fix it.")
         info["warnings"].append(msg)
         warnings.warn(msg, SelfCalibrationWarning, stacklevel=2)
-    people, inits = _people(calibrated_session(session, w_T_c), model, w_T_c)
-    info["init"] = [r.summary for r in inits]
+    people = _people(calibrated_session(session, w_T_c), model, w_T_c)
+    info["init"] = [r.summary for r in people]
     if height_m is not None:
-        info["stature_m"] = stature(model, people[0]["betas"])
+        info["stature_m"] = stature(model, people[0].betas)
     return SelfCalibration(w_T_c, np.array([0.0, 0.0, 1.0, 0.0]), "height" if height_m is not None else "bone_prior",
                            people, info)
 
@@ -1013,18 +618,20 @@ def compare_to_calibration(selfcal: SelfCalibration, w_T_c_ref) -> dict:
     - ``selfcal_floor_normal_err_deg``: angle between our floor normal, rotated by the alignment,
       and the reference world's +z (deg).
     """
-    from trophies_graph.metrics import align_cameras
-
     if not isinstance(selfcal, SelfCalibration):
         raise InputError(f"selfcal: expected a SelfCalibration, got {type(selfcal).__name__}")
     C = len(selfcal.w_T_c)
     ref = check_array(w_T_c_ref, f"reference camera poses w_T_c_ref ({C}×4×4)", (C, 4, 4))
     S = align_cameras(selfcal.w_T_c, ref, with_scale=True)
     R = S.R @ selfcal.w_T_c[:, :3, :3]
-    rot = _angle_deg(np.einsum("cji,cjk->cik", R, ref[:, :3, :3]))
+    rot = rotation_angle_deg(np.einsum("cji,cjk->cik", R, ref[:, :3, :3]))
     centres = S.s * selfcal.w_T_c[:, :3, 3] @ S.R.T + S.t
     cen = np.linalg.norm(centres - ref[:, :3, 3], axis=1)
     n = S.R @ (selfcal.floor[:3] / np.linalg.norm(selfcal.floor[:3]))
     return {"selfcal_rot_err_deg": float(rot.mean()),
             "selfcal_center_err_cm": float(100.0 * cen.mean()),
             "selfcal_floor_normal_err_deg": float(np.degrees(np.arccos(np.clip(n[2], -1.0, 1.0))))}
+
+
+__all__ = ["SOURCE", "SelfCalibration", "SelfCalibrationWarning", "calibrated_session", "compare_to_calibration",
+           "self_calibrate"]

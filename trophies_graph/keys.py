@@ -76,6 +76,6 @@ def describe(key: int) -> tuple[str, int, int]:
     s = gtsam.Symbol(key)
     letter = chr(s.chr())
     if letter not in _KINDS:
-        raise InputError(f"key {gtsam.DefaultKeyFormatter(key)} was not made by trophies_graph.graph.keys")
+        raise InputError(f"key {gtsam.DefaultKeyFormatter(key)} was not made by trophies_graph.keys")
     idx = s.index()
     return _KINDS[letter], idx >> _FRAME_BITS, idx & _MAX_FRAME

@@ -1,0 +1,133 @@
+"""The factor groups of a person, each a function giving the factors of one frame (or pair).
+
+One description of the model for the batch graph and the online estimator: the batch builder
+(:mod:`trophies_graph.graph.builder`) calls these for every frame of the take, the online
+estimator for the newest frame, and both get the same factors. Keys come from
+:mod:`trophies_graph.keys`: root ``x(h,t)`` (Pose3, canonical root → world), reduced θ
+``q(h,t)`` (the ``active`` entries of the 69, rad), shape ``b(h)``. Units: metres, radians,
+pixels; smoothness σ per frame².
+
+- :func:`root_prior` — a weak prior on the root at a given centre (σ ``root_prior_rot`` /
+  ``root_prior_trans``): a frame nobody sees stays determined;
+- :func:`theta_priors` — θ ~ N(0, diag σ_θ²) (keeps unobservable twists well posed: tight on the
+  hinge joints' off-axis components) and θ ~ N(θ_reg, σ_reg²) from the session's per-view body
+  regressor (mean over views, stated σ / √views: what keeps a person seen by one or two close
+  views from bending limbs along the rays);
+- :func:`joint_limits` — hinge limits against knee and elbow hyperextension;
+- :func:`shape_priors` — β ~ N(0, σ_β² I) and β ~ N(β_reg, σ_reg²) from the regressor when it
+  speaks of this body model (the body's size: a metric scale cue);
+- :func:`root_smoothness`, :func:`theta_smoothness` — constant velocity over (t−1, t, t+1): the
+  root's second difference (translation in the world's units when given), θ's native linear one;
+- :func:`keypoint_block` — one :class:`factors.reprojection.ReprojectionBlock` per (person,
+  frame) over all cameras, weights = detector confidence, pixel σ ``sigma_px``, robust loss per
+  keypoint; None when nothing is detected.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from factors.limits import hinge
+from factors.reprojection import ReprojectionBlock
+from factors.smoothness import pose_second_difference, vector_second_difference
+from trophies_graph.body.model import N_THETA
+from trophies_graph.body.priors import HINGE_SIGMA, reduced_hinge_spec
+from trophies_graph.config import ProblemConfig
+from trophies_graph import keys as K
+
+
+def regressed_theta(session):
+    """(mean θ (H,T,69), σ (H,T) rad; 0 = no estimate) of the session's per-view body
+    regressor (``session.body_init``): the mean over the views that have one, σ = the stated
+    per-view σ / √views (independent views), or None without body_init."""
+    bi = session.body_init
+    if bi is None:
+        return None
+    ok = bi.present  # (C, T, H)
+    n = ok.sum(0)
+    th = np.where(ok[..., None], bi.theta, 0.0).sum(0) / np.maximum(n, 1)[..., None]
+    var = np.where(ok, bi.theta_sigma, 0.0) ** 2
+    sig = np.sqrt(var.sum(0) / np.maximum(n, 1) ** 2)
+    return np.transpose(th, (1, 0, 2)), np.where(n > 0, sig, 0.0).T
+
+
+def regressed_shape(session, model) -> dict | None:
+    """h → (mean β (B,), σ) of the session's body regressor for people of ``model``: the mean
+    over every view and frame, σ = the stated per-view σ / √(views per frame) — views are
+    independent, frames of one person are not (a regressor's shape error persists over time)."""
+    bi = session.body_init
+    if bi is None or bi.model != model.name or bi.betas.shape[-1] != model.n_betas:
+        return None
+    out = {}
+    for h in range(bi.betas.shape[2]):
+        ok = bi.present[:, :, h]
+        if not ok.any():
+            continue
+        views = max(1.0, float(np.mean(ok.sum(0)[ok.any(0)])))
+        out[h] = (bi.betas[:, :, h][ok].mean(0), float(np.median(bi.betas_sigma[:, :, h][ok])) / np.sqrt(views))
+    return out
+
+
+def root_prior(h: int, t: int, centre: np.ndarray, config: ProblemConfig) -> gtsam.PriorFactorPose3:
+    """Weak prior on person h's root in frame t at ``centre`` (4,4)."""
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([config.root_prior_rot] * 3 + [config.root_prior_trans] * 3))
+    return gtsam.PriorFactorPose3(K.root(h, t), gtsam.Pose3(np.asarray(centre)), noise)
+
+
+def theta_priors(h: int, t: int, active: np.ndarray, config: ProblemConfig, regressed=None) -> list:
+    """θ ~ N(0, diag σ_θ²) on the reduced θ of person h, frame t; with ``regressed`` = (mean
+    (69,), σ) of the body regressor (σ > 0) also θ ~ N(θ_reg, σ²)."""
+    A = len(active)
+    out = [gtsam.PriorFactorVector(K.theta(h, t), np.zeros(A),
+                                   gtsam.noiseModel.Diagonal.Sigmas(np.asarray(config.theta_sigmas)[active]))]
+    if regressed is not None and regressed[1] > 0:
+        out.append(gtsam.PriorFactorVector(K.theta(h, t), np.asarray(regressed[0])[active],
+                                           gtsam.noiseModel.Isotropic.Sigma(A, float(regressed[1]))))
+    return out
+
+
+def joint_limits(h: int, t: int, active: np.ndarray, config: ProblemConfig):
+    """Hinge limits on person h's θ in frame t, or None (switched off, or no hinge joint active)."""
+    h_index, h_sign, h_bound = reduced_hinge_spec(active)
+    if not config.joint_limits or not len(h_index):
+        return None
+    return hinge(K.theta(h, t), len(active), h_index, h_sign, h_bound, HINGE_SIGMA)
+
+
+def shape_priors(key: int, n_betas: int, config: ProblemConfig, regressed=None) -> list:
+    """β ~ N(0, σ_β² I) on the shape ``key``; with ``regressed`` = (mean (B,), σ) also β ~ N(β_reg, σ²)."""
+    out = [gtsam.PriorFactorVector(key, np.zeros(n_betas), gtsam.noiseModel.Isotropic.Sigma(n_betas,
+                                                                                             config.shape_sigma))]
+    if regressed is not None:
+        mean, sig = regressed
+        out.append(gtsam.PriorFactorVector(key, mean, gtsam.noiseModel.Isotropic.Sigma(n_betas, sig)))
+    return out
+
+
+def root_smoothness(h: int, t: int, config: ProblemConfig, units=None):
+    """Constant velocity of person h's root over frames (t−1, t, t+1); ``units``: the translation
+    rows in the world's units (``graph.contact.source_units``)."""
+    return pose_second_difference(K.root(h, t - 1), K.root(h, t), K.root(h, t + 1), config.smooth_root_rot,
+                                  config.smooth_root_trans, units=units)
+
+
+def theta_smoothness(h: int, t: int, active: np.ndarray, config: ProblemConfig):
+    """Constant velocity of person h's reduced θ over frames (t−1, t, t+1) (native, linear)."""
+    sigma = np.broadcast_to(config.smooth_theta, (N_THETA,))[active]
+    return vector_second_difference(K.theta(h, t - 1), K.theta(h, t), K.theta(h, t + 1), sigma, len(active))
+
+
+def keypoint_block(h: int, t: int, keys, dims, projector, z: np.ndarray, w: np.ndarray, config: ProblemConfig,
+                   loss: str | None = None) -> ReprojectionBlock | None:
+    """Person h's keypoints of frame t over all cameras (``z`` (C,K,2) px, NaN = missing; ``w``
+    (C,K) confidence) as one block over ``keys`` / ``dims`` with the geometry of ``projector``;
+    None when nothing is detected. ``loss`` overrides the config's robust loss."""
+    if not np.isfinite(z).any():
+        return None
+    return ReprojectionBlock(keys, dims, projector, int(t), z, w, config.sigma_px, loss or config.loss, config.loss_c,
+                             name=f"keypoints person {h} frame {t}")
+
+
+__all__ = ["joint_limits", "keypoint_block", "regressed_shape", "regressed_theta", "root_prior", "root_smoothness",
+           "shape_priors", "theta_priors", "theta_smoothness"]

@@ -1,0 +1,13 @@
+"""Online estimation with iSAM2, one frame per update (:class:`OnlineEstimator`).
+
+Modules by job: :mod:`.config` (settings, per-frame result), :mod:`.log` (the stream's record),
+:mod:`.frames` (one person-frame's factors — the batch graph's groups — and their
+linearisation), :mod:`.cameras` (camera sets and the periodic camera step), :mod:`.smoother`
+(the iSAM2 lifecycle and restarts), :mod:`.people` (warm-up solve, who is tracked),
+:mod:`.checkpoint` (save / resume), :mod:`.estimator` (the stream).
+"""
+
+from trophies_graph.solvers.online.config import FrameEstimate, OnlineConfig
+from trophies_graph.solvers.online.estimator import OnlineEstimator, run_session
+
+__all__ = ["FrameEstimate", "OnlineConfig", "OnlineEstimator", "run_session"]

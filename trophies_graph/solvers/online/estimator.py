@@ -1,0 +1,730 @@
+"""Online estimation with iSAM2: one update per frame, static camera rigs.
+
+Frames: world (z up, metres), poses ``w_T_root`` / ``w_T_c``; θ in rad (axis-angle per joint,
+parent frame); pixels for keypoints. Shapes: C cameras, H people, K keypoints, J joints, A the
+active θ entries (those moving a keypoint of the layout). The measured choices behind each step
+are in ``docs/ONLINE.md``.
+
+Life of a stream (:class:`OnlineEstimator`):
+
+1. **Warm-up**: the first ``config.warmup`` frames from the first one where somebody is seen by
+   two views are buffered (``add_frame`` returns ``None`` until then) and solved in batch as
+   :func:`trophies_graph.solvers.batch.solve` would (:func:`.people.solve_window`), for the people
+   with ``entry_frames`` good frames in the window; the others enter later (4). Those frames go
+   into iSAM2 at the batch values.
+2. **Global variables.** A person's shape β is frozen after its warm-up or entry solve. The
+   cameras (``config.cameras``): "variable" — iSAM2 variables of their own, updated by a periodic
+   camera step (:mod:`.cameras`); "frozen" — the warm-up's, constants.
+3. **Per frame t**, per tracked person: θ and root predicted at constant velocity from the
+   returned estimates of t−1 and t−2; the frame's factors are the batch graph's groups
+   (:mod:`.frames`); if the prediction's median reprojection error exceeds ``reinit_px`` the
+   frame is first re-fitted to its detections. Then one Gauss–Newton pre-fit of the new frame
+   alone (Huber loss, t−1, t−2 held); the frame is linearised there into native factors and one
+   ``ISAM2.update`` without relinearisation; the newest root, θ and world joints are returned
+   (:class:`~.config.FrameEstimate`).
+4. **People entering and leaving**: an untracked person with ``entry_frames`` good frames (≥ 2
+   views with ≥ 6 keypoints) among the last 3 × ``entry_frames`` frames is initialised from its
+   own detections over those frames, with the cameras as constants: the first time like the
+   warm-up (β estimated there), when it comes back with its known β (skeleton fit with β fixed,
+   LM over the online factors); those frames then enter iSAM2 and their history gets the
+   solution. Until then it is absent (NaN rows, ``present`` False). A person undetected for more
+   than ``lost_frames`` gets no more variables; its coasted frames since the last detection are
+   marked absent in the history.
+5. **Accuracy policy**: every online frame is linearised once. The returned estimates are a
+   filter; ``finalize()`` gives iSAM2's smoothed values and ``finalize(batch=True)`` a batch LM
+   pass over the same nonlinear factors, rebuilt from the log, with the latest cameras.
+6. **Bounded tree** (``config.window``): every ``window`` frames iSAM2 restarts from the exact
+   marginal of what the next frames connect to (:mod:`.smoother`). The plain-numpy log, history
+   and per-frame values still grow (≈ 5 kB per frame and person).
+
+Faults (no exception escapes ``add_frame`` for these; measurement arrays of the wrong shape are
+an :class:`InputError`): a frame index ≤ the last one (out of order, repeated) is rejected with
+a warning and the latest estimate returned with ``accepted=False``; a jump forward inserts the
+missing frames with no detections; a frame, camera or keypoint with no detection (NaN uv, conf ≤
+0 or NaN) gives zero rows, a frame with nobody no block at all (carried by priors and
+smoothness, time advances); one view only is a block with one camera's rows; a failed warm-up or
+entry solve (the project's own errors) is logged and retried later (rig cameras kept for a failed
+warm-up).
+
+Checkpoints (:meth:`OnlineEstimator.save_checkpoint` / :meth:`OnlineEstimator.resume`) are plain
+numpy + JSON, written atomically: the warm-up result and every frame's measurements since the
+first. iSAM2's state depends on the whole sequence of updates, so resuming *replays* it — the same
+factors and updates in the same order, entries and restarts included — which reproduces the
+uninterrupted run (checked against the stored values on load).
+
+Moving cameras are refused (the per-frame camera variables would join every frame's clique);
+the batch solve handles them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from typing import Iterator, Sequence
+
+import gtsam
+import numpy as np
+
+from trophies_graph import keys as K
+from trophies_graph.body.builtin import BuiltinBody
+from trophies_graph.body.kinematics import active_theta
+from trophies_graph.body.model import N_THETA, BodyModel
+from trophies_graph.camera import intrinsics_array
+from trophies_graph.errors import InputError, TrophiesGraphError
+from trophies_graph.estimate import Estimate, PersonTrack
+from trophies_graph.init import initialize_people
+from trophies_graph.init.cameras import is_up_to_scale, metric_cameras, resolve_source
+from trophies_graph.session import Session
+from trophies_graph.solvers.lm import levenberg_marquardt
+from trophies_graph.solvers.online.cameras import CameraTrack
+from trophies_graph.solvers.online.checkpoint import load_checkpoint, save_checkpoint
+from trophies_graph.solvers.online.config import (
+    ENTRY_ITERATIONS,
+    MIN_VIEW_KEYPOINTS,
+    PREFIT_LOSS,
+    REINIT_ITERATIONS,
+    FrameEstimate,
+    OnlineConfig,
+)
+from trophies_graph.solvers.online.frames import FrameFactors
+from trophies_graph.solvers.online.log import StreamLog, good_people
+from trophies_graph.solvers.online.people import Roster, WarmUp, solve_window
+from trophies_graph.solvers.online.smoother import Smoother
+
+log = logging.getLogger(__name__)
+
+# failures of a warm-up or a person's initialisation that must not escape add_frame (logged):
+# the project's own errors and the numerical ones of an ill-conditioned window
+_SOLVE_ERRORS = (TrophiesGraphError, np.linalg.LinAlgError)
+
+
+class OnlineEstimator:
+    """iSAM2 estimate of H people seen by C static cameras, one frame at a time (module docstring).
+
+    ``cameras``: the session's :class:`CameraInfo` tuple (intrinsics, static poses of
+    ``config.problem.camera_source``); ``layout``: keypoint layout name; ``people``: person ids
+    (the H axis of the measurements, as in the session); ``model``: body model (default built-in).
+
+    Up-to-scale cameras (``camera_source`` e.g. ``"dust3r"``): the warm-up runs the batch's
+    alignment stage on its window (IMU gravity, the bones' and ``depth``'s metric scale; no floor
+    — contact is not streamed) and the later camera steps use the front-end poses through the
+    solved Sim(3) as their prior. ``depth``: the static cameras' depth sources (the session's
+    ``depth``; each source's first view is used), the metric cue of the warm-up.
+    """
+
+    def __init__(self, cameras, layout: str, people: Sequence[str], model: BodyModel | None = None,
+                 config: OnlineConfig | None = None, depth: Sequence = ()):
+        self.cameras = tuple(cameras)
+        if not all(bool(c.static) for c in self.cameras):
+            raise InputError("online estimation handles static cameras only (metric, or up to scale and "
+                             "placed by the warm-up's alignment stage); for moving cameras use the batch solve")
+        self.depth = _warmup_depth(depth, self.cameras)
+        self.layout, self.people = layout, tuple(people)
+        self.model = model or BuiltinBody()
+        self.cfg = config or OnlineConfig()
+        self.C, self.H = len(self.cameras), len(self.people)
+        self.Kp = len(self.model.keypoints(layout).names)
+        self.J = len(self.model.joint_names)
+        self.intr = np.ascontiguousarray(intrinsics_array([c.intrinsics for c in self.cameras]))
+        self.active = active_theta(self.model, layout)
+        self.A = len(self.active)
+        self.source = resolve_source(self.cameras, self.cfg.problem.camera_source)
+        self.up_to_scale = is_up_to_scale(self.cameras, self.source)
+        if self.up_to_scale:  # placed in the metric world by the warm-up's alignment stage
+            self.measured, self.cam_sigmas = None, None
+        else:
+            self.measured, self.cam_sigmas = metric_cameras(self.cameras, self.source)
+        self.counter = {"kernel_calls": 0, "factors_added": 0, "updates": 0, "reinit": 0, "entries": 0,
+                        "lost": 0, "camera_steps": 0, "restarts": 0}
+        self.factors = FrameFactors(self.cfg.problem, self.intr, self.active, self.counter)
+        self.log = StreamLog(self.H, self.J)
+        self.roster = Roster(self.H, self.model, layout)
+        self.camera_track = CameraTrack(self.C, self.cfg.cameras == "variable")
+        self.smoother: Smoother | None = None
+        self.warm: WarmUp | None = None
+        self._ws: int | None = None    # log row of the warm-up window's first frame (first good detection)
+        self._latest: FrameEstimate | None = None
+        # per person-frame with variables: (root prior centre (4,4), index of the camera set it used)
+        self._vars: dict[tuple[int, int], tuple[np.ndarray, int]] = {}
+        self._live: list[tuple[int, int]] = []   # person-frames with a variable in the current ISAM2
+        self._final: dict[int, np.ndarray] = {}   # values of variables no longer in it (after a restart)
+        self._restart_at = 0
+        # per frame after warm-up: seconds in (predict, prefit, linearise, iSAM2 update, estimate)
+        self.timing: list[tuple[float, float, float, float, float]] = []
+
+    @classmethod
+    def from_session(cls, session, model: BodyModel | None = None, config: OnlineConfig | None = None):
+        """An estimator for the cameras, layout and people of ``session``."""
+        return cls(session.cameras, session.layout, session.people, model, config, depth=session.depth)
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def warmed_up(self) -> bool:
+        return self.warm is not None
+
+    @property
+    def isam(self) -> gtsam.ISAM2:
+        """The current ISAM2 (replaced at every restart); None before the warm-up."""
+        return None if self.smoother is None else self.smoother.isam
+
+    @property
+    def first(self) -> int | None:
+        return self.log.first
+
+    @property
+    def last(self) -> int:
+        return self.log.last
+
+    def add_frame(self, t: int, uv, conf) -> FrameEstimate | None:
+        """Feed frame ``t``: ``uv`` (C,H,K,2) pixels (NaN = missing), ``conf`` (C,H,K) in [0,1].
+
+        Returns the estimate of frame t right after its update, ``None`` while the warm-up
+        buffer is filling, or the latest estimate with ``accepted=False`` for a rejected frame.
+        """
+        t0 = time.perf_counter()
+        uv, conf = self._sanitize(uv, conf)
+        t = int(t)
+        if self.log.first is None:
+            self.log.first = t
+        if t <= self.last:
+            log.warning("online: frame %d rejected (last frame is %d): out of order or repeated", t, self.last)
+            if self._latest is None:
+                return None
+            return dataclasses.replace(self._latest, accepted=False, update_ms=1e3 * (time.perf_counter() - t0))
+        if t > self.last + 1 and self.last >= 0:
+            log.warning("online: frames %d–%d missing; inserted with no detections", self.last + 1, t - 1)
+            for s in range(self.last + 1, t):
+                self._ingest(s, np.full_like(uv, np.nan), np.zeros_like(conf))
+        est = self._ingest(t, uv, conf)
+        if est is not None:
+            est.update_ms = 1e3 * (time.perf_counter() - t0)
+            self._latest = est
+        return est
+
+    def stream(self, session, frames=None) -> Iterator[FrameEstimate | None]:
+        """Feed the frames of ``session`` (default all, in order); yields each add_frame result."""
+        frames = range(session.n_frames) if frames is None else frames
+        for t in frames:
+            yield self.add_frame(t, session.uv[:, t], session.conf[:, t])
+
+    def frame_count(self) -> int:
+        return self.log.frame_count()
+
+    def history(self) -> dict:
+        """Per-frame estimates as returned, for the frames after warm-up (warm-up frames and a
+        person's entry frames: their batch values; coasted frames of a person then declared lost:
+        absent): ``w_T_root`` (T,H,4,4), ``theta`` (T,H,69), ``joints`` (T,H,J,3) (NaN where
+        absent), ``present`` (T,H)."""
+        return self.log.history()
+
+    def frozen_cameras(self) -> np.ndarray:
+        """(C,4,4) cameras used by new frames (the latest camera step's estimate when variable)."""
+        if self.camera_track.sets:
+            return self.camera_track.current.copy()
+        if self.measured is None:
+            raise InputError("online: the cameras come from an up-to-scale source and are placed by the "
+                             "warm-up; there are no metric cameras before it")
+        return self.measured.copy()
+
+    def frame_cameras(self, t: int) -> np.ndarray:
+        """(C,4,4) the cameras frame ``t``'s factors were linearised with (the latest for frames
+        without people)."""
+        idx = [c for (h, s), (_, c) in self._vars.items() if s == t]
+        return self.camera_track.sets[idx[0] if idx else -1].copy()
+
+    # ------------------------------------------------------------------ ingest
+    def _sanitize(self, uv, conf):
+        uv = np.array(uv, dtype=np.float64)
+        conf = np.array(conf, dtype=np.float64)
+        if uv.shape != (self.C, self.H, self.Kp, 2):
+            raise InputError(f"add_frame uv: expected shape (C,H,K,2) = {(self.C, self.H, self.Kp, 2)}, got {uv.shape}")
+        if conf.shape != (self.C, self.H, self.Kp):
+            raise InputError(f"add_frame conf: expected shape (C,H,K) = {(self.C, self.H, self.Kp)}, got {conf.shape}")
+        bad = ~np.isfinite(uv).all(-1) | ~np.isfinite(conf) | (conf <= 0)
+        uv[bad] = np.nan
+        conf = np.where(bad, 0.0, np.clip(conf, 0.0, 1.0))
+        return uv, conf
+
+    def _ingest(self, t: int, uv, conf):
+        self.log.append(t, uv, conf)
+        if self.warm is None:
+            if self._ws is None and self.log.good[-1].any():
+                self._ws = len(self.log) - 1
+            if self._ws is None or len(self.log) - self._ws < self.cfg.warmup:
+                return None
+            if not self._warmup():
+                return None
+            self._start()
+            self._enter_people(t)
+            return self.log.frame_estimate(t)
+        return self._step(t, uv, conf)
+
+    # ------------------------------------------------------------------ warm-up (batch)
+    def _warmup(self) -> bool:
+        """Batch solve of the warm-up window (cameras, shapes, bodies of the people with enough
+        good frames in it); the others enter later. On failure the rig cameras are kept."""
+        W, ws = self.cfg.warmup, self._ws
+        part = np.stack(self.log.good[ws:ws + W]).sum(0) >= min(self.cfg.entry_frames, W)
+        w = WarmUp.empty(ws, part, None if self.measured is None else self.measured.copy(), self.H, W,
+                         self.model.n_betas, self.A)
+        idx = np.flatnonzero(part)
+        if len(idx):
+            uv, conf = self.log.window(slice(ws, ws + W), idx)
+            try:
+                sol = solve_window(self.cameras, self.layout, [self.people[h] for h in idx], self.model, self.cfg,
+                                   uv, conf, None, self.depth if self.up_to_scale else ())
+            except _SOLVE_ERRORS as exc:
+                if self.up_to_scale:
+                    return self._retry_warmup(f"the warm-up's alignment stage failed ({exc})")
+                log.warning("online: warm-up batch failed (%s); rig cameras kept, people enter one by one", exc)
+                w.part = np.zeros(self.H, bool)
+            else:
+                w.cams = sol["cams"]
+                for k in ("betas", "roots", "thetas", "prior"):
+                    getattr(w, k)[idx] = sol[k]
+                if self.up_to_scale:
+                    w.measured, w.cam_sigmas = sol["measured"], sol["cam_sigmas"]
+        elif self.up_to_scale:
+            return self._retry_warmup("nobody was seen well enough in the warm-up window to place the cameras")
+        self.warm = w
+        return True
+
+    def _retry_warmup(self, why: str) -> bool:
+        """Up-to-scale cameras cannot be placed from this window: start the warm-up again at the
+        next frame with a good detection (a warning; nothing is estimated until then)."""
+        log.warning("online: %s; the warm-up starts again from the next good frame", why)
+        good = [n for n in range(self._ws + 1, len(self.log)) if self.log.good[n].any()]
+        self._ws = good[0] if good else None
+        return False
+
+    def _start(self):
+        """Make iSAM2 from the warm-up result (deterministic in ``self.warm`` and the frames)."""
+        w = self.warm
+        if self.up_to_scale:  # the warm-up placed the cameras (also when resuming a checkpoint)
+            self.measured = np.asarray(w.measured, dtype=np.float64)
+            self.cam_sigmas = tuple(float(x) for x in w.cam_sigmas)
+        self.smoother = Smoother(self.counter)
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        self.camera_track.start(w.cams, self.measured, self.cam_sigmas, graph, values)
+        W = self.cfg.warmup
+        frames = range(self.first + w.start, self.first + w.start + W)
+        for h in np.flatnonzero(w.part):
+            self.roster.set_shape(h, w.betas[h])
+            self._insert_segment(h, frames, w.roots[h], w.thetas[h], w.prior[h], graph, values)
+        for _ in range(len(self.log)):
+            self.log.append_history()
+        for h in np.flatnonzero(w.part):
+            self._set_history(h, frames, w.roots[h], w.thetas[h])
+        self.smoother.update(graph, values)
+        self._restart_at = self.last
+        if self.camera_track.keys is not None:
+            self._camera_step(self.last, force=True)
+        ro = self.roster
+        for h in np.flatnonzero(w.part):
+            ro.tracked[h] = True
+            seen = [s for s in frames if self.log.seen(h, s)]
+            ro.last_seen[h] = seen[-1]
+            for s in range(frames[0], seen[0]):
+                self.log.present[s - self.first][h] = False
+            if self.last - ro.last_seen[h] > self.cfg.lost_frames:
+                self._lose(h, self.last + 1)
+
+    # ------------------------------------------------------------------ factors of one person and frame
+    def _has(self, h: int, t: int) -> bool:
+        return (h, t) in self._vars
+
+    def _blocks(self, h, t, cams, z, w, loss: str, with_cameras: bool) -> list:
+        proj = self.factors.projector(self.roster.bodies[h], h, t, cams)
+        return self.factors.blocks(h, t, proj, z, w, loss, self.camera_track.keys if with_cameras else None)
+
+    def nonlinear_factors(self, h: int, t: int, prior_root, cams, z=None, w=None, loss=None, has=None) -> list:
+        """Person h's factors of frame t as a gtsam graph holds them (cameras ``cams`` (C,4,4) and
+        β constants): the groups of :meth:`FrameFactors.terms` and the keypoint block over all
+        cameras when ``z`` has a detection. ``has(s)``: frame s has variables (default: those in
+        the estimator)."""
+        terms = self.factors.terms(h, t, prior_root, has or (lambda s: self._has(h, s)))
+        block = None
+        if z is not None and np.isfinite(z).any():
+            block = self._blocks(h, t, cams, z, w, loss or self.cfg.problem.loss, False)[0]
+        return self.factors.nonlinear(terms, block)
+
+    def _insert_segment(self, h, frames, roots, thetas, priors, graph, values):
+        """Person h's variables and linearised factors of consecutive ``frames`` at the given
+        values (root (L,4,4), reduced θ (L,A)), root priors centred on ``priors`` (L,4,4)."""
+        cam = self.camera_track.index
+        cams = self.camera_track.current
+        frames = list(frames)
+        point = gtsam.Values()
+        for n, t in enumerate(frames):
+            point.insert(K.root(h, t), gtsam.Pose3(roots[n]))
+            point.insert(K.theta(h, t), np.asarray(thetas[n], dtype=np.float64))
+        for n, t in enumerate(frames):
+            self._vars[(h, t)] = (np.asarray(priors[n], dtype=np.float64), cam)
+            z, w = self.log.meas(t, h)
+            terms = self.factors.terms(h, t, priors[n], lambda s: self._has(h, s))
+            blocks = []
+            if np.isfinite(z).any():
+                blocks = self._blocks(h, t, cams, z, w, self.cfg.problem.loss, self.camera_track.keys is not None)
+            self.camera_track.add(self.factors.linear(point, terms, blocks, [K.root(h, t), K.theta(h, t)], graph))
+            values.insert(K.root(h, t), gtsam.Pose3(roots[n]))
+            values.insert(K.theta(h, t), np.asarray(thetas[n], dtype=np.float64))
+            self._live.append((h, t))
+        self.roster.seg_end[h] = frames[-1]
+
+    # ------------------------------------------------------------------ per frame
+    def _step(self, t: int, uv, conf) -> FrameEstimate:
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        tp = [0.0, 0.0, 0.0]
+        cams = self.camera_track.current
+        ro = self.roster
+        for h in np.flatnonzero(ro.tracked):
+            if self.log.seen(h, t):
+                ro.last_seen[h] = t
+            elif t - ro.last_seen[h] > self.cfg.lost_frames:
+                self._lose(h, t)
+                continue
+            self._person_step(h, t, uv[:, h], conf[:, h], cams, graph, values, tp)
+        c1 = time.perf_counter()
+        self.smoother.update(graph, values)
+        if self.camera_track.keys is not None and t - self.camera_track.step_at >= self.cfg.camera_every:
+            self._camera_step(t)
+        c2 = time.perf_counter()
+        self.log.append_history()
+        for h in np.flatnonzero(ro.tracked):
+            root = self.isam.calculateEstimatePose3(K.root(h, t)).matrix()
+            theta = np.asarray(self.isam.calculateEstimateVector(K.theta(h, t)))
+            self._set_history(h, [t], root[None], theta[None])
+        self._enter_people(t)
+        if self.cfg.window is not None and t - self._restart_at >= self.cfg.window:
+            self._restart()
+        out = self.log.frame_estimate(t)
+        c3 = time.perf_counter()
+        self.timing.append((tp[0], tp[1], tp[2], c2 - c1, c3 - c2))
+        return out
+
+    def _person_step(self, h, t, z, w, cams, graph, values, tp):
+        """Predict, pre-fit and linearise person h's frame t; add its factors and values."""
+        c0 = time.perf_counter()
+        xk, qk = K.root(h, t), K.theta(h, t)
+        prior_root, theta = self._predict(h, t)
+        self._vars[(h, t)] = (prior_root, self.camera_track.index)
+        terms = self.factors.terms(h, t, prior_root, lambda s: self._has(h, s))
+        point = gtsam.Values()
+        for s in [s for s, f in ((t - 1, terms[4]), (t - 2, terms[3])) if f is not None]:
+            row = self.log.row(s)
+            point.insert(K.root(h, s), gtsam.Pose3(self.log.root[row][h]))
+            point.insert(K.theta(h, s), self.log.theta[row][h][self.active])
+        point.insert(xk, gtsam.Pose3(prior_root))
+        point.insert(qk, theta)
+        blocks = []
+        if np.isfinite(z).any():
+            blocks = self._blocks(h, t, cams, z, w, PREFIT_LOSS, self.camera_track.keys is not None)
+            if self.cfg.reinit_px > 0:
+                self._maybe_reinit(blocks[0].projector, h, t, point, z, w, cams)
+        c1 = time.perf_counter()
+        self.factors.prefit(point, terms, blocks[:1], (xk, qk))
+        c2 = time.perf_counter()
+        for b in blocks:
+            b.loss = self.cfg.problem.loss   # the same residual models with the graph's loss
+        self.camera_track.add(self.factors.linear(point, terms, blocks, [xk, qk], graph))
+        values.insert(xk, point.atPose3(xk))
+        values.insert(qk, point.atVector(qk))
+        self._live.append((h, t))
+        self.roster.seg_end[h] = t
+        tp[0] += c1 - c0
+        tp[1] += c2 - c1
+        tp[2] += time.perf_counter() - c2
+
+    def _predict(self, h: int, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Constant-velocity prediction of frame t (root (4,4), reduced θ (A,)) from the estimates
+        of t−1 and t−2 as returned (filtered; deterministic and free of iSAM2 queries)."""
+        n = self.log.row(t)
+        p1, q1 = self.log.root[n - 1][h], self.log.theta[n - 1][h][self.active]
+        if not self._has(h, t - 2):
+            return p1.copy(), q1.copy()
+        p2, q2 = self.log.root[n - 2][h], self.log.theta[n - 2][h][self.active]
+        R1, R2 = p1[:3, :3], p2[:3, :3]
+        T = np.eye(4)
+        # project onto SO(3): the error of R1·R2ᵀ·R1 would otherwise grow geometrically frame to frame
+        T[:3, :3] = gtsam.Rot3.ClosestTo(R1 @ R2.T @ R1).matrix()
+        T[:3, 3] = 2.0 * p1[:3, 3] - p2[:3, 3]
+        return T, 2.0 * q1 - q2
+
+    def _maybe_reinit(self, proj, h, t, point, z, w, cams):
+        """Re-fit frame t of person h to its own detections when the prediction is far off
+        (see ``OnlineConfig.reinit_px``); updates ``point`` in place."""
+        xk, qk = K.root(h, t), K.theta(h, t)
+        uvp, valid, _ = proj(point, t, True)  # with Jacobians: the cache then serves the pre-fit
+        zz, ww = z.reshape(-1, 2), w.reshape(-1)
+        seen = np.isfinite(zz).all(-1) & (ww > 0) & np.asarray(valid, bool)
+        views = (seen.reshape(self.C, self.Kp).sum(1) >= MIN_VIEW_KEYPOINTS).sum()
+        if views < 2 or np.median(np.linalg.norm(uvp[seen] - zz[seen], axis=1)) <= self.cfg.reinit_px:
+            return
+        root = point.atPose3(xk).matrix()
+        g = gtsam.NonlinearFactorGraph()
+        for f in self.nonlinear_factors(h, t, root, cams, z, w, PREFIT_LOSS, has=lambda s: False):
+            g.add(f)
+        v0 = gtsam.Values()
+        v0.insert(xk, point.atPose3(xk))
+        v0.insert(qk, point.atVector(qk))
+        order = gtsam.Ordering()
+        order.push_back(xk)
+        order.push_back(qk)
+        fit, _ = levenberg_marquardt(g, v0, order, REINIT_ITERATIONS, 1e-4)
+        self.counter["reinit"] += 1
+        log.info("online: frame %d person %d re-fitted to its detections (prediction off)", t, h)
+        point.update(xk, fit.atPose3(xk))
+        point.update(qk, fit.atVector(qk))
+
+    def _restart(self):
+        """A new ISAM2 holding only what the next frames connect to — per tracked person the
+        roots of the last two frames and θ of the last one, and the cameras — with the old one's
+        exact marginal on them; the other variables keep their current estimate
+        (:meth:`current_values`)."""
+        t = self.last
+        lp = self.isam.getLinearizationPoint()
+        groups = [[K.root(h, s) for s in (t - 1, t) if lp.exists(K.root(h, s))] + [K.theta(h, t)]
+                  for h in np.flatnonzero(self.roster.tracked) if lp.exists(K.theta(h, t))]
+        if self.camera_track.keys is not None:
+            groups.append(list(self.camera_track.keys))
+        moved = {k for keys in groups for k in keys}
+        est = self.smoother.restart(groups)
+        for (h, s) in self._live:
+            rk, qk = K.root(h, s), K.theta(h, s)
+            if rk not in moved and est.exists(rk):
+                self._final[rk] = est.atPose3(rk).matrix()
+            if qk not in moved and est.exists(qk):
+                self._final[qk] = np.asarray(est.atVector(qk))
+        self._live = [(h, s) for (h, s) in self._live if K.root(h, s) in moved or K.theta(h, s) in moved]
+        self._restart_at = t
+
+    def _camera_step(self, t: int, force: bool = False):
+        if self.camera_track.step(self.smoother, t, force):
+            self.counter["camera_steps"] += 1
+
+    # ------------------------------------------------------------------ people entering and leaving
+    def _lose(self, h: int, t: int):
+        """Person h undetected for more than ``lost_frames``: no variables from frame t on; its
+        coasted frames since the last detection are marked absent."""
+        ro = self.roster
+        ro.tracked[h] = False
+        for s in range(int(ro.last_seen[h]) + 1, min(t, self.first + len(self.log.present))):
+            self.log.present[s - self.first][h] = False
+        self.counter["lost"] += 1
+        log.info("online: person %d lost at frame %d (undetected since frame %d)", h, t, ro.last_seen[h])
+
+    def _enter_people(self, t: int):
+        """Initialise every untracked person with ``entry_frames`` good frames in the recent window."""
+        E, ro = self.cfg.entry_frames, self.roster
+        for h in np.flatnonzero(~ro.tracked):
+            if not self.log.good[t - self.first][h] or t < ro.retry[h]:
+                continue
+            lo = max(self.first, t - 3 * E + 1, int(ro.seg_end[h]) + 2)
+            good = [s for s in range(lo, t + 1) if self.log.good[s - self.first][h]]
+            if len(good) >= E:
+                self._enter(h, range(good[0], t + 1))
+
+    def _enter(self, h: int, frames: range):
+        """Person h's entry over ``frames`` (cameras constants): a new person is solved like the
+        warm-up (β a variable); a returning one keeps its β. The frames are then inserted into
+        iSAM2 at the solution."""
+        cams, ro = self.camera_track.current, self.roster
+        frames = list(frames)
+        n0 = frames[0] - self.first
+        uv, conf = self.log.window(slice(n0, n0 + len(frames)), [h])
+        try:
+            if ro.shape_known[h]:
+                roots, thetas, prior = self._refit_known_shape(h, frames, uv, conf, cams)
+            else:
+                sol = solve_window(self.cameras, self.layout, [self.people[h]], self.model, self.cfg, uv, conf, cams)
+                ro.set_shape(h, sol["betas"][0])
+                roots, thetas, prior = sol["roots"][0], sol["thetas"][0], sol["prior"][0]
+        except _SOLVE_ERRORS as exc:
+            ro.retry[h] = frames[-1] + self.cfg.entry_frames
+            log.warning("online: person %d could not be initialised over frames %d–%d (%s); retrying later",
+                        h, frames[0], frames[-1], exc)
+            return
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        self._insert_segment(h, frames, roots, thetas, prior, graph, values)
+        self.smoother.update(graph, values)
+        self._set_history(h, frames, roots, thetas)
+        ro.tracked[h] = True
+        ro.last_seen[h] = max(s for s in frames if self.log.seen(h, s))
+        self.counter["entries"] += 1
+        log.info("online: person %d entered at frame %d (initialised over frames %d–%d)", h, frames[-1],
+                 frames[0], frames[-1])
+
+    def _refit_known_shape(self, h, frames, uv, conf, cams):
+        """Returning person h: skeleton fit with its β fixed, then LM over the online graph's
+        factors of ``frames``; (roots (L,4,4), reduced θ (L,A), root prior centres (L,4,4))."""
+        sub = Session(self.cameras, (self.people[h],), self.layout, uv, conf)
+        person = initialize_people(sub, self.model, cams, fit_options={"betas": self.roster.betas[h],
+                                                                        "fit_betas": False})[0]
+        roots0, th0 = np.asarray(person.w_T_root), np.asarray(person.theta)[:, self.active]
+        g, v, order = gtsam.NonlinearFactorGraph(), gtsam.Values(), gtsam.Ordering()
+        for n, t in enumerate(frames):
+            z, w = self.log.meas(t, h)
+            for f in self.nonlinear_factors(h, t, roots0[n], cams, z, w, has=lambda s: s >= frames[0]):
+                g.add(f)
+            v.insert(K.root(h, t), gtsam.Pose3(roots0[n]))
+            v.insert(K.theta(h, t), th0[n])
+            order.push_back(K.root(h, t))
+            order.push_back(K.theta(h, t))
+        fit, _ = levenberg_marquardt(g, v, order, ENTRY_ITERATIONS)
+        roots = np.stack([fit.atPose3(K.root(h, t)).matrix() for t in frames])
+        thetas = np.stack([np.asarray(fit.atVector(K.theta(h, t))) for t in frames])
+        return roots, thetas, roots0
+
+    # ------------------------------------------------------------------ history
+    def _set_history(self, h, frames, roots, thetas_reduced):
+        frames = list(frames)
+        full = np.zeros((len(frames), N_THETA))
+        full[:, self.active] = thetas_reduced
+        roots = np.ascontiguousarray(roots, dtype=np.float64)
+        joints = self.roster.joint_kernels[h].forward_kinematics(roots, full).joints
+        self.log.set_history(h, frames, roots, full, joints)
+
+    # ------------------------------------------------------------------ results
+    def current_values(self) -> dict:
+        """Current (smoothed) values of every frame's variables: ``w_T_root`` (T,H,4,4),
+        ``theta`` (T,H,A) reduced, NaN where a person has no variable; variables left behind by a
+        restart (``window``) keep their estimate at that restart."""
+        T = self.frame_count() if self.warm is not None else 0
+        roots = np.full((T, self.H, 4, 4), np.nan)
+        thetas = np.full((T, self.H, self.A), np.nan)
+        if T == 0:
+            return {"w_T_root": roots, "theta": thetas}
+        est = self.isam.calculateEstimate()
+        for (h, t) in self._vars:
+            n, rk, qk = t - self.first, K.root(h, t), K.theta(h, t)
+            roots[n, h] = est.atPose3(rk).matrix() if est.exists(rk) else self._final[rk]
+            thetas[n, h] = est.atVector(qk) if est.exists(qk) else self._final[qk]
+        return {"w_T_root": roots, "theta": thetas}
+
+    def _estimate(self, roots, thetas_full, present, w_T_c, times=None, info=None) -> Estimate:
+        T = len(roots)
+        people = []
+        for h in range(self.H):
+            p = present[:, h]
+            r = np.where(p[:, None, None], np.nan_to_num(roots[:, h]), np.eye(4))
+            th = np.where(p[:, None], np.nan_to_num(thetas_full[:, h]), 0.0)
+            joints = np.zeros((T, self.J, 3))
+            kern = self.roster.joint_kernels[h]
+            if kern is not None:
+                joints = kern.forward_kinematics(np.ascontiguousarray(r), np.ascontiguousarray(th)).joints
+            people.append(PersonTrack(self.people[h], self.model.name, r, th, self.roster.betas[h], joints, p))
+        times = np.arange(self.first, self.first + T, dtype=float) if times is None else np.asarray(times, float)
+        return Estimate(tuple(c.name for c in self.cameras), w_T_c, np.ones(self.C, bool), people, times,
+                        info=info or {})
+
+    def _frame_camera_sets(self) -> np.ndarray:
+        """(T,) index of the camera set each frame was linearised with (the latest for frames
+        without people)."""
+        idx = np.full(self.frame_count(), self.camera_track.index)
+        for (h, t), (_, c) in self._vars.items():
+            idx[t - self.first] = c
+        return idx
+
+    def online_estimate(self, times=None) -> Estimate:
+        """The per-frame estimates as returned right after each update, as one :class:`Estimate`
+        (each frame with the cameras it was estimated with)."""
+        hist = self.history()
+        cams = np.stack(self.camera_track.sets)[self._frame_camera_sets()]
+        return self._estimate(hist["w_T_root"], hist["theta"], hist["present"], cams, times,
+                              {"kind": "online, as returned"})
+
+    def nonlinear_graph(self, cams: np.ndarray | None = None) -> gtsam.NonlinearFactorGraph:
+        """The nonlinear factors behind every person-frame with variables (rebuilt from the log),
+        cameras constant: ``cams`` (C,4,4), or those each frame was linearised with."""
+        graph = gtsam.NonlinearFactorGraph()
+        for (h, t), (prior, c) in sorted(self._vars.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+            z, w = self.log.meas(t, h)
+            for f in self.nonlinear_factors(h, t, prior, self.camera_track.sets[c] if cams is None else cams, z, w):
+                graph.add(f)
+        return graph
+
+    def finalize(self, batch: bool = False, max_iterations: int = 10, times=None) -> Estimate:
+        """The whole-session estimate: iSAM2's smoothed values, or (``batch``) those refined by
+        our LM over the same nonlinear factors (shapes frozen; cameras the latest estimate)."""
+        if self.warm is None:
+            raise InputError(f"finalize: the warm-up needs {self.cfg.warmup} frames, got {len(self.log)}")
+        cur = self.current_values()
+        roots, red = cur["w_T_root"], cur["theta"]
+        present = self.history()["present"]
+        T = len(roots)
+        cams = self.frozen_cameras()
+        info = {"kind": "online, smoothed"}
+        if batch and self._vars:
+            values, ordering = gtsam.Values(), gtsam.Ordering()
+            for (h, t) in sorted(self._vars, key=lambda k: (k[1], k[0])):
+                n = t - self.first
+                values.insert(K.root(h, t), gtsam.Pose3(roots[n, h]))
+                values.insert(K.theta(h, t), red[n, h])
+                ordering.push_back(K.root(h, t))
+                ordering.push_back(K.theta(h, t))
+            values, rep = levenberg_marquardt(self.nonlinear_graph(cams), values, ordering, max_iterations)
+            for (h, t) in self._vars:
+                roots[t - self.first, h] = values.atPose3(K.root(h, t)).matrix()
+                red[t - self.first, h] = values.atVector(K.theta(h, t))
+            info = {"kind": "online + batch LM", "iterations": rep.iterations}
+        full = np.zeros(red.shape[:-1] + (N_THETA,))
+        full[..., self.active] = np.nan_to_num(red)
+        return self._estimate(roots, full, present, np.repeat(cams[None], T, axis=0), times, info)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self, path) -> None:
+        """Write the online state to ``path`` (.npz, plain arrays + JSON) atomically."""
+        save_checkpoint(self, path)
+
+    @classmethod
+    def resume(cls, path, cameras, model: BodyModel | None = None, check: bool = True,
+               depth: Sequence = ()) -> "OnlineEstimator":
+        """Rebuild the estimator of a checkpoint (``cameras``: the same CameraInfo tuple): the
+        warm-up result and then every logged frame replayed through the same updates. With
+        ``check``, the replayed values must equal the stored ones (else InputError)."""
+        return load_checkpoint(cls, path, cameras, model, check, depth)
+
+    def _replay(self, frames, warm: WarmUp | None, W: int) -> None:
+        """Rebuild the state of a checkpoint: the first ``W`` logged frames (the warm-up window's
+        and those before it), the warm-up result, then every later frame through ``_ingest``."""
+        for uv, conf in frames[:W]:
+            self.log.uv.append(uv)
+            self.log.conf.append(conf)
+            self.log.good.append(good_people(conf))
+        self.log.last = self.first + W - 1 if W else -1
+        good = [n for n, g in enumerate(self.log.good) if g.any()]
+        self._ws = good[0] if good else None
+        if warm is None:
+            return
+        self.warm = warm
+        self._start()
+        self._enter_people(self.last)
+        for n, (uv, conf) in enumerate(frames[W:]):
+            self._ingest(self.first + W + n, uv, conf)
+        self._latest = self.log.frame_estimate(self.last)
+
+
+def _warmup_depth(depth, cameras) -> tuple:
+    """The depth sources the warm-up of an up-to-scale estimator uses: the first view of each,
+    placed at the window's first frame (a static camera's depth holds for every frame)."""
+    names = {c.name: c for c in cameras}
+    out = []
+    for n, d in enumerate(depth):
+        cam = names.get(getattr(d, "camera", None))
+        if cam is None:
+            raise InputError(f"online depth[{n}]: camera {getattr(d, 'camera', None)!r} is not one of {list(names)}")
+        if not cam.static:
+            raise InputError(f"online depth[{n}]: camera {cam.name!r} moves; the warm-up uses static cameras' depth")
+        out.append(dataclasses.replace(d, frames=np.zeros(1, np.int64), values=d.values[:1], conf=d.conf[:1]))
+    return tuple(out)
+
+
+def run_session(session, model: BodyModel | None = None, config: OnlineConfig | None = None,
+                frames=None) -> tuple[OnlineEstimator, list[FrameEstimate | None]]:
+    """Stream ``session`` through a new :class:`OnlineEstimator`; (estimator, per-frame results)."""
+    est = OnlineEstimator.from_session(session, model, config)
+    return est, list(est.stream(session, frames))
+
+
+__all__ = ["OnlineEstimator", "run_session"]
