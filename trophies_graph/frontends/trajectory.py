@@ -7,18 +7,28 @@ Fields read:
   streamed image, camera → world, lietorch's order) and TUM files ``timestamp tx ty tz qx qy qz
   qw`` (N, 8; ``#`` comments); ``quat_order="wxyz"`` for MonST3R / CUT3R's ``pred_traj.txt``
   (``t x y z qw qx qy qz``);
-- a DROID-SLAM reconstruction folder (``--reconstruction_path``): ``poses.npy`` (N, 7)
-  **world → camera** keyframe poses and ``tstamps.npy`` (N,) their stream indices;
+- KITTI odometry pose files: rows of 12 values, the top 3 × 4 block of camera → world
+  (row-major; ``devkit/readme.txt`` of the odometry benchmark), one pose per image;
+- DROID-SLAM's saved reconstruction (``demo.py --reconstruction_path``, ``save_reconstruction``
+  in princeton-vl/DROID-SLAM): ``poses`` (N, 7) **world → camera** keyframe poses (lietorch SE3
+  ``video.poses``, ``tx ty tz qx qy qz qw``) and ``tstamps`` (N,) their stream indices — a folder
+  of ``poses.npy`` / ``tstamps.npy`` (``np.save``, up to commit 8016d2b9b72b101a3e9ac804ebf20b4c654dc291)
+  or one ``torch.save`` file of that dict (from commit 82130cbaa58b9a591f2c49834aa6f3fa7a38413d;
+  snapshot 2dfd39f0dcad44012ca7bbb8aa70b55edbfa9c99); ``traj_est`` = ``Droid.terminate`` is
+  ``camera_trajectory.inv().data`` (camera → world, every streamed image);
 - (N, 4, 4) matrices.
 
 ``convention``: "c2w" (camera → world; default except the reconstruction folder's poses) or
 "w2c". Quaternions are normalised (an error when their norm is off by more than 1 %, a sign of
 the wrong column order). Frames: ``frames`` (N,) session frame indices; or ``timestamps`` (the
 TUM column by default) matched to the session ``times`` (nearest within ``tol``, default half a
-frame period); or ``stride``/``t0`` for a strided stream (DROID's demo ``--stride``); else one pose
+frame period; ``time_offset`` seconds, or "first", are subtracted from the timestamps first); or
+``stride``/``t0`` for a strided stream (DROID's demo ``--stride``); else one pose
 per session frame (then N must equal ``n_frames``). The result is up to scale (monocular SLAM)
 in its own frame ``slam/<camera>``; σ: ``sigma_rot`` (0.5°) and ``sigma_trans`` (default 1 % of
-the trajectory's extent, in its units).
+the trajectory's extent, in its units). Timestamps that repeat or decrease are an error naming
+the rows. Poses that are NaN / inf (a tracker that lost the camera writes NaN rows, e.g. in KITTI
+files) are dropped and their frames left without a pose; the kept poses keep their own frames.
 """
 
 from __future__ import annotations
@@ -34,6 +44,9 @@ from trophies_graph.frontends.pointmaps import orthonormal_pose
 from trophies_graph.session import CameraPoses
 
 _DEG = np.pi / 180.0
+#: max |RᵀR − I| of an accepted pose rotation; closer ones are projected onto SO(3). Chained
+#: float32 network poses drift (a real KITTI-format VIO output reaches 3e-4 within 7 poses).
+ROT_TOL_TRAJECTORY = 1e-2
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,7 +81,7 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
                     convention: str | None = None, frames=None, timestamps=None, times=None,
                     n_frames: int | None = None, stride: int | None = None, t0: int = 0, tol: float | None = None,
                     sigma_rot: float = 0.5 * _DEG, sigma_trans: float | None = None, source: str = "slam",
-                    frame: str | None = None) -> Trajectory:
+                    frame: str | None = None, time_offset=0.0) -> Trajectory:
     """A trajectory (array, tensor, file or DROID-SLAM reconstruction folder) → :class:`Trajectory`."""
     fe = frontend
     ts_col = None
@@ -85,24 +98,68 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
         convention = convention or "w2c"
     elif isinstance(traj, (str, Path)):
         traj = load_file(traj, fe)
+    if isinstance(traj, dict):  # DROID-SLAM's saved reconstruction (torch.save of a dict)
+        if "poses" not in traj:
+            raise FrontendError(fe, "trajectory", f"a dict without 'poses' (keys: {sorted(map(str, traj))})",
+                                "pass DROID-SLAM's reconstruction (poses, tstamps) or an N×7 trajectory")
+        if traj.get("tstamps") is not None and frames is None and timestamps is None:
+            stamps = as_float(traj["tstamps"], fe, "tstamps", (None,), finite=True, ints_ok=True)
+            if not np.allclose(stamps, np.round(stamps)):
+                raise FrontendError(fe, "tstamps", "non-integer stream indices", "pass frames= explicitly")
+            frames = t0 + (stride or 1) * np.round(stamps).astype(np.int64)
+        traj = traj["poses"]
+        convention = convention or "w2c"
     convention = convention or "c2w"
     if convention not in ("c2w", "w2c"):
         raise FrontendError(fe, "convention", f"expected 'c2w' or 'w2c', got {convention!r}",
                             "say whether poses map camera → world (c2w) or world → camera (w2c)")
-    a = as_float(traj, fe, "trajectory", finite=True, fix="pass N×7 [tx ty tz qx qy qz qw], N×8 with timestamps, or N×4×4")
+    a = as_float(traj, fe, "trajectory",
+                 fix="pass N×7 [tx ty tz qx qy qz qw], N×8 with timestamps (TUM), N×12 (KITTI) or N×4×4")
+    if a.ndim in (2, 3) and len(a) and not np.isfinite(a).all():
+        # a tracker that lost the camera writes NaN poses: drop them, keep the frame of each kept pose
+        keep = np.isfinite(a.reshape(len(a), -1)).all(axis=1)
+        if a.ndim == 2 and a.shape[1] == 8 and not np.isfinite(a[:, 0]).all():
+            n = int(np.argmax(~np.isfinite(a[:, 0])))
+            raise FrontendError(fe, "timestamps", f"row {n}: the timestamp is not a number", "fix the file's time column")
+        if not keep.any():
+            raise FrontendError(fe, "trajectory", f"all {len(a)} poses are NaN or inf (the tracker lost the camera)",
+                                "pass a trajectory with valid poses")
+        if frames is None and timestamps is None and stride is None and not (a.ndim == 2 and a.shape[1] == 8):
+            frames = np.flatnonzero(keep)
+        elif frames is not None:
+            frames = as_int(frames, fe, "frames", (len(a),), fix=f"pass one frame index per pose ({len(a)})")[keep]
+        elif timestamps is not None:
+            timestamps = as_float(timestamps, fe, "timestamps", (len(a),), ints_ok=True)[keep]
+        elif stride is not None:
+            frames, stride = t0 + int(stride) * np.flatnonzero(keep), None
+        a = a[keep]
     if a.ndim == 3 and a.shape[1:] == (4, 4):
         M = a
+    elif a.ndim == 2 and a.shape[1] == 12:  # KITTI: [R | t] row-major
+        M = np.tile(np.eye(4), (len(a), 1, 1))
+        M[:, :3, :] = a.reshape(-1, 3, 4)
     elif a.ndim == 2 and a.shape[1] in (7, 8):
         if a.shape[1] == 8:
             ts_col, a = a[:, 0], a[:, 1:]
+            d = np.diff(ts_col)
+            if (d <= 0).any():
+                n = int(np.argmax(d <= 0))
+                kind = "duplicate" if d[n] == 0 else "decreasing"
+                raise FrontendError(fe, "timestamps", f"{kind} timestamps at rows {n} and {n + 1} "
+                                    f"(t = {ts_col[n]!r}, {ts_col[n + 1]!r})",
+                                    "sort the poses by time and drop the repeated ones (one pose per timestamp)")
         M = pose_rows_to_matrices(a, quat_order, fe)
     else:
-        raise FrontendError(fe, "trajectory", f"expected N×7, N×8 or N×4×4, got {'×'.join(map(str, a.shape))}",
-                            "pass tx ty tz qx qy qz qw rows (timestamps first for TUM files) or 4×4 poses")
+        raise FrontendError(fe, "trajectory", f"expected N×7, N×8, N×12 or N×4×4, got {'×'.join(map(str, a.shape))}",
+                            "pass tx ty tz qx qy qz qw rows (timestamps first for TUM files), KITTI 3×4 rows, or "
+                            "4×4 poses")
     R = M[:, :3, :3]
-    if (np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2)) > 1e-4).any() or (np.linalg.det(R) <= 0).any():
-        raise FrontendError(fe, "trajectory", "a pose's rotation block is not a rotation",
-                            "pass rigid camera poses")
+    err = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+    if (err > ROT_TOL_TRAJECTORY).any() or (np.linalg.det(R) <= 0).any():
+        n = int(np.argmax((err > ROT_TOL_TRAJECTORY) | (np.linalg.det(R) <= 0)))
+        raise FrontendError(fe, "trajectory", f"pose {n}: the rotation block is not a rotation (|RᵀR − I| = "
+                            f"{err[n]:.2e}, det = {np.linalg.det(R[n]):.4g}; tolerance {ROT_TOL_TRAJECTORY:g})",
+                            "pass rigid camera poses (check the column order: KITTI rows are r11 r12 r13 tx r21 …)")
     M = orthonormal_pose(M)
     if convention == "w2c":
         M = np.linalg.inv(M)
@@ -114,6 +171,16 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
         fr = as_int(frames, fe, "frames", (N,), fix=f"pass one frame index per pose ({N})")
     elif timestamps is not None or (ts_col is not None and times is not None):
         ts = as_float(timestamps if timestamps is not None else ts_col, fe, "timestamps", (N,), finite=True, ints_ok=True)
+        if isinstance(time_offset, str):
+            if time_offset != "first":
+                raise FrontendError(fe, "time_offset", f"unknown {time_offset!r}", "pass seconds or 'first'")
+            ts = ts - ts[0]
+        else:
+            ts = ts - float(time_offset)
+        if (np.diff(ts) <= 0).any():
+            n = int(np.argmax(np.diff(ts) <= 0))
+            raise FrontendError(fe, "timestamps", f"timestamps not strictly increasing at rows {n} and {n + 1} "
+                                f"({ts[n]!r}, {ts[n + 1]!r})", "sort the poses by time and drop the repeated ones")
         if times is None:
             raise FrontendError(fe, "times", "timestamps given without the session's frame times",
                                 "pass times=(T,) seconds of the session frames, or frames=")
