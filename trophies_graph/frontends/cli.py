@@ -9,17 +9,23 @@ cameras in order when there is one PATH per camera, else the file stems.
 =============================== ==============================================================
 KIND                            PATH (one per camera unless noted)
 =============================== ==============================================================
-vitpose, rtmpose, mmpose,       detector JSON (mmpose / ViTPose per-frame instances, COCO
-openpose                        results), ``.npz`` / ``.pt`` arrays, or an OpenPose JSON folder
+vitpose, rtmpose, mmpose,       detector JSON (mmpose / ViTPose per-frame instances, mmpose
+openpose, alphapose, coco       inferencer predictions, COCO / AlphaPose results, COCO-WholeBody),
+                                ``.npz`` / ``.pt`` arrays, an OpenPose JSON file, or a folder of
+                                per-frame JSON files; ``--layout auto`` counts the keypoints;
+                                per-image files: frames from ``--images`` (JSON list or COCO
+                                annotation file) or ``--frames compact|number``
 hmr2, tram, gvhmr               ``.pt`` / ``.npz`` (TRAM ``.npy`` with ``--allow-pickle``);
                                 hmr2 files also hold ``frames`` and the batch's ``box_center``,
                                 ``box_size``, ``img_size``
 dust3r, mast3r, monst3r, cut3r  one ``.npz`` / ``.pt`` for all views, ``--views cam:frame ...``
                                 (or its ``view_cameras`` / ``view_frames`` arrays)
-droid                           trajectory ``.txt`` (TUM) / ``.npy`` or a reconstruction folder
+droid                           trajectory ``.txt`` (TUM, KITTI) / ``.npy`` / ``.pth`` or a
+                                reconstruction folder; ``--time-offset first`` for TUM clocks
 zoedepth, depth_anything        ``.npz`` with ``depth`` (N, h, w) and ``frames`` (N,), or ``.npy``
 sam2, grounded_sam2             Grounded-SAM-2 output folder or ``.npy`` label stack
-imu                             ``.csv`` / ``.txt`` rows ``t x y z`` (accelerometer, IMU axes)
+imu                             ``.csv`` / ``.txt``: rows ``t x y z`` or a header naming the
+                                columns (phyphox, Sensor Logger, EuRoC; ``--columns t,x,y,z``)
 =============================== ==============================================================
 """
 
@@ -36,7 +42,7 @@ from trophies_graph.frontends import (body_views, from_frontends, read_depth, re
                                       read_masks, read_pointmaps, read_trajectory)
 from trophies_graph.frontends._common import FrontendError, load_file
 
-KEYPOINT_KINDS = ("vitpose", "rtmpose", "mmpose", "openpose")
+KEYPOINT_KINDS = ("vitpose", "rtmpose", "mmpose", "openpose", "alphapose", "coco")
 BODY_KINDS = ("hmr2", "tram", "gvhmr")
 POINTMAP_KINDS = ("dust3r", "mast3r", "monst3r", "cut3r")
 KINDS = KEYPOINT_KINDS + BODY_KINDS + POINTMAP_KINDS + ("droid", "zoedepth", "depth_anything", "sam2",
@@ -51,7 +57,15 @@ def add_arguments(p) -> None:
     p.add_argument("--base", metavar="SESSION", help="session to add the records to")
     p.add_argument("--calibration", metavar="TOML", help="cameras for a new session (keypoint kinds)")
     p.add_argument("--camera", action="append", help="camera name of each PATH (repeat)")
-    p.add_argument("--layout", default="coco_wholebody", help="detector layout (keypoint kinds)")
+    p.add_argument("--layout", default="auto", help="detector layout, or 'auto' from the keypoint count (keypoint kinds)")
+    p.add_argument("--images", metavar="JSON", help="per-image files: the images in frame order (JSON list, or a COCO "
+                   "annotation file with 'images')")
+    p.add_argument("--frames", default="compact", choices=["compact", "number"],
+                   help="per-image files: frames = the images in sorted order, or the number in each id / name")
+    p.add_argument("--max-empty-frames", type=int, default=None, help="per-image files: most frames without an image")
+    p.add_argument("--columns", help="imu: time,x,y,z column names of the CSV (time may be empty)")
+    p.add_argument("--time-offset", default="0", help="imu / droid: seconds subtracted from the file's timestamps, "
+                   "or 'first'")
     p.add_argument("--target-layout", help="session layout (default: the detector layout's)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate of a new session (times)")
     p.add_argument("--ids", metavar="JSON", help="track / object id → person id (per camera or global)")
@@ -77,16 +91,49 @@ def _names(args, cameras) -> list[str]:
     return [Path(p).stem.removesuffix("_json") for p in args.paths]
 
 
+def _read_json(path: str, what: str):
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"import: {what} {path}: cannot read JSON ({type(exc).__name__}: {exc})") from None
+
+
 def _ids(args):
     if not args.ids:
         return None
-    raw = json.loads(Path(args.ids).read_text())
+    raw = _read_json(args.ids, "--ids")
 
-    def conv(d):
-        return {int(k): v for k, v in d.items()}
-    if all(isinstance(v, dict) for v in raw.values()):
-        return {c: conv(d) for c, d in raw.items()}
-    return conv(raw)
+    def conv(d, where):
+        out = {}
+        for k, v in d.items():
+            try:
+                out[int(k)] = v if isinstance(v, dict) else str(v)
+            except ValueError:
+                raise InputError(f"import: --ids {args.ids}: {where}key {k!r} is not an integer track id") from None
+        return out
+    if not isinstance(raw, dict):
+        raise InputError(f"import: --ids {args.ids}: expected a JSON object track id → person (or camera → that)")
+    if raw and all(isinstance(v, dict) for v in raw.values()):
+        return {c: conv(d, f"camera {c!r}: ") for c, d in raw.items()}
+    return conv(raw, "")
+
+
+def _time_offset(arg: str):
+    if arg == "first":
+        return "first"
+    try:
+        return float(arg)
+    except ValueError:
+        raise InputError(f"import: --time-offset {arg!r}: expected seconds or 'first'") from None
+
+
+def _image_ids(args):
+    if not args.images:
+        return None
+    raw = _read_json(args.images, "--images")
+    if not isinstance(raw, (list, dict)):
+        raise InputError(f"import: --images {args.images}: expected a JSON list of images or a COCO annotation file")
+    return raw
 
 
 def _root_offset(arg):
@@ -126,15 +173,18 @@ def _import_keypoints(args, base):
 
         cams = read_calibration(args.calibration)
     names = _names(args, [c.name for c in cams] if base is not None else cams.names)
+    extra = {} if args.max_empty_frames is None else {"max_empty_frames": args.max_empty_frames}
     kp = read_keypoints(dict(zip(names, args.paths)), layout=args.layout, frontend=args.kind,
                         target_layout=args.target_layout, ids=_ids(args),
                         max_people=1 if (args.person or not args.ids) else None, person=args.person or "person0",
-                        allow_pickle=args.allow_pickle)
+                        image_ids=_image_ids(args), frames=args.frames, allow_pickle=args.allow_pickle, **extra)
+    info = {"frame_images": {c: list(v) for c, v in kp.frame_images.items()}} if kp.frame_images else {}
     if base is not None:
         uv, conf = kp.reindex(base.camera_names, base.people, base.n_frames)
-        return dataclasses.replace(base, layout=kp.layout, uv=uv, conf=conf, contact=None)
+        return dataclasses.replace(base, layout=kp.layout, uv=uv, conf=conf, contact=None,
+                                   info=dict(base.info, **info))
     times = np.arange(kp.n_frames) / args.fps
-    return from_frontends(cams, keypoints=kp, times=times, info={"fps": args.fps})
+    return from_frontends(cams, keypoints=kp, times=times, info=dict({"fps": args.fps}, **info))
 
 
 def _add_records(args, base):
@@ -175,7 +225,8 @@ def _add_records(args, base):
     cams = list(base.cameras)
     if kind == "droid":
         for cam, path in zip(names, args.paths):
-            tr = read_trajectory(path, camera=cam, quat_order=args.quat_order, times=base.times, n_frames=base.n_frames)
+            tr = read_trajectory(path, camera=cam, quat_order=args.quat_order, times=base.times, n_frames=base.n_frames,
+                                 time_offset=_time_offset(args.time_offset), allow_pickle=args.allow_pickle)
             i = base.camera_names.index(cam)
             poses = tuple(p for p in cams[i].poses if p.source != "slam") + (tr.poses,)
             cams[i] = dataclasses.replace(cams[i], poses=poses, static=cams[i].static and not tr.poses.per_frame)
@@ -200,8 +251,12 @@ def _add_records(args, base):
     elif kind == "imu":
         for cam, path in zip(names, args.paths):
             i = base.camera_names.index(cam)
+            cols = None
+            if args.columns:
+                cols = [c.strip() or None for c in args.columns.split(",")]
             g = read_gravity(path, camera=cam, c_R_imu=args.c_R_imu, convention=args.convention,
-                             static=cams[i].static, times=base.times, n_frames=base.n_frames)
+                             static=cams[i].static, times=base.times, n_frames=base.n_frames, columns=cols,
+                             time_offset=_time_offset(args.time_offset))
             cams[i] = dataclasses.replace(cams[i], gravity=g.gravity, gravity_sigma=g.sigma)
     return dataclasses.replace(base, cameras=tuple(cams), depth=tuple(new["depth"]))
 

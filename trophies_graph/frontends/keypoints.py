@@ -465,7 +465,13 @@ def sniff_layout(x, fe: str = "keypoints", allow_pickle: bool = False) -> str:
         x = load_file(files[0], fe) if files else []
     inst = _first_instance(x)
     if inst is None:
-        raise FrontendError(fe, "layout", "no detection to tell the layout from", "pass layout=…")
+        what = (f"a dict with keys {sorted(map(str, x))[:8]}" if isinstance(x, Mapping)
+                else f"a list of {len(x)} entries" if isinstance(x, (list, tuple)) else type(x).__name__)
+        raise FrontendError(fe, "layout", f"no detection with keypoints to tell the layout from (got {what})",
+                            "pass detections (COCO / AlphaPose results, mmpose / OpenPose files), or the layout "
+                            "(layout=…, import --layout)")
+    if isinstance(inst, Mapping) and inst.get("keypoints", 0) is None:
+        raise FrontendError(fe, "keypoints", "the first detection's keypoints are null", "pass the detector's keypoints")
     try:
         if isinstance(inst, np.ndarray):
             n = inst.shape[-2]
@@ -478,13 +484,13 @@ def sniff_layout(x, fe: str = "keypoints", allow_pickle: bool = False) -> str:
             n = kp.shape[0] if kp.ndim == 2 else kp.size // 3
     except (TypeError, ValueError, KeyError, IndexError) as exc:
         raise FrontendError(fe, "layout", f"cannot count the keypoints of the first detection ({exc})",
-                            "pass layout=…") from None
+                            "pass numeric keypoints, or the layout (layout=…, import --layout)") from None
     table = {17: "coco17", 26: "halpe26", 133: "coco_wholebody", 18: "coco18"}
     if n in table:
         return table[n]
     raise FrontendError(fe, "layout", f"{n} keypoints per detection"
                         + (" (OpenPose body25 or body25b)" if n == 25 else ""),
-                        f"pass the layout explicitly (one of {', '.join(NATIVE_LAYOUTS)})")
+                        f"pass the layout explicitly (layout=…, import --layout; one of {', '.join(NATIVE_LAYOUTS)})")
 
 
 def _first_instance(x, depth: int = 0):

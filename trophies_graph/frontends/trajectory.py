@@ -81,7 +81,7 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
                     convention: str | None = None, frames=None, timestamps=None, times=None,
                     n_frames: int | None = None, stride: int | None = None, t0: int = 0, tol: float | None = None,
                     sigma_rot: float = 0.5 * _DEG, sigma_trans: float | None = None, source: str = "slam",
-                    frame: str | None = None, time_offset=0.0) -> Trajectory:
+                    frame: str | None = None, time_offset=0.0, allow_pickle: bool = False) -> Trajectory:
     """A trajectory (array, tensor, file or DROID-SLAM reconstruction folder) → :class:`Trajectory`."""
     fe = frontend
     ts_col = None
@@ -97,7 +97,7 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
             frames = t0 + (stride or 1) * np.round(stamps).astype(np.int64)
         convention = convention or "w2c"
     elif isinstance(traj, (str, Path)):
-        traj = load_file(traj, fe)
+        traj = load_file(traj, fe, allow_pickle)
     if isinstance(traj, dict):  # DROID-SLAM's saved reconstruction (torch.save of a dict)
         if "poses" not in traj:
             raise FrontendError(fe, "trajectory", f"a dict without 'poses' (keys: {sorted(map(str, traj))})",

@@ -151,10 +151,11 @@ def read_openpose_json(path, layout: str = "body25b") -> np.ndarray:
 
 def read_openpose_folders(folders: Sequence, layout: str = "body25b", *, camera_names: Sequence[str] | None = None,
                           frames: slice | None = None, pattern: str = "*.json") -> OpenPoseDetections:
-    """Read one OpenPose JSON folder per camera (files in natural order of their names).
+    """Read one OpenPose JSON folder per camera (files in natural order of their names), or one
+    JSON file per camera (a one-frame take).
 
     ``camera_names`` default to the folder names without a ``_json`` suffix (``cam01_json`` →
-    ``cam01``). ``frames`` (a slice) keeps part of the take. Every camera must have the same
+    ``cam01``; a file's stem). ``frames`` (a slice) keeps part of the take. Every camera must have the same
     number of frames: a mismatch raises :class:`InputError` listing each folder's count. Returns
     :class:`OpenPoseDetections` (all detections kept; see the module docstring).
     """
@@ -166,17 +167,21 @@ def read_openpose_folders(folders: Sequence, layout: str = "body25b", *, camera_
     K = OPENPOSE_LAYOUTS[layout]
     assert len(LAYOUTS[layout]) == K
     if camera_names is None:
-        camera_names = [re.sub(r"_json$", "", f.name) for f in folders]
+        camera_names = [re.sub(r"_json$", "", f.stem if f.is_file() else f.name) for f in folders]
     camera_names = tuple(camera_names)
     if len(camera_names) != len(folders) or len(set(camera_names)) != len(camera_names):
         raise InputError(f"camera_names {list(camera_names)}: need one distinct name per folder ({len(folders)})")
     files = []
     for f in folders:
+        if f.is_file() and f.suffix.lower() == ".json":  # one OpenPose file: a one-frame camera
+            files.append([f])
+            continue
         if not f.is_dir():
-            raise InputError(f"{f}: no such OpenPose JSON folder")
+            raise InputError(f"{f}: no such OpenPose JSON folder or file; pass the --write_json folder (one JSON "
+                             "per frame) or one OpenPose JSON file per camera")
         fs = sorted(f.glob(pattern), key=_natural_key)
         if not fs:
-            raise InputError(f"{f}: no {pattern} files (expected one OpenPose JSON per frame)")
+            raise InputError(f"{f}: no {pattern} files (expected one OpenPose JSON per frame, or pass one JSON file)")
         if frames is not None:
             fs = fs[frames]
         files.append(fs)
