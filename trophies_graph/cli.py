@@ -24,6 +24,7 @@ BENCHMARKS = {
     "online": "trophies_graph.bench.online",
     "real-pose2sim": "trophies_graph.bench.real_pose2sim",
     "ablation": "trophies_graph.bench.ablation",
+    "frontends-real": "trophies_graph.bench.frontends_real",
 }
 
 
