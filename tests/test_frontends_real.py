@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from trophies_graph import cli
-from trophies_graph.frontends import FrontendError, read_gravity, read_keypoints, read_trajectory
+from trophies_graph.frontends import FrontendError, read_gravity, read_keypoints, read_pointmaps, read_trajectory
 from trophies_graph.frontends.imu import read_imu_table
 from trophies_graph.frontends.keypoints import _flat_keypoints, pick_detection
 from trophies_graph.io import read_openpose_folders
@@ -418,3 +418,46 @@ def test_imu_through_the_import_command(tmp_path, capsys):
     code, err = _import(["import", "imu", str(EUROC), "--base", str(base), "--camera", "int_cam01_img", "--columns", "a,b",
                          "--out", str(imu)], capsys)
     assert code == 2 and "columns" in err
+
+
+# ====================================================================== writers without a real file
+def test_cut3r_output_folder_as_its_demo_writes_it(tmp_path):
+    """CUT3R ``demo.py``: depth/, conf/, camera/<i>.npz (pose, intrinsics); points rebuilt in the
+    camera frame must reproject to their own grid pixels."""
+    rng = np.random.default_rng(0)
+    for sub in ("depth", "conf", "camera"):
+        (tmp_path / sub).mkdir()
+    K = np.array([[400.0, 0, 256], [0, 400.0, 192], [0, 0, 1]])
+    for i in range(2):
+        np.save(tmp_path / "depth" / f"{i:06d}.npy", rng.uniform(1, 3, (384, 512)).astype(np.float32))
+        np.save(tmp_path / "conf" / f"{i:06d}.npy", np.full((384, 512), 3.0, np.float32))
+        T = np.eye(4)
+        T[0, 3] = 0.1 * i
+        np.savez(tmp_path / "camera" / f"{i:06d}.npz", pose=T, intrinsics=K)
+    pm = read_pointmaps(tmp_path, views=[("c", 0), ("c", 1)], frontend="cut3r", original_size=(1024, 768), size=512,
+                        static=False)
+    P = pm.depth[0].values[1]
+    z = np.load(tmp_path / "depth" / "000001.npy").astype(np.float64)
+    assert np.abs(P[..., 2] - z).max() == 0.0
+    u = K[0, 0] * P[..., 0] / P[..., 2] + K[0, 2]
+    assert np.abs(u - np.arange(512)[None, :]).max() <= 1e-9
+    assert np.abs(pm.poses["c"].w_T_c[1, 0, 3] - 0.1) <= 1e-12
+
+
+def test_droid_torch_saved_reconstruction(tmp_path):
+    """DROID-SLAM ``demo.py`` ``save_reconstruction`` (torch.save of tstamps, poses world → camera)."""
+    torch = pytest.importorskip("torch")
+    rows = np.array([[float(v) for v in ln.split()] for ln in TUM.read_text().splitlines()
+                     if ln.strip() and not ln.startswith("#")])[:5]
+    M = np.tile(np.eye(4), (5, 1, 1))
+    M[:, :3, :3] = _quat_to_matrix(rows[:, 4:8])
+    M[:, :3, 3] = rows[:, 1:4]
+    W = np.linalg.inv(M)  # world → camera, as DROID stores video.poses
+    from scipy.spatial.transform import Rotation
+
+    poses = np.column_stack([W[:, :3, 3], Rotation.from_matrix(W[:, :3, :3]).as_quat()])
+    p = tmp_path / "recon.pth"
+    torch.save({"tstamps": torch.tensor([0.0, 3, 6, 9, 12]), "poses": torch.tensor(poses)}, p)
+    tr = read_trajectory(p, camera="c", n_frames=20)
+    assert np.array_equal(tr.poses.frames, [0, 3, 6, 9, 12])
+    assert np.abs(tr.poses.w_T_c - M).max() <= 1e-12

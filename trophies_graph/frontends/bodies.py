@@ -28,6 +28,26 @@ their origin (ours, and parameters exported by :mod:`trophies_graph.io.estimate_
 no default because a wrong one moves every body by ~20 cm. Then ``c_T_root = [R_go | transl + J₀]``
 and θ = the 23 body-pose rotations as axis-angle.
 
+Writers read (no real output file of these tools was found in a public repository; the keys and
+conventions are taken from the code that produces them):
+
+- 4D-Humans (shubham-goel/4D-Humans, commit 6ec79656a23c33237c724742ca2a0ec00b398b53):
+  ``hmr2/models/hmr2.py`` ``HMR2.forward`` → ``output['pred_cam']``, ``output['pred_smpl_params']``
+  (``global_orient`` (N, 1, 3, 3), ``body_pose`` (N, 23, 3, 3), ``betas`` (N, 10)); ``demo.py``
+  takes ``box_center``, ``box_size``, ``img_size`` from the ``ViTDetDataset`` batch and
+  ``hmr2/utils/renderer.py`` ``cam_crop_to_full`` (focal ``FOCAL_LENGTH / IMAGE_SIZE ·
+  max(img_size)``, principal point the image centre) is the conversion above. The demo saves no
+  parameter file: save ``out`` and the batch fields (e.g. ``torch.save``) for this adapter.
+- TRAM (yufu-wang/tram, commit 4861c112f3c148201326680a50c9199650da6088): ``scripts/estimate_humans.py``
+  ``np.save(f'{hps_folder}/hps_track_{k}.npy', results)`` with ``results`` from
+  ``lib/models/hmr_vimo.py`` ``HMR_VIMO.inference``: a dict of torch tensors ``pred_cam``,
+  ``pred_pose``, ``pred_shape``, ``pred_rotmat``, ``pred_trans``, ``frame`` (a pickled ``.npy``:
+  ``allow_pickle=True``, and torch to unpickle the tensors).
+- GVHMR (zju3dv/GVHMR, commit 44fbc1999dd57d2180e882c62c78d356d4c840d0): ``tools/demo/demo.py``
+  ``torch.save(pred, paths.hmr4d_results)`` with ``pred`` from
+  ``hmr4d/model/gvhmr/gvhmr_pl_demo.py`` ``DemoPL.predict``: ``smpl_params_incam`` = {k: v[0]}
+  of the network's SMPL-X camera-frame parameters (one row per video frame).
+
 Stated uncertainty (regressors give none; defaults are typical HMR2-class errors): root rotation
 ``rot_sigma`` (5°), translation ``xy_sigma`` (2 cm) across the ray and ``depth_sigma`` (10 %) of
 the depth along it, joint angles ``theta_sigma`` (0.08 rad), shape ``betas_sigma`` (0.5); each a

@@ -10,6 +10,15 @@ KITTI 80 m), or where ``valid`` (N, h, w) is False. Confidence: ``conf`` if give
 valid. ``to_image`` maps map pixels to original pixels; without it, ``original_size`` (W, H)
 gives the pure resize affine (maps are usually at the original size: identity).
 
+Writers read (no real output file was found in a public repository): ZoeDepth (isl-org/ZoeDepth,
+commit d87f17b2f5fdcb174cf4fb115491f4a6c60de152) ``zoedepth/utils/misc.py`` ``save_raw_16bit``:
+``(depth · 256).astype(np.uint16)`` saved as a PNG (truncation, so the read value is up to
+1/256 m short), ``infer_pil`` returns metres; Depth-Anything metric depth (LiheYoung/Depth-Anything,
+commit 1d03336771fe09c5398ffdd211441e33941a97dc) ``metric_depth/depth_to_pointcloud.py``: the
+model's ``metric_depth`` output in metres (it writes ``.ply`` point clouds, which are not read
+here; pass the depth array), and its vendored ``zoedepth/utils/misc.py`` has the same
+``save_raw_16bit``.
+
 The record is metric (``scale_known=True``) with the stated relative error ``rel_error``
 (fraction of the depth, after the view's scale; 5 % is typical of these models indoors — pass
 your own).

@@ -9,6 +9,16 @@ Fields read, one camera (one video) at a time:
   mask_logits (n, 1, h, w))`` — pass ``{obj_id: mask}`` dicts or ``(obj_ids, masks)`` pairs per
   frame (logits > 0 or bools); where objects overlap the first listed wins.
 
+Writers read (no real output file was found in a public repository): Grounded-SAM-2
+(IDEA-Research/Grounded-SAM-2, commit 2c0178f77480f4b07107bcbfa8573fb3db3ebee8)
+``grounded_sam2_tracking_demo_with_continuous_id.py``: per frame ``np.save(mask_data/mask_<frame>.npy,
+mask_img.astype(np.uint16))`` (object id per pixel) and ``json_data/mask_<frame>.json`` from
+``utils/mask_dictionary_model.py`` ``MaskDictionaryModel.to_dict`` (``labels`` by object id with
+``instance_id``, ``class_name``, box); SAM 2 (facebookresearch/sam2, commit
+2b90b9f5ceec907a1c18123530e92e794ad901a4) ``sam2/sam2_video_predictor.py``
+``propagate_in_video`` yields ``frame_idx, obj_ids, video_res_masks`` (logits at the video's
+resolution).
+
 Identities: object ids are per video. ``ids`` maps object id → session person id (dict, or dict
 camera → dict); unmapped objects are background. Without ``ids`` a person is ``str(obj_id)``.
 :func:`check_identities` then checks the mapping across views against the 2D keypoints (whose

@@ -22,6 +22,20 @@ and ``size`` (512 or 224) and it is computed by :func:`dust3r_affine`, DUSt3R's
 ``load_images`` rule with pixel centres aligned as PIL's resize aligns them. A pointmap without
 either is an error (its pixels cannot be placed in the original image).
 
+Writers read (no real output file was found in a public repository): DUSt3R (naver/dust3r,
+commit 4c24a6ebf04809f2cfe59915e51779c8984aaa40) ``dust3r/cloud_opt/base_opt.py`` /
+``optimizer.py``: ``get_pts3d()`` (world frame), ``get_im_poses()`` (camera → world),
+``get_focals()``, ``get_principal_points()``, ``im_conf``; ``dust3r/utils/image.py``
+``load_images`` for the resize (:func:`dust3r_affine`). MASt3R (naver/mast3r, commit
+f5209afc300cec36239a7ac992263f36847bbba0) ``mast3r/cloud_opt/sparse_ga.py``
+``SparseGAResult.get_im_poses / get_focals / get_principal_points / get_dense_pts3d`` (pass its
+``pts3d``, ``confs`` as arrays). CUT3R (CUT3R/CUT3R, commit 8bc15dc92a6d7fd92920b4ec81540d3dec7d3ecf)
+``demo.py`` writes an output folder: ``depth/<i:06d>.npy`` (h, w) the z of
+``pts3d_in_self_view``, ``conf/<i>.npy`` its ``conf_self``, ``camera/<i>.npz`` with ``pose``
+(4 × 4 camera → world) and ``intrinsics`` (3 × 3, focal and principal point ``(w // 2, h // 2)``
+in grid pixels) — :func:`read_cut3r_folder` turns it into camera-frame pointmaps
+(``X = (u − cₓ) z / f``, ``Y = (v − c_y) z / f`` at grid pixel (u, v)).
+
 Output (:class:`Pointmaps`): per camera a :class:`~trophies_graph.session.CameraPoses`
 (``source``, ``up_to_scale=True``, one shared ``frame`` id: one Sim(3) to the world for all),
 static (4×4) for a camera with one view, moving (N, 4, 4) with ``frames`` otherwise; per camera a
@@ -82,6 +96,48 @@ def dust3r_affine(width: int, height: int, size: int = 512, square_ok: bool = Fa
     return A, (2 * hw, 2 * hh)
 
 
+def read_cut3r_folder(folder, frontend: str = "cut3r") -> dict:
+    """CUT3R ``demo.py``'s output folder → {pts3d (N, h, w, 3) camera frame, conf (N, h, w),
+    im_poses (N, 4, 4) camera → world, focals (N, 2), pp (N, 2)} in grid pixels; views in the
+    order of the file numbers (``depth/000000.npy`` …)."""
+    from pathlib import Path
+
+    from trophies_graph.frontends._common import load_file
+    from trophies_graph.frontends.images import frame_index, image_key
+
+    fe, root = frontend, Path(folder)
+    depth_files = sorted((root / "depth").glob("*.npy"))
+    if not depth_files:
+        raise FrontendError(fe, str(root), "no depth/*.npy files", "pass CUT3R demo.py's output folder")
+    index, _ = frame_index([image_key(f.name) for f in depth_files], fe=fe, cam=str(root))
+    depth_files.sort(key=lambda f: index[image_key(f.name)])
+    pts, confs, poses, focals, pps = [], [], [], [], []
+    for f in depth_files:
+        z = as_float(load_file(f, fe), fe, str(f))
+        if z.ndim != 2:
+            raise FrontendError(fe, str(f), f"expected an h×w depth map, got shape {z.shape}", "pass CUT3R's depth/*.npy")
+        cf, cam = root / "conf" / f.name, root / "camera" / (f.stem + ".npz")
+        if not cam.is_file():
+            raise FrontendError(fe, str(cam), "missing (every depth map needs its camera file)", "pass the whole folder")
+        c = load_file(cam, fe)
+        T = as_float(pick(c, ("pose",), fe, f"{cam}.pose"), fe, f"{cam}.pose", (4, 4), dims="4×4", finite=True)
+        K = as_float(pick(c, ("intrinsics",), fe, f"{cam}.intrinsics"), fe, f"{cam}.intrinsics", (3, 3), dims="3×3",
+                     finite=True)
+        if K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise FrontendError(fe, f"{cam}.intrinsics", "non-positive focal", "pass CUT3R's estimated intrinsics")
+        h, w = z.shape
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        pts.append(np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=-1))
+        confs.append(as_float(load_file(cf, fe), fe, str(cf), (h, w), dims="h×w") if cf.is_file() else np.full((h, w), 2.0))
+        poses.append(T)
+        focals.append([K[0, 0], K[1, 1]])
+        pps.append([K[0, 2], K[1, 2]])
+    if len({p.shape for p in pts}) > 1:
+        raise FrontendError(fe, str(root), "depth maps of different sizes", "pass one CUT3R run")
+    return {"pts3d": np.stack(pts), "conf": np.stack(confs), "im_poses": np.stack(poses),
+            "focals": np.array(focals), "pp": np.array(pps)}
+
+
 def _from_object(scene):
     """Fields of a GlobalAligner-like object."""
     def get(name):
@@ -105,8 +161,8 @@ def read_pointmaps(output=None, *, views: Sequence, frontend: str = "dust3r", pt
                    allow_pickle: bool = False) -> Pointmaps:
     """A reconstruction → :class:`Pointmaps` (fields and conventions in the module docstring).
 
-    ``output``: a dict of the fields, its file (``.npz`` / ``.pt``), or a GlobalAligner-like
-    object; explicit keyword arrays override it. ``views``: (camera, frame) per image.
+    ``output``: a dict of the fields, its file (``.npz`` / ``.pt``), CUT3R's output folder
+    (:func:`read_cut3r_folder`; camera-frame points), or a GlobalAligner-like object; explicit keyword arrays override it. ``views``: (camera, frame) per image.
     ``original_size``: (W, H), or dict camera → (W, H). ``static``: None (a camera with one view
     is static), a bool, or dict camera → bool. ``sigma_trans``: pose translation σ in the
     reconstruction's units; default ``sigma_trans_rel`` × the spread of the camera centres."""
@@ -114,6 +170,11 @@ def read_pointmaps(output=None, *, views: Sequence, frontend: str = "dust3r", pt
     if fe not in FRONTENDS:
         raise FrontendError(fe, "frontend", f"unknown pointmap front-end {fe!r}", f"pass one of {', '.join(FRONTENDS)}")
     src, frame_id = source or fe, frame or (source or fe)
+    from pathlib import Path
+
+    if isinstance(output, (str, Path)) and Path(output).is_dir():  # CUT3R demo.py output folder
+        output = read_cut3r_folder(output, fe)
+        points_frame = "camera"
     out = maybe_load(output, fe, allow_pickle) if output is not None else {}
     if not isinstance(out, Mapping):
         out = _from_object(out) if hasattr(out, "get_pts3d") else None
