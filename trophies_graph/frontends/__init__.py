@@ -9,15 +9,15 @@ front-end, the field and the fix.
 ========================= ================================= =====================================
 module                    front-ends                        gives
 ========================= ================================= =====================================
-:mod:`.keypoints`         ViTPose, RTMPose/mmpose, OpenPose, :class:`Keypoints2D` (uv, conf)
+:mod:`.keypoints`         ViTPose, RTMPose/mmpose, OpenPose  :class:`Keypoints2D` (uv, conf)
                           AlphaPose, COCO results
 :mod:`.images`            per-image files                    image → frame index
 :mod:`.bodies`            HMR2.0/4D-Humans, TRAM, GVHMR      :class:`BodyViews` → ``BodyInit``
 :mod:`.pointmaps`         DUSt3R, MASt3R, MonST3R, CUT3R     :class:`Pointmaps` (poses, pointmaps)
-:mod:`.trajectory`        DROID-SLAM, DPVO, TUM, KITTI files :class:`Trajectory` (CameraPoses)
+:mod:`.trajectory`        DROID-SLAM, DPVO, TUM, KITTI       :class:`Trajectory` (CameraPoses)
 :mod:`.depth`             ZoeDepth, Depth-Anything metric    ``DepthSource(kind="depth")``
 :mod:`.masks`             Grounded-SAM-2, SAM 2, DEVA        :class:`Segmentation` → ``PersonMasks``
-:mod:`.imu`               Aria, phone IMUs, EuRoC CSVs       :class:`Gravity` (camera frame)
+:mod:`.imu`               Aria, phone apps, EuRoC CSVs       :class:`Gravity` (camera frame)
 ========================= ================================= =====================================
 
 :func:`from_frontends` (also ``Session.from_frontends``) assembles them with the cameras.
