@@ -23,20 +23,9 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from factors.jacobians import FactorShapeError, custom_factor
-
+from factors.jacobians import FactorShapeError, custom_factor, positive_sigma
 
 # --------------------------------------------------------------------------- input checks
-
-def _positive(x, name: str, factor: str) -> float:
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        raise FactorShapeError(f"{factor}: {name} must be a positive number, got {x!r}") from None
-    if not (np.isfinite(x) and x > 0):
-        raise FactorShapeError(f"{factor}: {name} must be positive and finite, got {x}")
-    return x
-
 
 def _array(x, shape, name: str, factor: str) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
@@ -98,7 +87,7 @@ def sim3_pose_factor(key_S: int, key_c: int, src_T_c, sigma_rot: float, sigma_tr
     """
     name = "sim3 pose factor"
     Rm, tm = rigid(src_T_c, "src_T_c", name)
-    sr, st = _positive(sigma_rot, "sigma_rot", name), _positive(sigma_trans, "sigma_trans", name)
+    sr, st = positive_sigma(sigma_rot, "sigma_rot", name), positive_sigma(sigma_trans, "sigma_trans", name)
 
     def evaluate(values, jacobians):
         RS, tS, s = _unpack_sim3(values.atSimilarity3(key_S))
@@ -141,7 +130,7 @@ def scaled_between_factor(key_S: int, key_c1: int, key_c2: int, src_T_rel, sigma
     """
     name = "scaled between factor"
     Rrel, trel = rigid(src_T_rel, "src_T_rel", name)
-    sr, st = _positive(sigma_rot, "sigma_rot", name), _positive(sigma_trans, "sigma_trans", name)
+    sr, st = positive_sigma(sigma_rot, "sigma_rot", name), positive_sigma(sigma_trans, "sigma_trans", name)
 
     def evaluate(values, jacobians):
         s = float(values.atSimilarity3(key_S).scale())
@@ -187,7 +176,7 @@ def log_depth_factor(key_c: int, key_logs: int, key_l: int, depth: float, sigma_
     name = "log depth factor"
     if not (np.isfinite(depth) and depth > 0):
         raise FactorShapeError(f"{name}: depth must be finite and > 0, got {depth!r}")
-    sig = _positive(sigma_rel, "sigma_rel", name)
+    sig = positive_sigma(sigma_rel, "sigma_rel", name)
     log_d = float(np.log(depth))
 
     def evaluate(values, jacobians):

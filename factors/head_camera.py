@@ -29,8 +29,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from factors.alignment import _positive
-from factors.jacobians import FactorShapeError, custom_factor
+from factors.jacobians import FactorShapeError, custom_factor, positive_sigma
 
 
 def _left_jacobian(w: np.ndarray) -> np.ndarray:
@@ -65,8 +64,8 @@ class HeadCameraFactor:
         self.n_theta = int(n_theta)
         self.chain = head_chain(parents, head)
         self.parents = np.asarray(parents, dtype=np.int64)
-        self.inv_sigma = 1.0 / np.r_[np.full(3, _positive(sigma_rot, "sigma_rot", name)),
-                                     np.full(3, _positive(sigma_trans, "sigma_trans", name))]
+        self.inv_sigma = 1.0 / np.r_[np.full(3, positive_sigma(sigma_rot, "sigma_rot", name)),
+                                     np.full(3, positive_sigma(sigma_trans, "sigma_trans", name))]
 
     def dims(self, n_betas: int) -> list[int]:
         return [6, len(self.active), int(n_betas), 6, 6]

@@ -82,3 +82,14 @@ def custom_factor(keys, rows: int, dims, evaluate, name: str, units=None) -> gts
         return check_residual(r, rows, name)
 
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(rows), keys, callback)
+
+
+def positive_sigma(x, name: str, factor: str) -> float:
+    """``x`` as a positive finite float, else :class:`FactorShapeError` naming ``factor`` and ``name``."""
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        raise FactorShapeError(f"{factor}: {name} must be a positive number, got {x!r}") from None
+    if not (np.isfinite(x) and x > 0):
+        raise FactorShapeError(f"{factor}: {name} must be positive and finite, got {x}")
+    return x

@@ -13,17 +13,17 @@ import gtsam
 import numpy as np
 import pytest
 
+from trophies_graph import keys as K
 from trophies_graph import synth
 from trophies_graph.body.builtin import BuiltinBody
+from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
-from trophies_graph import keys as K
 from trophies_graph.geometry import rotation_between
+from trophies_graph.graph.builder import build_problem
 from trophies_graph.init import initialize
 from trophies_graph.init.floor import fit_floor
 from trophies_graph.init.world import floor_height_scale, initialize_world
-from trophies_graph.config import ProblemConfig
-from trophies_graph.graph.builder import build_problem
 from trophies_graph.metrics import align_cameras
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.synth.scene import head_T_camera

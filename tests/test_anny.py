@@ -19,8 +19,8 @@ from trophies_graph.body.anny import PHENOTYPES, REFERENCE_BETAS, AnnyBody  # no
 from trophies_graph.body.kinematics import forward_kinematics  # noqa: E402
 from trophies_graph.body.layouts import LAYOUTS, layout_names  # noqa: E402
 from trophies_graph.body.model import SMPL24_JOINTS, upright_rotation  # noqa: E402
-from trophies_graph.geometry import exp_so3  # noqa: E402
 from trophies_graph.errors import InputError  # noqa: E402
+from trophies_graph.geometry import exp_so3  # noqa: E402
 
 N_CASES = 100
 MAX_ANGLE = 0.8  # rad per joint

@@ -8,13 +8,13 @@ import gtsam
 import numpy as np
 import pytest
 
+from trophies_graph import keys as K
 from trophies_graph import synth
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import active_theta
+from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
-from trophies_graph import keys as K
-from trophies_graph.config import ProblemConfig
 from trophies_graph.graph.builder import build_problem
 from trophies_graph.graph.projector import PersonProjector
 from trophies_graph.init import initial_estimate, initialize

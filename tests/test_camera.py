@@ -6,8 +6,8 @@ import cv2
 import gtsam
 import numpy as np
 import pytest
-from tests.conftest import assert_jac_close, num_jac, num_jac_pose
 
+from tests.conftest import assert_jac_close, num_jac, num_jac_pose
 from trophies_graph.camera import (
     Intrinsics,
     intrinsics_array,

@@ -14,13 +14,12 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.conftest import look_at
 from trophies_graph.body.layouts import LAYOUTS
 from trophies_graph.camera import Intrinsics
 from trophies_graph.errors import InputError
 from trophies_graph.io import Calibration, write_calibration_toml
 from trophies_graph.session import Session, apply_affine
-
-from tests.conftest import look_at
 
 DEMO = Path(__file__).parent / "data" / "pose2sim_demo"
 VIDEOS = [DEMO / "videos_single_person" / f"cam0{i}.mp4" for i in range(1, 5)]

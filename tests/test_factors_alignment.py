@@ -10,8 +10,7 @@ import pytest
 
 from factors.alignment import log_depth_factor, scaled_between_factor, sim3_pose_factor
 from factors.jacobians import FactorShapeError
-from factors.plane import (PlaneContactBlock, plane_from_nd, plane_normal_prior, plane_to_nd,
-                           signed_height)
+from factors.plane import PlaneContactBlock, plane_from_nd, plane_normal_prior, plane_to_nd, signed_height
 from tests.factor_contract import check_factor
 
 S_ = gtsam.symbol_shorthand.S

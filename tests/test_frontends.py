@@ -12,13 +12,30 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_frontends_native import (detector_frames, droid_rows, dust3r_output, hmr2_output,
-                                         metric_depth_maps, segmenter_labels, specific_force)
+from tests.test_frontends_native import (
+    detector_frames,
+    droid_rows,
+    dust3r_output,
+    hmr2_output,
+    metric_depth_maps,
+    segmenter_labels,
+    specific_force,
+)
 from trophies_graph import synth
-from trophies_graph.geometry import exp_so3, log_so3
-from trophies_graph.frontends import (FrontendError, body_views, dust3r_affine, from_frontends, read_depth,
-                                      read_gravity, read_keypoints, read_masks, read_pointmaps, read_trajectory)
+from trophies_graph.frontends import (
+    FrontendError,
+    body_views,
+    dust3r_affine,
+    from_frontends,
+    read_depth,
+    read_gravity,
+    read_keypoints,
+    read_masks,
+    read_pointmaps,
+    read_trajectory,
+)
 from trophies_graph.frontends._common import as_float
+from trophies_graph.geometry import exp_so3, log_so3
 from trophies_graph.session import Session, apply_affine
 from trophies_graph.solvers.batch import SolverConfig, solve
 

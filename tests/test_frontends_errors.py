@@ -9,8 +9,18 @@ import torch
 from tests.test_frontends_native import detector_frames, droid_rows, dust3r_output, hmr2_output
 from trophies_graph import synth
 from trophies_graph.errors import InputError
-from trophies_graph.frontends import (FrontendError, Trajectory, body_views, from_frontends, read_depth, read_gravity,
-                                      read_keypoints, read_masks, read_pointmaps, read_trajectory)
+from trophies_graph.frontends import (
+    FrontendError,
+    Trajectory,
+    body_views,
+    from_frontends,
+    read_depth,
+    read_gravity,
+    read_keypoints,
+    read_masks,
+    read_pointmaps,
+    read_trajectory,
+)
 from trophies_graph.session import CameraPoses
 
 

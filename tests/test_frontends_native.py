@@ -16,10 +16,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from trophies_graph import synth
-from trophies_graph.geometry import exp_so3
 from trophies_graph.camera import project
 from trophies_graph.frontends import dust3r_affine, read_pointmaps
 from trophies_graph.frontends.keypoints import NATIVE_LAYOUTS
+from trophies_graph.geometry import exp_so3
 from trophies_graph.session import apply_affine
 
 HMR2_F, HMR2_CROP = 5000.0, 256.0

@@ -13,15 +13,29 @@ import numpy as np
 import pytest
 
 from trophies_graph.body.layouts import LAYOUTS
-from trophies_graph.geometry import exp_so3
 from trophies_graph.camera import Intrinsics, project
 from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack
+from trophies_graph.geometry import exp_so3
 from trophies_graph.io import (
-    Calibration, check_image_size, check_same_cameras, export_smpl_params, load_smpl_params, match_cameras,
-    read_calibration, read_calibration_toml, read_openpose_folders, read_openpose_json, read_pose2sim_trial, read_qca,
+    Calibration,
+    check_image_size,
+    check_same_cameras,
+    export_smpl_params,
+    load_smpl_params,
+    match_cameras,
+    read_calibration,
+    read_calibration_toml,
+    read_openpose_folders,
+    read_openpose_json,
+    read_pose2sim_trial,
+    read_qca,
     read_trc,
-    smpl_to_w_T_root, to_session, w_T_root_to_smpl, write_calibration_toml, write_trc,
+    smpl_to_w_T_root,
+    to_session,
+    w_T_root_to_smpl,
+    write_calibration_toml,
+    write_trc,
 )
 
 DEMO = Path(__file__).parent / "data" / "pose2sim_demo"

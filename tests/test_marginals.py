@@ -7,17 +7,22 @@ import gtsam
 import numpy as np
 import pytest
 
+from trophies_graph import keys as K
 from trophies_graph import synth
 from trophies_graph.bench import covariance as bench
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.errors import InputError
-from trophies_graph import keys as K
 from trophies_graph.graph.builder import build_problem
 from trophies_graph.init import initialize
 from trophies_graph.solvers.batch import solve
-from trophies_graph.solvers.marginals import (BatchCovariances, isam_from_problem, isam_replay,
-                                              newest_frame_keys, online_marginals)
+from trophies_graph.solvers.marginals import (
+    BatchCovariances,
+    isam_from_problem,
+    isam_replay,
+    newest_frame_keys,
+    online_marginals,
+)
 
 T = 24
 

@@ -10,12 +10,12 @@ import gtsam
 import numpy as np
 import pytest
 
+from trophies_graph import keys as K
 from trophies_graph import synth
 from trophies_graph.body.builtin import BuiltinBody
+from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
-from trophies_graph import keys as K
-from trophies_graph.config import ProblemConfig
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator
 

@@ -119,7 +119,7 @@ def test_prepared_paths_agree(builtin_body, rig):
     small = project_prepared(body, roots[:2], theta[:2], ia, cams)
     again = project_prepared(body, roots[1:3], theta[1:3], ia, cams, out=small)
     assert again is small
-    short = body.project(roots[1:3], theta[1:3], ia, cams)
+    short = project_prepared(body, roots[1:3], theta[1:3], ia, cams)
     for name in ("uv", "valid", "d_root", "d_theta", "d_beta", "d_cam"):
         stacked = np.concatenate([getattr(r, name) for r in ref])
         assert np.array_equal(getattr(big, name), stacked), name

@@ -14,13 +14,17 @@ import numpy as np
 import pytest
 
 from trophies_graph.body.kinematics import forward_kinematics
-from trophies_graph.errors import InputError
 from trophies_graph.body.layouts import LIMBS, layout_names
 from trophies_graph.config import ProblemConfig
+from trophies_graph.errors import InputError
 from trophies_graph.init.bodyfit import rest_keypoints
 from trophies_graph.init.floor import floor_from_keypoints
 from trophies_graph.init.selfcal import (
-    SelfCalibration, SelfCalibrationWarning, calibrated_session, compare_to_calibration, self_calibrate,
+    SelfCalibration,
+    SelfCalibrationWarning,
+    calibrated_session,
+    compare_to_calibration,
+    self_calibrate,
 )
 from trophies_graph.init.world import model_bone_scale, stature
 from trophies_graph.metrics import align_cameras

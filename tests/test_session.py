@@ -14,7 +14,6 @@ import pytest
 
 import trophies_graph.folder_store as store
 import trophies_graph.session as session_mod
-from trophies_graph.session.fields import equal
 from trophies_graph.body.layouts import LAYOUTS
 from trophies_graph.camera import Intrinsics
 from trophies_graph.errors import InputError
@@ -29,6 +28,7 @@ from trophies_graph.session import (
     apply_affine,
     resize_affine,
 )
+from trophies_graph.session.fields import equal
 
 T, H, K = 6, 2, len(LAYOUTS["coco17"])
 

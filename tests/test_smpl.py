@@ -18,8 +18,13 @@ import pytest
 from trophies_graph.body.layouts import CANONICAL_KEYPOINTS, LAYOUTS
 from trophies_graph.body.model import SMPL24_JOINTS
 from trophies_graph.body.smpl import (
-    APPROXIMATE_FACE, MIN_WEIGHT, SMPL_VERTEX_IDS, SMPLX_STATIC_LANDMARKS, SMPLX_VERTEX_IDS,
-    SMPLBody, read_model_file,
+    APPROXIMATE_FACE,
+    MIN_WEIGHT,
+    SMPL_VERTEX_IDS,
+    SMPLX_STATIC_LANDMARKS,
+    SMPLX_VERTEX_IDS,
+    SMPLBody,
+    read_model_file,
 )
 from trophies_graph.errors import InputError
 

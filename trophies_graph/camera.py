@@ -29,8 +29,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from trophies_graph.geometry import check_poses, exp_so3, log_so3
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.geometry import check_poses, exp_so3, log_so3
 
 
 @dataclass(frozen=True)

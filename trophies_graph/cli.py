@@ -13,7 +13,14 @@ import json
 import sys
 from pathlib import Path
 
+from trophies_graph import demo, evaluate, synth
+from trophies_graph.body import load_model
+from trophies_graph.config import ProblemConfig
+from trophies_graph.detect.command import add_parser as add_detect_parser  # trophies-graph detect
 from trophies_graph.errors import TrophiesGraphError
+from trophies_graph.frontends import cli as frontends_cli  # trophies-graph import (logic in frontends)
+from trophies_graph.session import Session
+from trophies_graph.solvers.batch import SolverConfig, solve
 
 #: bench name → module exposing ``run(quick: bool) -> dict`` and ``format_table(dict) -> str``.
 BENCHMARKS = {
@@ -54,37 +61,26 @@ def _cmd_bench(args) -> None:
 
 
 def _cmd_synth(args) -> None:
-    from trophies_graph import synth
-
     scene = synth.generate(args.preset, seed=args.seed, frames=args.frames)
     out = Path(args.out)
     scene.save(out)
     print(f"wrote {args.preset} (seed {args.seed}, {scene.session.n_frames} frames, "
           f"{scene.session.n_cameras} cameras, {scene.session.n_people} people) to {out}")
     if args.png:
-        from trophies_graph.viz.plots import scene_figure
+        from trophies_graph.viz.plots import scene_figure  # matplotlib only when a picture is asked for
 
         print(f"wrote {scene_figure(scene, args.png)}")
 
 
 def _cmd_eval(args) -> None:
-    from trophies_graph import evaluate
-
     evaluate.main(args.estimate, args.ground_truth, json_path=args.json)
 
 
 def _cmd_demo(args) -> None:
-    from trophies_graph import demo
-
     demo.main(args.out, seed=args.seed, frames=args.frames)
 
 
 def _cmd_solve(args) -> None:
-    from trophies_graph.body import load_model
-    from trophies_graph.config import ProblemConfig
-    from trophies_graph.session import Session
-    from trophies_graph.solvers.batch import SolverConfig, solve
-
     session = Session.load(args.session)
     cfg = SolverConfig(ProblemConfig(per_frame=args.per_frame, cameras=args.cameras,
                                      sigma_px=args.sigma_px), optimizer=args.optimizer)
@@ -143,13 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=_cmd_eval)
 
-    from trophies_graph.frontends import cli as frontends_cli  # trophies-graph import (logic in frontends)
-
     p = sub.add_parser("import", help="front-end outputs (ViTPose, HMR2, DUSt3R, DROID, ...) into a session")
     frontends_cli.add_arguments(p)
     p.set_defaults(func=lambda a: print(frontends_cli.run_import(a)))
-
-    from trophies_graph.detect.command import add_parser as add_detect_parser  # trophies-graph detect
 
     add_detect_parser(sub)
     return parser

@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 
 from trophies_graph import synth
-from trophies_graph.evaluate import evaluate
 from trophies_graph.config import ProblemConfig
+from trophies_graph.evaluate import evaluate
 from trophies_graph.init import initial_estimate
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.viz.plots import trajectories_and_errors

@@ -39,8 +39,8 @@ import time
 import numpy as np
 
 from trophies_graph import synth
-from trophies_graph.evaluate import evaluate
 from trophies_graph.config import ProblemConfig
+from trophies_graph.evaluate import evaluate
 from trophies_graph.init import initial_estimate
 from trophies_graph.solvers.batch import SolverConfig, solve
 

@@ -41,11 +41,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from trophies_graph import synth
 from trophies_graph import keys as K
+from trophies_graph import synth
 from trophies_graph.config import ProblemConfig
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.marginals import BatchCovariances, isam_replay
+from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator
 
 SEEDS = tuple(range(20))
 CALIBRATION_SEEDS = (1000, 1001, 1002)    # disjoint from the evaluation seeds
@@ -250,8 +251,6 @@ def newest_query_ms(result, cov: BatchCovariances) -> float:
 def online_newest_ms(frames: int = 100, cameras: str = "frozen", seed: int = 0) -> tuple[float, float]:
     """(median, p95) ms of the newest frame's root + θ covariance query on the online estimator
     (``OnlineEstimator``, warm-up 30 frames), right after each ``add_frame``; static4, ``frames``."""
-    from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator
-
     sc = synth.generate("static4", seed, frames=frames, outlier_rate=0.0, miss_rate=0.0)
     est = OnlineEstimator.from_session(sc.session, config=OnlineConfig(cameras=cameras))
     ms = []

@@ -29,8 +29,8 @@ from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import prepare_body
 from trophies_graph.body.model import upright_rotation
 from trophies_graph.body.projection import project_body, project_prepared
-from trophies_graph.geometry import exp_so3
 from trophies_graph.camera import Intrinsics, intrinsics_array
+from trophies_graph.geometry import exp_so3
 
 TARGETS = {"fk_single_us": 80.0, "fk_batched_us_per_frame": 25.0}
 LAYOUT = "coco23"

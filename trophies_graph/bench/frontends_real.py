@@ -21,6 +21,11 @@ import time
 import tracemalloc
 from pathlib import Path
 
+from trophies_graph import cli
+from trophies_graph.errors import InputError
+from trophies_graph.frontends import read_keypoints
+from trophies_graph.session import Session
+
 ROOT = Path(__file__).resolve().parents[2]
 COCO4 = ROOT / "tests" / "data" / "frontends" / "mmpose_coco" / "test_coco.json"
 CALIB = ROOT / "tests" / "data" / "pose2sim_demo" / "calibration" / "Calib_scene.toml"
@@ -46,11 +51,6 @@ def _measure(fn):
 
 
 def run(quick: bool = False) -> dict:
-    from trophies_graph import cli
-    from trophies_graph.errors import InputError
-    from trophies_graph.frontends import read_keypoints
-    from trophies_graph.session import Session
-
     res: dict = {"images": 4, "max_image_id": 197388}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -26,10 +26,10 @@ import time
 
 import numpy as np
 
-from trophies_graph import synth
-from trophies_graph.evaluate import evaluate
 from trophies_graph import keys as K
+from trophies_graph import synth
 from trophies_graph.config import ProblemConfig
+from trophies_graph.evaluate import evaluate
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator, run_session
 

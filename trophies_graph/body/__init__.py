@@ -6,6 +6,7 @@ or a path to a SMPL / SMPL-H / SMPL-X ``.pkl`` / ``.npz`` file.
 
 from pathlib import Path
 
+from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.layouts import CANONICAL_KEYPOINTS, JOINTS_LAYOUT, LAYOUTS, layout_names
 from trophies_graph.body.model import (
     SMPL24_JOINTS,
@@ -15,23 +16,20 @@ from trophies_graph.body.model import (
     LinearBodyModel,
     upright_rotation,
 )
+from trophies_graph.body.smpl import SMPLBody
 from trophies_graph.errors import InputError
 
 
 def load_model(name_or_path: str = "builtin", **kwargs) -> BodyModel:
     """A body model by name (``builtin``, ``anny``) or from a SMPL-family model file."""
     if name_or_path == "builtin":
-        from trophies_graph.body.builtin import BuiltinBody
-
         return BuiltinBody(**kwargs)
     if name_or_path == "anny":
-        from trophies_graph.body.anny import AnnyBody
+        from trophies_graph.body.anny import AnnyBody  # optional extra: imports torch only when asked for
 
         return AnnyBody(**kwargs)
     path = Path(name_or_path)
     if path.suffix in (".pkl", ".npz"):
-        from trophies_graph.body.smpl import SMPLBody
-
         return SMPLBody.from_file(path, **kwargs)
     raise InputError(
         f"unknown body model {name_or_path!r}; use 'builtin', 'anny' or a path to a SMPL/SMPL-X .pkl/.npz file"

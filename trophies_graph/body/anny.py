@@ -63,7 +63,7 @@ through Anny's own code) are one-sided there. Results per β are cached (LRU of 
 **Cost and cache.** ``import trophies_graph.body.anny`` imports neither torch nor anny;
 ``AnnyBody()`` imports anny (≈3–4 s with torch and warp); the Anny model is built on first use
 (:meth:`AnnyBody.load`) and shared by the instances of a process. The first build on a machine runs
-``anny.Anny()`` from its source data (measured 60–85 s on 2 shared cores, peak ≈1.8 GB RAM) and
+``anny.Anny()`` from its source data (about a minute, peak ≈1.8 GB RAM; docs/DECISIONS.md) and
 writes ≈790 MB to the cache directory: ``$ANNY_CACHE_DIR`` if set, else
 ``$XDG_CACHE_HOME/trophies_graph/anny`` (``~/.cache/trophies_graph/anny``). Only the 51 MB compact
 file is needed afterwards, so the files this first build created besides it are deleted (files
@@ -84,10 +84,11 @@ from pathlib import Path
 
 import numpy as np
 
-from trophies_graph.body.layouts import JOINTS_LAYOUT
+from trophies_graph.body.layouts import JOINTS_LAYOUT, layout_names
 from trophies_graph.body.model import SMPL24_JOINTS, SMPL24_PARENTS, BodyModel, KeypointMap
-from trophies_graph.geometry import check_poses, exp_so3, log_so3
+from trophies_graph.body.smpl import APPROXIMATE_FACE
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.geometry import check_poses, exp_so3, log_so3
 
 #: Anny's phenotype parameters, in the order of β.
 PHENOTYPES: tuple[str, ...] = ("gender", "age", "muscle", "weight", "height", "proportions")
@@ -374,8 +375,6 @@ class _AnnyCore:
         self.base_entries = {name: np.flatnonzero(self.entry_base == p) for p, name in enumerate(self.base_names)}
 
         # ---- canonical keypoint name -> [(base name, coefficient)]
-        from trophies_graph.body.smpl import APPROXIMATE_FACE
-
         self.keypoints: dict[str, list[tuple[str, float]]] = {n: [(n, 1.0)] for n in self.base_names}
         for name in APPROXIMATE_KEYPOINTS:
             self.keypoints[name] = [(b, float(c)) for b, c in APPROXIMATE_FACE[name].items()]
@@ -622,8 +621,6 @@ class AnnyBody(BodyModel):
             out = core.model(pose_parameters=torch.from_numpy(pose).to(dt),
                              phenotype_kwargs=torch.from_numpy(b).to(dt), pose_parameterization="local-ref")
             kp = core.coco_regressor(out).cpu().numpy().astype(np.float64)
-        from trophies_graph.body.layouts import layout_names
-
         order = [core.coco_labels.index(n) for n in layout_names("coco23")]
         bp = out["bone_poses"].cpu().numpy().astype(np.float64)
         return {

@@ -41,8 +41,8 @@ import numpy as np
 from numba import njit
 
 from trophies_graph.body.model import BodyModel, check_parents
-from trophies_graph.geometry import ORTHO_TOL, check_poses, exp_jl_kernel, pose_code_kernel
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.geometry import ORTHO_TOL, check_poses, exp_jl_kernel, pose_code_kernel
 
 # ---------------------------------------------------------------------------------- kernels
 
@@ -311,12 +311,6 @@ class BodyKernel:
         self.floats = ro(np.concatenate([self.rel.ravel(), self.drel.ravel(), self.att_w,
                                          self.att_off.ravel(), self.att_doff.ravel()]))
 
-    # constants in the order fk_frame_kernel takes them
-    @property
-    def fk_args(self) -> tuple:
-        return (self.parents, self.rel, self.drel, self.att_kp, self.att_joint, self.att_w,
-                self.att_off, self.att_doff, self.ch_ptr, self.ch_joint, self.ch_slot)
-
     def check_inputs(self, w_T_root, theta) -> tuple[np.ndarray, np.ndarray]:
         """Validated (T,4,4) root poses and (T, 3(J−1)) joint rotations (InputError otherwise).
 
@@ -348,13 +342,6 @@ class BodyKernel:
         if not jacobians:
             return Kinematics(points, joints, rotations, names=self.names)
         return Kinematics(points, joints, rotations, d_root, d_theta, d_beta, self.names)
-
-    def project(self, w_T_root, theta, intrinsics, w_T_c, jacobians: bool = True, out=None,
-                threads: int | None = None):
-        """Shorthand for :func:`trophies_graph.body.projection.project_prepared` on this body."""
-        from trophies_graph.body.projection import project_prepared
-
-        return project_prepared(self, w_T_root, theta, intrinsics, w_T_c, jacobians, out, threads)
 
 
 _CACHE: "weakref.WeakKeyDictionary[BodyModel, OrderedDict]" = weakref.WeakKeyDictionary()

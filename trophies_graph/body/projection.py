@@ -41,10 +41,9 @@ from numba.extending import intrinsic
 
 from trophies_graph.body.kinematics import BodyKernel, fk_frame_kernel, prepare_body, unpack_constants
 from trophies_graph.body.model import BodyModel
-from trophies_graph.geometry import ORTHO_TOL, as_pose_array, check_poses, pose_code_kernel
 from trophies_graph.camera import intrinsics_array, project_point_scalar
 from trophies_graph.errors import InputError
-
+from trophies_graph.geometry import ORTHO_TOL, as_pose_array, check_poses, pose_code_kernel
 
 # ---------------------------------------------------------------------- streaming stores
 # The batched outputs (≈135 kB per frame for 4 cameras × 23 keypoints) do not fit in cache.
@@ -319,7 +318,7 @@ def _jacobian_arrays(T, C, K, NT, B):
     Large blocks (≥ RECYCLE_MIN_BYTES) are kept after use and handed out again once no array of
     an earlier result refers to them (its reference count shows only this cache): a fresh block
     of tens of MB is page-faulted in by the OS on every call, which costs more than the kernel
-    (measured 51 against 21 µs per frame for 300 frames). Results still alive are never
+    (docs/DECISIONS.md). Results still alive are never
     overwritten. :func:`release_buffers` drops the kept blocks.
     """
     n = T * C * K * 2

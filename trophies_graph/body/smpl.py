@@ -64,8 +64,8 @@ from pathlib import Path
 import numpy as np
 
 from trophies_graph.body.model import SMPL24_JOINTS, SMPL24_PARENTS, LinearBodyModel, check_parents
-from trophies_graph.geometry import check_poses, exp_so3, log_so3
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.geometry import check_poses, exp_so3, log_so3
 
 #: Skinning weights below this (after renormalising) are dropped from vertex keypoints.
 MIN_WEIGHT = 1e-4
@@ -571,10 +571,6 @@ class SMPLBody(LinearBodyModel):
     def root_offset(self, betas) -> np.ndarray:
         """J_abs_0(β) (3,): the root (pelvis) joint in the model frame, metres; ∂/∂β is root_dirs."""
         return self.root0 + self.root_dirs @ self.check_betas(betas)
-
-    def rest_vertices(self, betas) -> np.ndarray:
-        """Rest mesh v_template + shapedirs·β (V×3) in the model frame (root NOT at the origin)."""
-        return self.v_template + self.shapedirs @ self.check_betas(betas)
 
     # ----------------------------------------------------------------- SMPL parameters
 

@@ -6,6 +6,9 @@ import argparse
 
 import numpy as np
 
+from trophies_graph.detect.frontend import DETECTORS, detect_videos
+from trophies_graph.detect.pipeline import REPROJ_MIN_CONFIDENCE
+from trophies_graph.detect.video import FITS
 from trophies_graph.errors import InputError
 
 __all__ = ["add_parser", "parse_frames"]
@@ -26,9 +29,6 @@ def parse_frames(text: str | None) -> slice | None:
 
 
 def _cmd(args) -> None:
-    from trophies_graph.detect.frontend import detect_videos
-    from trophies_graph.detect.pipeline import REPROJ_MIN_CONFIDENCE
-
     res = detect_videos(args.videos, args.detector, args.calibration, camera_names=args.names,
                         frames=parse_frames(args.frames), fit=args.fit, mask_stride=args.mask_stride,
                         min_confidence=args.min_confidence, progress=not args.no_progress)
@@ -43,9 +43,6 @@ def _cmd(args) -> None:
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Add the ``detect`` subcommand to ``sub`` (an argparse subparsers object)."""
-    from trophies_graph.detect.frontend import DETECTORS
-    from trophies_graph.detect.video import FITS
-
     p = sub.add_parser("detect", help="run a 2D keypoint detector on synchronized videos, write a session")
     p.add_argument("videos", nargs="+", metavar="VIDEO", help="one video per camera, synchronized by frame")
     p.add_argument("--out", required=True, metavar="SESSION", help="session folder to write")

@@ -30,9 +30,13 @@ from typing import Callable, Sequence
 import numpy as np
 
 from trophies_graph.body.layouts import LAYOUTS
+from trophies_graph.camera import Intrinsics
 from trophies_graph.detect.protocol import Detector, check_detection, detector_name
 from trophies_graph.detect.video import FITS, SyncedVideos, frame_selection, image_map, open_videos
 from trophies_graph.errors import InputError, check_name
+from trophies_graph.io.calibration import Calibration, match_cameras, read_calibration
+from trophies_graph.io.openpose import OpenPoseDetections, to_session
+from trophies_graph.session import CameraInfo, PersonMasks, apply_affine, resize_affine
 
 __all__ = ["DETECTORS", "DetectionResult", "detect_videos", "detector_factory", "downsample_labels"]
 
@@ -111,17 +115,12 @@ def _in_image(uv: np.ndarray, size) -> np.ndarray:
 
 def _to_calibrated(uv: np.ndarray, video_to_image: np.ndarray, video_size, image_size) -> np.ndarray:
     """Video pixels (H, K, 2) → calibrated image pixels; NaN outside the video frame or the image."""
-    from trophies_graph.session import apply_affine
-
     out = apply_affine(video_to_image, uv)
     out[~(_in_image(uv, video_size) & _in_image(out, image_size))] = np.nan
     return out
 
 
 def _nominal_cameras(sv: SyncedVideos, names):
-    from trophies_graph.camera import Intrinsics
-    from trophies_graph.session import CameraInfo
-
     return tuple(CameraInfo(n, Intrinsics(max(v.width, v.height), max(v.width, v.height), 0.5 * (v.width - 1),
                                           0.5 * (v.height - 1), v.width, v.height))
                  for n, v in zip(names, sv.infos))
@@ -142,10 +141,6 @@ def detect_videos(videos: Sequence, detector="mediapipe", calibration=None, *, c
     :func:`~trophies_graph.io.openpose.to_session`. ``progress``: a tqdm bar on stderr.
     """
     from tqdm import tqdm
-
-    from trophies_graph.io.calibration import Calibration, match_cameras, read_calibration
-    from trophies_graph.io.openpose import OpenPoseDetections, to_session
-    from trophies_graph.session import PersonMasks, resize_affine
 
     if fit not in FITS:
         raise InputError(f"fit: one of {', '.join(FITS)}, got {fit!r}")

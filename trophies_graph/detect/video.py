@@ -25,6 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from trophies_graph.errors import InputError
+from trophies_graph.io.calibration import check_image_size
 
 __all__ = ["FITS", "SyncedVideos", "VideoInfo", "image_map", "open_videos", "frame_selection"]
 
@@ -105,8 +106,6 @@ def image_map(video: VideoInfo, calibration, camera: str, fit: str,
     ``calibration`` (a :class:`~trophies_graph.io.calibration.Calibration`), for ``fit`` in
     :data:`FITS` (see the module docstring); ``first_frame`` (BGR) is checked for dark bars under
     ``"letterbox"``. Raises :class:`InputError` naming the video and the calibration file."""
-    from trophies_graph.io.calibration import check_image_size
-
     if fit not in FITS:
         raise InputError(f"fit: one of {', '.join(FITS)}, got {fit!r}")
     k = calibration.intrinsics[calibration.index(camera)]

@@ -39,6 +39,7 @@ from trophies_graph.frontends.keypoints import DEFAULT_TARGET, NATIVE_LAYOUTS, K
 from trophies_graph.frontends.masks import Segmentation, check_identities, read_masks
 from trophies_graph.frontends.pointmaps import Pointmaps, dust3r_affine, read_pointmaps
 from trophies_graph.frontends.trajectory import Trajectory, read_trajectory
+from trophies_graph.session import CameraInfo, CameraPoses, DepthSource, Session
 
 __all__ = [
     "FrontendError", "from_frontends", "Keypoints2D", "read_keypoints", "NATIVE_LAYOUTS", "DEFAULT_TARGET",
@@ -58,8 +59,6 @@ def _as_list(x, kind):
 
 def _camera_infos(cameras):
     """CameraInfo records from CameraInfo / Calibration / {name: Intrinsics} / [(name, Intrinsics)]."""
-    from trophies_graph.session import CameraInfo, CameraPoses
-
     if hasattr(cameras, "names") and hasattr(cameras, "intrinsics") and hasattr(cameras, "w_T_c"):  # io.Calibration
         return [CameraInfo(n, k, True, (CameraPoses("rig", T, 1.0 * np.pi / 180, 0.02),))
                 for n, k, T in zip(cameras.names, cameras.intrinsics, cameras.w_T_c)]
@@ -99,8 +98,6 @@ def from_frontends(cameras, *, keypoints: Keypoints2D, bodies=None, pointmaps=No
     - ``people``: order of the H axis (default the keypoints'); ``n_frames`` default the
       keypoints'; ``times`` (T,) s; ``contact`` (T, H, K); ``info`` dict.
     """
-    from trophies_graph.session import Session
-
     if not isinstance(keypoints, Keypoints2D):
         raise FrontendError("session", "keypoints", f"expected Keypoints2D, got {type(keypoints).__name__}",
                             "pass keypoints=read_keypoints(...): a session needs 2D keypoints")
@@ -112,8 +109,6 @@ def from_frontends(cameras, *, keypoints: Keypoints2D, bodies=None, pointmaps=No
 
     extra_poses: dict[str, list] = {n: [] for n in names}
     new_intr: dict[str, Intrinsics] = {}
-    from trophies_graph.session import DepthSource
-
     depth_recs = _as_list(depth, DepthSource)
     for pm in _as_list(pointmaps, Pointmaps):
         for cam, rec in pm.poses.items():

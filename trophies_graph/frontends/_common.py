@@ -21,8 +21,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from trophies_graph.geometry import exp_so3
 from trophies_graph.errors import InputError
+from trophies_graph.geometry import exp_so3
 
 #: max |RᵀR − I| of an accepted rotation matrix (float32 network outputs are ≈ 1e-7 off).
 ROT_TOL = 1e-4

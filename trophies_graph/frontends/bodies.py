@@ -61,10 +61,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from trophies_graph.geometry import log_so3
-from trophies_graph.frontends._common import (FrontendError, as_float, as_int, maybe_load, pick,
-                                              rotation_matrices)
 from trophies_graph.body.model import N_THETA
+from trophies_graph.frontends._common import FrontendError, as_float, as_int, maybe_load, pick, rotation_matrices
+from trophies_graph.geometry import log_so3
 from trophies_graph.session import BodyInit
 
 _DEG = np.pi / 180.0

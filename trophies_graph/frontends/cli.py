@@ -37,10 +37,23 @@ from pathlib import Path
 
 import numpy as np
 
+from trophies_graph.body.smpl import SMPLBody
 from trophies_graph.errors import InputError
-from trophies_graph.frontends import (body_views, from_frontends, read_depth, read_gravity, read_keypoints,
-                                      read_masks, read_pointmaps, read_trajectory)
+from trophies_graph.frontends import (
+    body_views,
+    from_frontends,
+    read_depth,
+    read_gravity,
+    read_keypoints,
+    read_masks,
+    read_pointmaps,
+    read_trajectory,
+)
 from trophies_graph.frontends._common import FrontendError, load_file
+from trophies_graph.frontends.keypoints import Keypoints2D
+from trophies_graph.frontends.masks import check_identities
+from trophies_graph.io import read_calibration
+from trophies_graph.session import Session
 
 KEYPOINT_KINDS = ("vitpose", "rtmpose", "mmpose", "openpose", "alphapose", "coco")
 BODY_KINDS = ("hmr2", "tram", "gvhmr")
@@ -141,15 +154,11 @@ def _root_offset(arg):
         return None
     if arg == "zero":
         return 0
-    from trophies_graph.body.smpl import SMPLBody
-
     return SMPLBody.from_file(arg)
 
 
 def run_import(args) -> str:
     """Do the import described by parsed ``args``; returns a one-line summary."""
-    from trophies_graph.session import Session
-
     base = Session.load(args.base) if args.base else None
     kind = args.kind
     if kind in KEYPOINT_KINDS:
@@ -169,8 +178,6 @@ def _import_keypoints(args, base):
     if base is not None:
         cams = base.cameras
     else:
-        from trophies_graph.io import read_calibration
-
         cams = read_calibration(args.calibration)
     names = _names(args, [c.name for c in cams] if base is not None else cams.names)
     extra = {} if args.max_empty_frames is None else {"max_empty_frames": args.max_empty_frames}
@@ -243,8 +250,6 @@ def _add_records(args, base):
             seg = read_masks(path, camera=cam, frontend=kind, ids=_ids(args),
                              original_size=(intr[cam].width, intr[cam].height))
             masks[cam] = seg.to_person_masks(base.people)
-        from trophies_graph.frontends.masks import check_identities
-
         recs = tuple(masks[c] for c in base.camera_names if c in masks)
         check_identities(recs, base.uv, base.camera_names, base.people, frontend=kind)
         return dataclasses.replace(base, masks=recs)
@@ -262,7 +267,5 @@ def _add_records(args, base):
 
 
 def _keypoints_of(session):
-    from trophies_graph.frontends.keypoints import Keypoints2D
-
     return Keypoints2D("session", session.layout, session.camera_names, session.people, session.uv, session.conf,
                        np.full(session.uv.shape[:3] + (4,), np.nan))

@@ -51,7 +51,16 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from trophies_graph.camera import Intrinsics
-from trophies_graph.frontends._common import FrontendError, as_float, as_size, maybe_load, pick
+from trophies_graph.frontends._common import (
+    FrontendError,
+    as_float,
+    as_size,
+    load_file,
+    maybe_load,
+    orthonormalize,
+    pick,
+)
+from trophies_graph.frontends.images import frame_index, image_key
 from trophies_graph.session import CameraPoses, DepthSource, apply_affine
 
 FRONTENDS = ("dust3r", "mast3r", "monst3r", "cut3r")
@@ -101,9 +110,6 @@ def read_cut3r_folder(folder, frontend: str = "cut3r") -> dict:
     im_poses (N, 4, 4) camera → world, focals (N, 2), pp (N, 2)} in grid pixels; views in the
     order of the file numbers (``depth/000000.npy`` …)."""
     from pathlib import Path
-
-    from trophies_graph.frontends._common import load_file
-    from trophies_graph.frontends.images import frame_index, image_key
 
     fe, root = frontend, Path(folder)
     depth_files = sorted((root / "depth").glob("*.npy"))
@@ -262,8 +268,6 @@ def read_pointmaps(output=None, *, views: Sequence, frontend: str = "dust3r", pt
 
 def orthonormal_pose(T: np.ndarray) -> np.ndarray:
     """Pose(s) with the rotation block projected onto SO(3) (float32 poses are ~1e-7 off)."""
-    from trophies_graph.frontends._common import orthonormalize
-
     out = np.array(T, dtype=np.float64)
     out[..., :3, :3] = orthonormalize(out[..., :3, :3])
     out[..., 3, :] = (0.0, 0.0, 0.0, 1.0)

@@ -29,12 +29,12 @@ import gtsam
 import numpy as np
 
 from factors.reprojection import ReprojectionBlock
+from trophies_graph import keys as K
 from trophies_graph.body.kinematics import active_theta
 from trophies_graph.body.model import N_THETA, BodyModel
 from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.graph import groups
-from trophies_graph import keys as K
 from trophies_graph.graph.contact import BodySize, source_units, stationary_contact_blocks
 from trophies_graph.graph.projector import PersonProjector
 from trophies_graph.graph.world import add_world, camera_key_fn

@@ -7,13 +7,12 @@ displacement p_k(t+1) − p_k(t) with σ ``sigma`` m/frame. Keys: root_t, θ_t, 
 Keypoints are posed by forward kinematics (both frames in one kernel call) with exact Jacobians.
 
 Scale: a "stay still" prior in metres would favour a smaller world (every residual displacement
-shrinks with it; measured on static4: TE 0.95 → 2.0 cm). The builder therefore measures such
+shrinks with it; docs/DECISIONS.md). The builder therefore measures such
 residuals in units of the world's scale (``units`` of :func:`factors.jacobians.custom_factor`):
 with a rig calibration, in body sizes (:class:`BodySize`: d · L₀ / L(β), L(β) the rest distance
 pelvis → head joint, L₀ at β = 0, so σ is in metres for the mean body); in the uncalibrated
 setting, in the scale of the camera source's Sim(3) (:func:`source_units`) — body sizes there
-would let a weakly observed body grow to shrink its residuals (measured on ego4: β₁ → 2–3 for
-everybody).
+would let a weakly observed body grow to shrink its residuals (measured on ego4).
 """
 
 from __future__ import annotations
@@ -23,6 +22,7 @@ import numpy as np
 from factors.displacement import DisplacementBlock
 from trophies_graph.body.kinematics import prepare_body
 from trophies_graph.body.layouts import foot_keypoints
+
 
 class BodySize:
     """u(β) = L₀ / L(β) and ∂u/∂β: metres → body sizes of the mean body (L(β) the rest distance

@@ -31,10 +31,10 @@ import numpy as np
 from factors.limits import hinge
 from factors.reprojection import ReprojectionBlock
 from factors.smoothness import pose_second_difference, vector_second_difference
+from trophies_graph import keys as K
 from trophies_graph.body.model import N_THETA
 from trophies_graph.body.priors import HINGE_SIGMA, reduced_hinge_spec
 from trophies_graph.config import ProblemConfig
-from trophies_graph import keys as K
 
 
 def regressed_theta(session):

@@ -56,9 +56,10 @@ from factors.alignment import log_depth_factor, scaled_between_factor, sim3_pose
 from factors.head_camera import HeadCameraFactor, mean_offset
 from factors.jacobians import custom_factor
 from factors.plane import PlaneContactBlock, plane_from_nd, plane_normal_prior
+from trophies_graph import keys as K
 from trophies_graph.body.kinematics import forward_kinematics, prepare_body
 from trophies_graph.body.layouts import foot_keypoints, sole_keypoints
-from trophies_graph import keys as K
+
 
 class _FrameFeet:
     """World positions of selected keypoints of one person in one frame, with Jacobians wrt
@@ -231,71 +232,81 @@ def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_ke
     S0 = K.sim3(src_index[cam_fid])
     graph.add(gtsam.PriorFactorSimilarity3(S0, values.atSimilarity3(S0), gtsam.noiseModel.Diagonal.Sigmas(
         np.r_[np.full(3, config.gauge_sigma_rot), np.full(3, config.gauge_sigma_trans), config.gauge_sigma_logs])))
-    # ---------------------------------------------------------------- gravity
     if config.gravity:
-        down = gtsam.Unit3(np.array([0.0, 0.0, -1.0]))
-        for i, cam in enumerate(session.cameras):
-            if cam.gravity is None:
-                continue
-            g = np.atleast_2d(np.asarray(cam.gravity, dtype=np.float64))
-            ok = np.isfinite(g).all(1)  # NaN: no IMU reading in that frame
-            noise = gtsam.noiseModel.Isotropic.Sigma(2, float(cam.gravity_sigma or np.radians(1.0)))
-            if session.static[i]:
-                if ok.any():
-                    m = g[ok].mean(0)
-                    graph.add(gtsam.AttitudeFactorPose3(cam_key(i, 0), down, noise, gtsam.Unit3(m / np.linalg.norm(m))))
-                continue
-            for t in frames:
-                r = 0 if len(g) == 1 else int(t)
-                if r < len(g) and ok[r]:
-                    graph.add(gtsam.AttitudeFactorPose3(cam_key(i, t), down, noise, gtsam.Unit3(g[r])))
-    # ---------------------------------------------------------------- depth scales and scene
-    scene = world.scene if config.scene else None
+        _add_gravity(graph, session, frames, cam_key)
+    if config.scene and world.scene is not None:
+        _add_scene(graph, values, session, world, config, frames, cam_key, out)
+
+
+def _add_gravity(graph, session, frames, cam_key):
+    """An attitude factor per camera with IMU gravity (a static camera's readings averaged,
+    frames without a reading skipped), σ the camera's stated ``gravity_sigma``."""
+    down = gtsam.Unit3(np.array([0.0, 0.0, -1.0]))
+    for i, cam in enumerate(session.cameras):
+        if cam.gravity is None:
+            continue
+        g = np.atleast_2d(np.asarray(cam.gravity, dtype=np.float64))
+        ok = np.isfinite(g).all(1)  # NaN: no IMU reading in that frame
+        noise = gtsam.noiseModel.Isotropic.Sigma(2, float(cam.gravity_sigma or np.radians(1.0)))
+        if session.static[i]:
+            if ok.any():
+                m = g[ok].mean(0)
+                graph.add(gtsam.AttitudeFactorPose3(cam_key(i, 0), down, noise, gtsam.Unit3(m / np.linalg.norm(m))))
+            continue
+        for t in frames:
+            r = 0 if len(g) == 1 else int(t)
+            if r < len(g) and ok[r]:
+                graph.add(gtsam.AttitudeFactorPose3(cam_key(i, t), down, noise, gtsam.Unit3(g[r])))
+
+
+def _add_scene(graph, values, session, world, config, frames, cam_key, out):
+    """Depth-view log-scales with their priors, and the scene points with their log-depth and
+    projection factors (patches of ``frames`` only); fills ``out``."""
+    scene = world.scene
     frame_set = set(int(t) for t in frames)
-    if scene is not None:
-        view_key = {}
-        for v, (s_idx, i, t) in enumerate(scene.views):
-            src = session.depth[s_idx]
-            if src.scale_known and config.depth_scale == "global":
-                k = K.depth_scale(s_idx, 0)
-                view_key[v] = k
-                if not values.exists(k):
-                    values.insert(k, np.zeros(1))
-                    graph.add(gtsam.PriorFactorVector(k, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, src.rel_error)))
-            else:
-                k = K.depth_scale(s_idx, int(t))
-                view_key[v] = k
-                if not values.exists(k):
-                    n = int(np.where(src.frames == t)[0][0])
-                    a0 = np.log(world.depth_scale[s_idx][n])
-                    values.insert(k, np.array([a0]))
-                    sig = src.rel_error if src.scale_known else config.unknown_scale_sigma
-                    graph.add(gtsam.PriorFactorVector(k, np.array([a0]), gtsam.noiseModel.Isotropic.Sigma(1, sig)))
-            out.depth_scale[(s_idx, int(t))] = k
-        used = np.zeros(len(scene.points), bool)
-        projected = set()
-        for m in range(len(scene.view)):
-            v, j = int(scene.view[m]), int(scene.point[m])
-            s_idx, i, t = scene.views[v]
-            if t not in frame_set:
+    view_key = {}
+    for v, (s_idx, i, t) in enumerate(scene.views):
+        src = session.depth[s_idx]
+        if src.scale_known and config.depth_scale == "global":
+            k = K.depth_scale(s_idx, 0)
+            view_key[v] = k
+            if not values.exists(k):
+                values.insert(k, np.zeros(1))
+                graph.add(gtsam.PriorFactorVector(k, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, src.rel_error)))
+        else:
+            k = K.depth_scale(s_idx, int(t))
+            view_key[v] = k
+            if not values.exists(k):
+                n = int(np.where(src.frames == t)[0][0])
+                a0 = np.log(world.depth_scale[s_idx][n])
+                values.insert(k, np.array([a0]))
+                sig = src.rel_error if src.scale_known else config.unknown_scale_sigma
+                graph.add(gtsam.PriorFactorVector(k, np.array([a0]), gtsam.noiseModel.Isotropic.Sigma(1, sig)))
+        out.depth_scale[(s_idx, int(t))] = k
+    used = np.zeros(len(scene.points), bool)
+    projected = set()
+    for m in range(len(scene.view)):
+        v, j = int(scene.view[m]), int(scene.point[m])
+        s_idx, i, t = scene.views[v]
+        if t not in frame_set:
+            continue
+        lk = K.point(j)
+        if not values.exists(lk):
+            values.insert(lk, gtsam.Point3(*scene.points[j]))
+        used[j] = True
+        graph.add(log_depth_factor(cam_key(i, t), view_key[v], lk, float(scene.centroid[m, 2]),
+                                   config.scene_sigma_depth))
+        if (i, t, j) not in projected:
+            projected.add((i, t, j))
+            intr = session.cameras[i].intrinsics
+            noise = gtsam.noiseModel.Isotropic.Sigma(2, config.scene_sigma_px)
+            z = gtsam.Point2(*scene.pixel[m])
+            if intr.dist[4] != 0:  # gtsam's Cal3DS2 has no k3: the depth factor alone
                 continue
-            lk = K.point(j)
-            if not values.exists(lk):
-                values.insert(lk, gtsam.Point3(*scene.points[j]))
-            used[j] = True
-            graph.add(log_depth_factor(cam_key(i, t), view_key[v], lk, float(scene.centroid[m, 2]),
-                                       config.scene_sigma_depth))
-            if (i, t, j) not in projected:
-                projected.add((i, t, j))
-                intr = session.cameras[i].intrinsics
-                noise = gtsam.noiseModel.Isotropic.Sigma(2, config.scene_sigma_px)
-                z = gtsam.Point2(*scene.pixel[m])
-                if intr.dist[4] != 0:  # gtsam's Cal3DS2 has no k3: the depth factor alone
-                    continue
-                if np.any(np.asarray(intr.dist) != 0):
-                    cal = gtsam.Cal3DS2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy, *intr.dist[:4])
-                    graph.add(gtsam.GenericProjectionFactorCal3DS2(z, noise, cam_key(i, t), lk, cal))
-                else:
-                    cal = gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy)
-                    graph.add(gtsam.GenericProjectionFactorCal3_S2(z, noise, cam_key(i, t), lk, cal))
-        out.point_keys = [K.point(j) for j in np.where(used)[0]]
+            if np.any(np.asarray(intr.dist) != 0):
+                cal = gtsam.Cal3DS2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy, *intr.dist[:4])
+                graph.add(gtsam.GenericProjectionFactorCal3DS2(z, noise, cam_key(i, t), lk, cal))
+            else:
+                cal = gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy)
+                graph.add(gtsam.GenericProjectionFactorCal3_S2(z, noise, cam_key(i, t), lk, cal))
+    out.point_keys = [K.point(j) for j in np.where(used)[0]]

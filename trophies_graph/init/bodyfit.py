@@ -310,27 +310,10 @@ def theta_observed(model: BodyModel, layout: str, weights, min_lever: float = 0.
     return (np.asarray(weights) > 0).astype(np.float64) @ dep > 0
 
 
-@one_blas_thread
-def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, betas=None,
-             fit_betas: bool = True, sigma_point: float = 0.02, sigma_theta=None, theta_mean=None,
-             sigma_beta: float = 1.0, robust_scale: float = 0.05, rounds: int = 3,
-             iterations: Sequence[int] = (3, 2, 2), min_points: int = 6) -> BodyFit:
-    """Inverse kinematics of ``model`` to world keypoints ``points`` (T,K,3) m of ``layout``.
-
-    ``weights`` (T,K) ≥ 0 (default 1; NaN points get 0). Cost per frame:
-    Σ_k (w_k/σ_p²) ρ(‖p_k(x) − y_k‖²) + Σ ((θ − θ̄)/σ_θ)², plus ‖β‖²/σ_β² once for all frames;
-    σ_p = ``sigma_point`` (m); σ_θ = ``sigma_theta`` (rad; scalar, (69,) or (T,69); default
-    :func:`theta_prior_sigma`: anatomical ranges for the unobservable spine / neck / collars, 1 rad
-    elsewhere), θ̄ = ``theta_mean`` ((T,69), default 0); σ_β = ``sigma_beta``.
-
-    Initialisation: root by weighted Kabsch of the torso keypoints against the rest pose, limbs by
-    swinging each rest bone onto its observed direction (other joints start at θ̄). Then
-    ``rounds`` robust stages (Huber at 4·``robust_scale``, Cauchy at 2× and 1× ``robust_scale``
-    m) of batched Levenberg–Marquardt, ``iterations[r]`` each, over all frames at once: per frame
-    a root [ω, v] + θ system, β shared and eliminated by a Schur complement (``fit_betas``;
-    ``betas`` (B,) is the start, default 0). Frames with fewer than ``min_points`` weighted points
-    are not fitted (``valid`` False, NaN pose).
-    """
+def _fit_inputs(model, points, layout, weights, betas, sigma_point, sigma_theta, theta_mean, sigma_beta,
+                robust_scale):
+    """Checked inputs of :func:`fit_body`: targets y (T,K,3) (0 where missing), weights (T,K) (0
+    where missing), β start (B,), σ_θ (T,69) and θ̄ (T,69)."""
     if not isinstance(model, BodyModel):
         raise InputError(f"body model: expected a BodyModel, got {type(model).__name__}")
     kmap = model.keypoints(layout)
@@ -367,6 +350,34 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
         raise InputError("sigma_theta: every prior sigma must be positive")
     th_mean = np.zeros((T, n_th)) if theta_mean is None else check_array(
         theta_mean, f"theta_mean (T×{n_th} = {T}×{n_th})", (T, n_th))
+    return y, w, beta, sig_th, th_mean
+
+
+@one_blas_thread
+def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, betas=None,
+             fit_betas: bool = True, sigma_point: float = 0.02, sigma_theta=None, theta_mean=None,
+             sigma_beta: float = 1.0, robust_scale: float = 0.05, rounds: int = 3,
+             iterations: Sequence[int] = (3, 2, 2), min_points: int = 6) -> BodyFit:
+    """Inverse kinematics of ``model`` to world keypoints ``points`` (T,K,3) m of ``layout``.
+
+    ``weights`` (T,K) ≥ 0 (default 1; NaN points get 0). Cost per frame:
+    Σ_k (w_k/σ_p²) ρ(‖p_k(x) − y_k‖²) + Σ ((θ − θ̄)/σ_θ)², plus ‖β‖²/σ_β² once for all frames;
+    σ_p = ``sigma_point`` (m); σ_θ = ``sigma_theta`` (rad; scalar, (69,) or (T,69); default
+    :func:`theta_prior_sigma`: anatomical ranges for the unobservable spine / neck / collars, 1 rad
+    elsewhere), θ̄ = ``theta_mean`` ((T,69), default 0); σ_β = ``sigma_beta``.
+
+    Initialisation: root by weighted Kabsch of the torso keypoints against the rest pose, limbs by
+    swinging each rest bone onto its observed direction (other joints start at θ̄). Then
+    ``rounds`` robust stages (Huber at 4·``robust_scale``, Cauchy at 2× and 1× ``robust_scale``
+    m) of batched Levenberg–Marquardt, ``iterations[r]`` each, over all frames at once: per frame
+    a root [ω, v] + θ system, β shared and eliminated by a Schur complement (``fit_betas``;
+    ``betas`` (B,) is the start, default 0). Frames with fewer than ``min_points`` weighted points
+    are not fitted (``valid`` False, NaN pose).
+    """
+    y, w, beta, sig_th, th_mean = _fit_inputs(model, points, layout, weights, betas, sigma_point, sigma_theta,
+                                              theta_mean, sigma_beta, robust_scale)
+    T, K = w.shape
+    B = model.n_betas
     iters = list(iterations) + [iterations[-1]] * max(0, rounds - len(iterations))
     sk = _Skeleton(model, layout)
     valid = (w > 0).sum(1) >= max(int(min_points), 3)

@@ -19,8 +19,7 @@ from trophies_graph.geometry import as_pose_array, check_poses
 def one_blas_thread(fn):
     """Run ``fn`` with BLAS limited to one thread when threadpoolctl is installed: the hot loops
     are thousands of tiny (≈ 60×60) matrix products and solves, where OpenBLAS threads only add
-    overhead when the cores are busy (static4 T=300 on 2 cores shared with another process:
-    0.36–0.45 s with one thread against 0.6–0.67 s with two; no difference on an idle machine)."""
+    overhead when the cores are busy (docs/DECISIONS.md; no difference on an idle machine)."""
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:

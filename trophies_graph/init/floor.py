@@ -116,49 +116,17 @@ def floor_from_keypoints(points, layout: str, *, fps: float = 30.0, body_size: f
     if not foot:
         raise InputError(f"floor: layout {layout!r} has no foot keypoints ({', '.join(FOOT_PARTS)})")
     half = max(2, int(round(window_s * fps)))
-    tol = static_tol * body_size
-    planted = np.zeros((T, H, K), bool)
-    for h in range(H):
-        for k, _ in foot:
-            if contact is not None:
-                planted[:, h, k] = (np.nan_to_num(contact[:, h, k], nan=0.0) >= contact_threshold) \
-                    & np.isfinite(P[:, h, k, 0])
-            else:
-                planted[:, h, k] = _static_mask(P[:, h, k], half, tol)
+    planted = _planted(P, foot, contact, contact_threshold, half, static_tol * body_size)
     coms = np.stack([_centre_of_mass(P[:, h], names) for h in range(H)], axis=1)  # (T,H,3)
     heads = [names.index(n) for n in HEAD_KEYPOINTS if n in names]
     s_f = sigma_foot * body_size / 1.7
-    n = None
     for rnd in range(2):
-        Mf, Mb = np.zeros((3, 3)), np.zeros((3, 3))
-        groups = []
-        for h in range(H):
-            for k, _ in foot:
-                x = P[planted[:, h, k], h, k]
-                if len(x) >= 2:
-                    groups.append((h, k, x))
-                    xc = x - x.mean(0)
-                    Mf += xc.T @ xc
-        n_bal = 0
-        sides = {s: [k for k, sd in foot if sd == s] for s in ("left", "right")}
-        for h in range(H):
-            for t in range(T):
-                sup = [P[t, h, ks][planted[t, h, ks]].mean(0) for ks in sides.values()
-                       if planted[t, h, ks].any()]
-                if not sup or not np.isfinite(coms[t, h, 0]):
-                    continue
-                u = coms[t, h] - np.mean(sup, axis=0)
-                if np.linalg.norm(u) < 0.2 * body_size:
-                    continue
-                u /= np.linalg.norm(u)
-                Mb += np.eye(3) - np.outer(u, u)
-                n_bal += 1
+        Mf, groups = _feet_cue(P, planted, foot)
+        Mb, n_bal = _balance_cue(P, planted, foot, coms, body_size)
         if not groups and n_bal == 0:
             raise InputError("floor: no planted foot found (no foot keypoint stays in place for "
                              f"{2 * half + 1} frames); the floor cannot be found from these people")
-        M = Mf / s_f ** 2 + Mb / sigma_balance ** 2
-        w, v = np.linalg.eigh(M)
-        n = v[:, 0]
+        n = np.linalg.eigh(Mf / s_f ** 2 + Mb / sigma_balance ** 2)[1][:, 0]
         # up: from the feet to the heads
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -167,25 +135,78 @@ def floor_from_keypoints(points, layout: str, *, fps: float = 30.0, body_size: f
         if np.isfinite(up).all() and n @ up < 0:
             n = -n
         heights = {(h, k): float(np.median(x @ n)) for h, k, x in groups}
-        if not heights:
+        if not heights or rnd == 1:
             break
+        # a raised foot held still: drop keypoints planted well above the lowest, and samples
+        # well above their own median
         low = min(heights.values())
-        high = [(h, k) for (h, k), z in heights.items() if z > low + 0.15 * body_size]
-        if rnd == 1:
-            break
-        for h, k in high:
+        for h, k in [(h, k) for (h, k), z in heights.items() if z > low + 0.15 * body_size]:
             planted[:, h, k] = False
         for h, k, x in groups:
             z = P[:, h, k] @ n
             with np.errstate(invalid="ignore"):
                 planted[:, h, k] &= ~(z > heights[(h, k)] + 0.04 * body_size)
     d = -min(heights.values()) if heights else -float(np.nanmin(P.reshape(-1, 3) @ n))
-    # diagnostics: the planted feet's extent across their weakest in-floor direction, each cue alone
+    info = _floor_info(n, Mf, Mb, groups, planted, n_bal)
+    info["weak"] = bool(info["feet_span"] < min_span * body_size)
+    return np.r_[n, d], info
+
+
+def _planted(P, foot, contact, contact_threshold: float, half: int, tol: float) -> np.ndarray:
+    """(T,H,K) planted foot keypoints: in contact by the probabilities, else static."""
+    T, H, K, _ = P.shape
+    planted = np.zeros((T, H, K), bool)
+    for h in range(H):
+        for k, _ in foot:
+            if contact is not None:
+                planted[:, h, k] = (np.nan_to_num(contact[:, h, k], nan=0.0) >= contact_threshold) \
+                    & np.isfinite(P[:, h, k, 0])
+            else:
+                planted[:, h, k] = _static_mask(P[:, h, k], half, tol)
+    return planted
+
+
+def _feet_cue(P, planted, foot):
+    """Σ (x − x̄_g)(x − x̄_g)ᵀ over the planted samples of every (person, keypoint) group g (its
+    own height: only displacements between planted positions constrain the normal), and the
+    groups (h, k, samples (N,3)) with ≥ 2 samples."""
+    Mf, groups = np.zeros((3, 3)), []
+    for h in range(P.shape[1]):
+        for k, _ in foot:
+            x = P[planted[:, h, k], h, k]
+            if len(x) >= 2:
+                groups.append((h, k, x))
+                xc = x - x.mean(0)
+                Mf += xc.T @ xc
+    return Mf, groups
+
+
+def _balance_cue(P, planted, foot, coms, body_size: float):
+    """Σ (I − u uᵀ) over the frames with a planted foot, u the unit support → centre-of-mass
+    direction (the centre of mass lies above the support), and the number of such frames."""
+    T, H = P.shape[:2]
+    Mb, n_bal = np.zeros((3, 3)), 0
+    sides = {s: [k for k, sd in foot if sd == s] for s in ("left", "right")}
+    for h in range(H):
+        for t in range(T):
+            sup = [P[t, h, ks][planted[t, h, ks]].mean(0) for ks in sides.values() if planted[t, h, ks].any()]
+            if not sup or not np.isfinite(coms[t, h, 0]):
+                continue
+            u = coms[t, h] - np.mean(sup, axis=0)
+            if np.linalg.norm(u) < 0.2 * body_size:
+                continue
+            u /= np.linalg.norm(u)
+            Mb += np.eye(3) - np.outer(u, u)
+            n_bal += 1
+    return Mb, n_bal
+
+
+def _floor_info(n, Mf, Mb, groups, planted, n_bal) -> dict:
+    """Diagnostics: the planted feet's extent across their weakest in-floor direction, each cue's
+    own normal against the fused one ``n``."""
     n_f = sum(len(g[2]) for g in groups)
     Q = np.eye(3) - np.outer(n, n)
     lam = np.linalg.eigvalsh(Q @ Mf @ Q)  # [≈0 (normal), weak, strong]
-    info = {"planted_keypoints": int(planted.sum()), "balance_frames": int(n_bal),
-            "feet_span": float(2.0 * np.sqrt(max(lam[1], 0.0) / max(n_f, 1)))}
 
     def cue(Mx):
         if not np.isfinite(Mx).all() or np.allclose(Mx, 0):
@@ -193,10 +214,9 @@ def floor_from_keypoints(points, layout: str, *, fps: float = 30.0, body_size: f
         m = np.linalg.eigh(Mx)[1][:, 0]
         return float(np.degrees(np.arccos(min(1.0, abs(m @ n)))))
 
-    info["feet_only_deg"] = cue(Mf)
-    info["balance_only_deg"] = cue(Mb)
-    info["weak"] = bool(info["feet_span"] < min_span * body_size)
-    return np.r_[n, d], info
+    return {"planted_keypoints": int(planted.sum()), "balance_frames": int(n_bal),
+            "feet_span": float(2.0 * np.sqrt(max(lam[1], 0.0) / max(n_f, 1))),
+            "feet_only_deg": cue(Mf), "balance_only_deg": cue(Mb)}
 
 
 def fit_floor(points: np.ndarray, up=(0.0, 0.0, 1.0), *, threshold: float = 0.03, max_tilt_deg: float = 10.0,

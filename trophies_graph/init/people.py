@@ -40,6 +40,7 @@ from trophies_graph.init.triangulation import (
     temporal_reference,
     triangulate_observations,
 )
+from trophies_graph.session import Session  # the session module sits above the people stage's tests
 
 
 def _slerp_fill(roots: np.ndarray, theta: np.ndarray, good: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -206,8 +207,8 @@ def initialize_people(session, model: BodyModel, w_T_c, intrinsics=None, *, thre
        per-view estimate's θ as prior mean.
     2. Other frames take the most confident per-view body estimate — except frames where no view
        has ≥ ``refine_min_keypoints`` detections *and* that lie in a gap of at most
-       ``max_interp_gap`` frames between triangulated frames (measured on static4, a 10-frame
-       gap: interpolation 10× more accurate than the regressor's depth). Inside a gap the
+       ``max_interp_gap`` frames between triangulated frames (there interpolation is far more
+       accurate than the regressor's depth: docs/DECISIONS.md). Inside a gap the
        body_init root translation is fused with the interpolated one: its stated camera-frame
        ``trans_sigma`` against σ_int = ``interp_sigma[0]`` + ``interp_sigma[1]``·(frames to the
        nearest triangulated frame) (m).
@@ -226,8 +227,6 @@ def initialize_people(session, model: BodyModel, w_T_c, intrinsics=None, *, thre
     session) but with per-view estimates is initialised from body_init alone, β the median of the
     per-view estimates if they belong to this model (else 0); ``summary["frames"]`` shows it.
     """
-    from trophies_graph.session import Session  # the session module sits above the people stage's tests
-
     if not isinstance(session, Session):
         raise InputError(f"session: expected a trophies_graph Session, got {type(session).__name__}")
     if not isinstance(model, BodyModel):

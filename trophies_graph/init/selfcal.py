@@ -45,11 +45,12 @@ import networkx as nx
 import numpy as np
 from scipy.optimize import least_squares
 
+from trophies_graph import keys as KEY
+from trophies_graph.body.builtin import BuiltinBody  # the default model, built only when none is given
 from trophies_graph.body.model import BodyModel
 from trophies_graph.camera import undistort_pixels
 from trophies_graph.errors import InputError, check_array
 from trophies_graph.geometry import Similarity, exp_so3, rotation_angle_deg
-from trophies_graph import keys as KEY
 from trophies_graph.init.cameras import with_poses
 from trophies_graph.init.people import initialize_people
 from trophies_graph.init.triangulation import triangulate
@@ -572,8 +573,6 @@ def self_calibrate(session, model: BodyModel | None = None, *, height_m: float |
     feet do not span the floor, so that the floor normal rests partly on the body's balance (see
     :func:`~trophies_graph.init.floor.floor_from_keypoints`).
     """
-    from trophies_graph.body.builtin import BuiltinBody  # the default model, built only when none is given
-
     _check_session(session)
     model = model or BuiltinBody()
     if not isinstance(model, BodyModel):

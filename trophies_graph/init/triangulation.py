@@ -22,6 +22,7 @@ import numpy as np
 from trophies_graph.errors import InputError
 from trophies_graph.geometry import exp_so3, hat, log_so3
 from trophies_graph.init.common import check_cameras, one_blas_thread, person_index, to_camera, undistort_observations
+from trophies_graph.session import Session
 
 
 def _solve3(A: np.ndarray, b: np.ndarray, min_ndet: float) -> tuple[np.ndarray, np.ndarray]:
@@ -102,8 +103,6 @@ def triangulate(session, w_T_c, intrinsics, person, *, threshold_px: float = 15.
     select inliers**; the returned points are refitted over those inliers
     with the given cameras, and ``reproj_px`` is measured against the given cameras.
     """
-    from trophies_graph.session import Session
-
     if not isinstance(session, Session):
         raise InputError(f"session: expected a trophies_graph Session, got {type(session).__name__}")
     h = person_index(session, person)
@@ -383,12 +382,9 @@ def refine_static_cameras(session, w_T_c, intrinsics, *, threshold_px: float = 1
     corrected (C,4,4) poses and ``info`` (per-camera rotation change ``rot_change_deg``,
     ``trans_change_m``, median inlier reprojection error before / after, inlier counts).
 
-    On synth static4 (rig 1–2° / 5–10 cm off) the corrected cameras are 0.2–0.9° / 2–7 cm from
-    the truth and triangulated keypoints 40–45 mm instead of ≈ 94 mm. Metric scale comes from the
-    given poses (the prior), so it is only as good as their baseline.
+    What it buys on a rig a degree or two off is in docs/DECISIONS.md. Metric scale comes from
+    the given poses (the prior), so it is only as good as their baseline.
     """
-    from trophies_graph.session import Session
-
     if not isinstance(session, Session):
         raise InputError(f"session: expected a trophies_graph Session, got {type(session).__name__}")
     C, T, H, K = session.n_cameras, session.n_frames, session.n_people, session.n_keypoints

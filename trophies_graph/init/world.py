@@ -51,7 +51,6 @@ from trophies_graph.init.people import initialize_people
 from trophies_graph.init.scene import ScenePatches, scene_patches, view_points
 from trophies_graph.init.triangulation import triangulate
 
-
 # ============================================================================ scale
 
 

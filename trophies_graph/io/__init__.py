@@ -14,11 +14,23 @@ Every bad input raises :class:`trophies_graph.errors.InputError` naming the file
 """
 
 from trophies_graph.io.calibration import (
-    Calibration, camera_number, check_image_size, check_same_cameras, match_cameras, read_calibration,
-    read_calibration_toml, read_qca, write_calibration_toml,
+    Calibration,
+    camera_number,
+    check_image_size,
+    check_same_cameras,
+    match_cameras,
+    read_calibration,
+    read_calibration_toml,
+    read_qca,
+    write_calibration_toml,
 )
 from trophies_graph.io.estimate_export import (
-    SMPLExport, SMPLParams, export_smpl_params, load_smpl_params, smpl_to_w_T_root, w_T_root_to_smpl,
+    SMPLExport,
+    SMPLParams,
+    export_smpl_params,
+    load_smpl_params,
+    smpl_to_w_T_root,
+    w_T_root_to_smpl,
 )
 from trophies_graph.io.openpose import OpenPoseDetections, read_openpose_folders, read_openpose_json, to_session
 from trophies_graph.io.pose2sim import Pose2SimTrial, read_pose2sim_trial

@@ -39,6 +39,7 @@ except ModuleNotFoundError:  # Python 3.10: the same parser, from PyPI
 
 from trophies_graph.camera import Intrinsics, opencv_to_w_T_c, w_T_c_to_opencv
 from trophies_graph.errors import InputError
+from trophies_graph.session import CameraInfo, CameraPoses
 
 __all__ = [
     "Calibration", "read_calibration_toml", "write_calibration_toml", "read_qca",
@@ -114,8 +115,6 @@ class Calibration:
                      sigma_trans: float = 1e-3):
         """:class:`~trophies_graph.session.CameraInfo` per camera (static), the calibration as
         one pose source with stated one-sigma errors ``sigma_rot`` (rad) and ``sigma_trans`` (m)."""
-        from trophies_graph.session import CameraInfo, CameraPoses
-
         return tuple(
             CameraInfo(n, k, static=True, poses=(CameraPoses(source, T, sigma_rot, sigma_trans),))
             for n, k, T in zip(self.names, self.intrinsics, self.w_T_c)

@@ -28,8 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from trophies_graph.geometry import exp_so3, log_so3
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.estimate import Estimate
+from trophies_graph.geometry import exp_so3, log_so3
 from trophies_graph.storage import load_npz, save_npz
 
 __all__ = ["SMPLParams", "SMPLExport", "w_T_root_to_smpl", "smpl_to_w_T_root", "export_smpl_params",
@@ -110,8 +111,6 @@ def export_smpl_params(path, estimate, *, root_joints: dict | None = None) -> Pa
     ``root_joints``: optional {person_id: J_0(β) (3,)} for an SMPL model whose rest root is not
     at the origin (default 0: our models). Absent frames (``present`` False) are written as NaN.
     """
-    from trophies_graph.estimate import Estimate
-
     if not isinstance(estimate, Estimate):
         raise InputError(f"{path}: expected an Estimate, got {type(estimate).__name__}")
     root_joints = root_joints or {}

@@ -25,6 +25,8 @@ import numpy as np
 
 from trophies_graph.body.layouts import LAYOUTS
 from trophies_graph.errors import InputError
+from trophies_graph.io.calibration import Calibration, match_cameras
+from trophies_graph.session import Session
 
 __all__ = ["OpenPoseDetections", "read_openpose_json", "read_openpose_folders", "session_cameras", "to_session",
            "OPENPOSE_LAYOUTS"]
@@ -210,8 +212,6 @@ def session_cameras(dets: OpenPoseDetections, calibration) -> tuple[tuple, str]:
     calibration's name: ``calibration`` a :class:`~trophies_graph.io.calibration.Calibration`
     (paired with the detection cameras by name or camera number, see ``match_cameras``; a camera
     on one side only raises :class:`InputError`) or a sequence of ``CameraInfo``."""
-    from trophies_graph.io.calibration import Calibration, match_cameras
-
     if isinstance(calibration, Calibration):
         calib = match_cameras(calibration, dets.camera_names, "detections")
         return calib.camera_infos(), str(calib.source)
@@ -236,8 +236,6 @@ def to_session(dets: OpenPoseDetections, calibration, *, person="best", person_i
     A detected keypoint outside the calibrated image (by more than 1 px) raises
     :class:`InputError`: the detections were made on images of another size.
     """
-    from trophies_graph.session import Session
-
     cameras, src = session_cameras(dets, calibration)
     C, T, _, K, _ = dets.keypoints.shape
     if hasattr(person, "uv") and hasattr(person, "conf"):

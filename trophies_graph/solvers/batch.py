@@ -22,13 +22,12 @@ from trophies_graph import keys as K
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.model import BodyModel
+from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack
-from trophies_graph.config import ProblemConfig
 from trophies_graph.graph.builder import Problem, build_problem
 from trophies_graph.init import Initialization, initialize
 from trophies_graph.solvers.lm import levenberg_marquardt
-
 
 OPTIMIZERS = ("lm", "dogleg")
 
@@ -68,7 +67,7 @@ class BatchResult:
 def elimination_ordering(problem: Problem) -> gtsam.Ordering:
     """Scene points, then frames in time order (each person's root and θ, moving cameras), then
     the global variables (shapes, static cameras, Sim(3)s, plane): the chain is banded, so
-    eliminating along it keeps cliques small (measured ~15 % faster than COLAMD on static4)."""
+    eliminating along it keeps cliques small (faster than COLAMD: docs/DECISIONS.md)."""
     ordering, seen = gtsam.Ordering(), set()
     values = problem.values
     n_cams = problem.w_T_c_fixed.shape[-3]

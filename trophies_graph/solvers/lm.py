@@ -1,8 +1,8 @@
 """Levenberg–Marquardt over a gtsam graph, with linear cost per iteration.
 
 gtsam 4.3's ``LevenbergMarquardtOptimizer.iterate`` grows faster than linearly with the number of
-frames on our graphs (measured on static4, one iteration: 1.0 s at T=300, 6.8 s at T=1200,
-while linearising + eliminating + retracting costs 0.55 s and 1.3 s). This loop does the same
+frames on our graphs (docs/DECISIONS.md), while linearising, eliminating and retracting grow
+linearly. This loop does the same
 algorithm with the pieces that scale: linearise once per iteration, add the damping
 √λ·I per variable as small Jacobian factors beside the (shared, not copied) linear graph,
 eliminate with the given ordering, retract, accept if the cost decreased (λ ÷ 10) or retry with

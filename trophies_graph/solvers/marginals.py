@@ -31,11 +31,11 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from trophies_graph.body.kinematics import forward_kinematics
-from trophies_graph.errors import InputError
 from trophies_graph import keys as K
-
-N_THETA = 69
+from trophies_graph.body.builtin import BuiltinBody
+from trophies_graph.body.kinematics import forward_kinematics
+from trophies_graph.body.model import N_THETA
+from trophies_graph.errors import InputError
 
 
 def optimized_values(problem, estimate) -> gtsam.Values:
@@ -88,8 +88,6 @@ class BatchCovariances:
             raise InputError("BatchCovariances needs a BatchResult, or problem= and values=")
         self.problem, self.values = problem, values
         if model is None:
-            from trophies_graph.body.builtin import BuiltinBody
-
             model = BuiltinBody()
         self.model = model
         self._marginals: gtsam.Marginals | None = None

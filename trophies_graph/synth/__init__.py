@@ -29,11 +29,14 @@ import numpy as np
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.layouts import mirror_index
-from trophies_graph.body.model import SMPL24_JOINTS, SMPL24_PARENTS
+from trophies_graph.body.model import SMPL24_JOINTS
+from trophies_graph.camera import Intrinsics
 from trophies_graph.errors import InputError, check_name
 from trophies_graph.estimate import Estimate, PersonTrack
+from trophies_graph.session import Session
 from trophies_graph.storage import load_npz, save_npz
 from trophies_graph.synth import render
+from trophies_graph.synth.frontends import build_session
 from trophies_graph.synth.motion import Floor, synthesize
 from trophies_graph.synth.scene import StaticScene, head_T_camera, ring_cameras
 
@@ -99,8 +102,6 @@ class SyntheticScene:
 
     @classmethod
     def load(cls, folder) -> "SyntheticScene":
-        from trophies_graph.session import Session
-
         folder = Path(folder)
         extras = load_npz(folder / "extras.npz", "synthetic scene extras")
         meta = json.loads(bytes(extras.pop("meta")).decode())
@@ -237,8 +238,6 @@ def generate(preset: str, seed: int = 0, frames: int | None = None, **overrides)
 
     # ---------------------------------------------------------------- cameras
     if cfg.ego:
-        from trophies_graph.camera import Intrinsics
-
         head = SMPL24_JOINTS.index("head")
         intr = [Intrinsics(600.0, 600.0, 640.0, 360.0, 1280, 720,
                            (-0.05, 0.01, 0, 0, 0) if cfg.distortion else (0.0,) * 5) for _ in range(C)]
@@ -284,6 +283,4 @@ def generate(preset: str, seed: int = 0, frames: int | None = None, **overrides)
 
 def _session(truth, extras, m):
     """Build the Session (front-end view of the scene) and fill the front-end truths in extras."""
-    from trophies_graph.synth.frontends import build_session
-
     return build_session(truth, extras, m)

@@ -22,9 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, minimum_filter1d, uniform_filter1d
-
-from trophies_graph.body.model import SMPL24_JOINTS, BodyModel, upright_rotation
 from scipy.spatial.transform import Rotation
+
+from trophies_graph.body.kinematics import forward_kinematics
+from trophies_graph.body.model import SMPL24_JOINTS, BodyModel, upright_rotation
 from trophies_graph.errors import InputError
 
 _J = {n: i for i, n in enumerate(SMPL24_JOINTS)}
@@ -326,8 +327,6 @@ class BodyGeometry:
     @classmethod
     def of(cls, model: BodyModel, betas) -> "BodyGeometry":
         J, _ = model.rest_joints(betas)
-        from trophies_graph.body.kinematics import forward_kinematics
-
         fk = forward_kinematics(model, np.eye(4)[None], np.zeros((1, 69)), betas, layout="coco23")
         names = model.keypoints("coco23").names
         sole = [names.index(n) for n in ("left_heel", "right_heel", "left_big_toe", "right_big_toe")]

@@ -60,17 +60,6 @@ def render_keypoints(rng, uv_clean, visible, sigma_px, outlier_rate, miss_rate, 
     return uv, conf, outlier & keep
 
 
-def perturb_pose(rng, T, rot_sigma, trans_sigma):
-    """``T`` (…, 4, 4) composed with a random rotation (rad) and translation (m) error."""
-    T = np.array(T, dtype=float)
-    shape = T.shape[:-2]
-    dR = Rotation.from_rotvec(rng.normal(0.0, rot_sigma, shape + (3,)).reshape(-1, 3)).as_matrix()
-    out = T.copy()
-    out[..., :3, :3] = (dR.reshape(shape + (3, 3))) @ T[..., :3, :3]
-    out[..., :3, 3] = T[..., :3, 3] + rng.normal(0.0, trans_sigma, shape + (3,))
-    return out
-
-
 def random_similarity(rng, scale_range=(0.3, 3.0)):
     """A random similarity ``(s, R, t)`` to express a front-end's arbitrary frame: x' = s(R x + t)."""
     s = float(np.exp(rng.uniform(np.log(scale_range[0]), np.log(scale_range[1]))))

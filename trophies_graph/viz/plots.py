@@ -13,6 +13,9 @@ import numpy as np  # noqa: E402
 
 from trophies_graph.body.model import SMPL24_PARENTS  # noqa: E402
 from trophies_graph.errors import InputError, check_array  # noqa: E402
+from trophies_graph.estimate import Estimate
+from trophies_graph.evaluate import evaluate
+from trophies_graph.metrics import align_cameras
 
 
 def _save(fig, path, rect=None) -> Path:
@@ -33,8 +36,6 @@ def _skeleton(ax, joints, color, lw=1.5, alpha=1.0):
 def trajectories_and_errors(estimates: dict, truth, path, title: str = "") -> Path:
     """Top view of the cameras and root trajectories, a 3D view of one frame, and the per-frame
     joint error (mm, after the HSfM SE(3) camera alignment) of each estimate in ``estimates``."""
-    from trophies_graph.metrics import align_cameras
-
     colors = {"init": "tab:orange", "per_frame": "tab:red", "full": "tab:blue"}
     fig = plt.figure(figsize=(15, 5))
     ax_top = fig.add_subplot(1, 3, 1)
@@ -277,9 +278,6 @@ class Aligned:
 def align_to_truth(estimate, truth, what: str = "estimate") -> Aligned:
     """``estimate`` moved into ``truth``'s world by the SE(3) of its cameras (matched by name;
     both must have the same camera names and frame count, else :class:`InputError`)."""
-    from trophies_graph.estimate import Estimate
-    from trophies_graph.metrics import align_cameras
-
     if not isinstance(estimate, Estimate) or not isinstance(truth, Estimate):
         raise InputError(f"{what} and truth: expected trophies_graph.estimate.Estimate objects")
     if set(estimate.camera_names) != set(truth.camera_names) or len(estimate.camera_names) != len(truth.camera_names):
@@ -327,8 +325,6 @@ def before_after_figure(initial, final, truth, path, frames=None, intrinsics=Non
     bottom: a close-up of the bodies and floors; truth in grey. Titles: W-MPJPE, SE(3) W-MPJPE
     and scale error of :func:`trophies_graph.evaluate.evaluate`. ``intrinsics``: C Intrinsics
     for the frusta (None: nominal)."""
-    from trophies_graph.evaluate import evaluate
-
     panels = [("initial", initial, "tab:orange"), ("final", final, "tab:blue")]
     aligned = [align_to_truth(e, truth, name) for name, e, _ in panels]
     if intrinsics is not None and len(intrinsics) != len(truth.camera_names):

@@ -2,57 +2,35 @@
 
 Frames: world (z up, metres), poses ``w_T_root`` / ``w_T_c``; θ in rad (axis-angle per joint,
 parent frame); pixels for keypoints. Shapes: C cameras, H people, K keypoints, J joints, A the
-active θ entries (those moving a keypoint of the layout). The measured choices behind each step
-are in ``docs/ONLINE.md``.
+active θ entries. The measurements behind each choice are in ``docs/ONLINE.md``.
 
 Life of a stream (:class:`OnlineEstimator`):
 
-1. **Warm-up**: the first ``config.warmup`` frames from the first one where somebody is seen by
-   two views are buffered (``add_frame`` returns ``None`` until then) and solved in batch as
-   :func:`trophies_graph.solvers.batch.solve` would (:func:`.people.solve_window`), for the people
-   with ``entry_frames`` good frames in the window; the others enter later (4). Those frames go
-   into iSAM2 at the batch values.
-2. **Global variables.** A person's shape β is frozen after its warm-up or entry solve. The
-   cameras (``config.cameras``): "variable" — iSAM2 variables of their own, updated by a periodic
-   camera step (:mod:`.cameras`); "frozen" — the warm-up's, constants.
-3. **Per frame t**, per tracked person: θ and root predicted at constant velocity from the
-   returned estimates of t−1 and t−2; the frame's factors are the batch graph's groups
-   (:mod:`.frames`); if the prediction's median reprojection error exceeds ``reinit_px`` the
-   frame is first re-fitted to its detections. Then one Gauss–Newton pre-fit of the new frame
-   alone (Huber loss, t−1, t−2 held); the frame is linearised there into native factors and one
-   ``ISAM2.update`` without relinearisation; the newest root, θ and world joints are returned
-   (:class:`~.config.FrameEstimate`).
-4. **People entering and leaving**: an untracked person with ``entry_frames`` good frames (≥ 2
-   views with ≥ 6 keypoints) among the last 3 × ``entry_frames`` frames is initialised from its
-   own detections over those frames, with the cameras as constants: the first time like the
-   warm-up (β estimated there), when it comes back with its known β (skeleton fit with β fixed,
-   LM over the online factors); those frames then enter iSAM2 and their history gets the
-   solution. Until then it is absent (NaN rows, ``present`` False). A person undetected for more
-   than ``lost_frames`` gets no more variables; its coasted frames since the last detection are
-   marked absent in the history.
-5. **Accuracy policy**: every online frame is linearised once. The returned estimates are a
-   filter; ``finalize()`` gives iSAM2's smoothed values and ``finalize(batch=True)`` a batch LM
-   pass over the same nonlinear factors, rebuilt from the log, with the latest cameras.
-6. **Bounded tree** (``config.window``): every ``window`` frames iSAM2 restarts from the exact
-   marginal of what the next frames connect to (:mod:`.smoother`). The plain-numpy log, history
-   and per-frame values still grow (≈ 5 kB per frame and person).
+1. **Warm-up**: the first ``warmup`` frames from the first one where somebody is seen by two
+   views are buffered (``add_frame`` returns None) and solved as the batch solve would
+   (:func:`.people.solve_window`), for the people with ``entry_frames`` good frames in it.
+2. **Global variables**: β frozen after a person's warm-up or entry solve; the cameras
+   "variable" (a periodic camera step, :mod:`.cameras`) or "frozen" (the warm-up's).
+3. **Per frame**, per tracked person: root and θ predicted at constant velocity, re-fitted to the
+   detections when the prediction is ``reinit_px`` off, one Gauss–Newton pre-fit, the frame's
+   factors (the batch graph's groups, :mod:`.frames`) linearised there into native factors, one
+   ``ISAM2.update`` without relinearisation; the newest root, θ and joints are returned.
+4. **People entering and leaving**: an untracked person with ``entry_frames`` good frames among
+   the last 3 × ``entry_frames`` is initialised from its own detections (cameras constants; a
+   returning person keeps its β); one undetected for more than ``lost_frames`` gets no more
+   variables and its coasted frames are marked absent.
+5. **Results**: the returned estimates are a filter; ``finalize()`` gives iSAM2's smoothed
+   values, ``finalize(batch=True)`` a batch LM pass over the same nonlinear factors.
+6. **Bounded tree**: every ``window`` frames iSAM2 restarts from the exact marginal of what the
+   next frames connect to (:mod:`.smoother`).
 
 Faults (no exception escapes ``add_frame`` for these; measurement arrays of the wrong shape are
-an :class:`InputError`): a frame index ≤ the last one (out of order, repeated) is rejected with
-a warning and the latest estimate returned with ``accepted=False``; a jump forward inserts the
-missing frames with no detections; a frame, camera or keypoint with no detection (NaN uv, conf ≤
-0 or NaN) gives zero rows, a frame with nobody no block at all (carried by priors and
-smoothness, time advances); one view only is a block with one camera's rows; a failed warm-up or
-entry solve (the project's own errors) is logged and retried later (rig cameras kept for a failed
-warm-up).
-
-Checkpoints (:meth:`OnlineEstimator.save_checkpoint` / :meth:`OnlineEstimator.resume`) are plain
-numpy + JSON, written atomically: the warm-up result and every frame's measurements since the
-first. iSAM2's state depends on the whole sequence of updates, so resuming *replays* it — the same
-factors and updates in the same order, entries and restarts included — which reproduces the
-uninterrupted run (checked against the stored values on load).
-
-Moving cameras are refused (the per-frame camera variables would join every frame's clique);
+an :class:`InputError`): a frame index ≤ the last one is rejected with a warning and the latest
+estimate returned with ``accepted=False``; a jump forward inserts the missing frames with no
+detections; a missing detection (NaN uv, conf ≤ 0 or NaN) gives zero rows, a frame with nobody no
+block at all; a failed warm-up or entry solve (the project's own errors) is logged and retried
+later (rig cameras kept for a failed warm-up). Checkpoints: :mod:`.checkpoint` (replayed on
+resume). Moving cameras are refused (per-frame camera variables would join every frame's clique);
 the batch solve handles them.
 """
 
@@ -89,7 +67,7 @@ from trophies_graph.solvers.online.config import (
 )
 from trophies_graph.solvers.online.frames import FrameFactors
 from trophies_graph.solvers.online.log import StreamLog, good_people
-from trophies_graph.solvers.online.people import Roster, WarmUp, solve_window
+from trophies_graph.solvers.online.people import Roster, WarmUp, solve_window, warmup_depth
 from trophies_graph.solvers.online.smoother import Smoother
 
 log = logging.getLogger(__name__)
@@ -119,7 +97,7 @@ class OnlineEstimator:
         if not all(bool(c.static) for c in self.cameras):
             raise InputError("online estimation handles static cameras only (metric, or up to scale and "
                              "placed by the warm-up's alignment stage); for moving cameras use the batch solve")
-        self.depth = _warmup_depth(depth, self.cameras)
+        self.depth = warmup_depth(depth, self.cameras)
         self.layout, self.people = layout, tuple(people)
         self.model = model or BuiltinBody()
         self.cfg = config or OnlineConfig()
@@ -703,21 +681,6 @@ class OnlineEstimator:
         for n, (uv, conf) in enumerate(frames[W:]):
             self._ingest(self.first + W + n, uv, conf)
         self._latest = self.log.frame_estimate(self.last)
-
-
-def _warmup_depth(depth, cameras) -> tuple:
-    """The depth sources the warm-up of an up-to-scale estimator uses: the first view of each,
-    placed at the window's first frame (a static camera's depth holds for every frame)."""
-    names = {c.name: c for c in cameras}
-    out = []
-    for n, d in enumerate(depth):
-        cam = names.get(getattr(d, "camera", None))
-        if cam is None:
-            raise InputError(f"online depth[{n}]: camera {getattr(d, 'camera', None)!r} is not one of {list(names)}")
-        if not cam.static:
-            raise InputError(f"online depth[{n}]: camera {cam.name!r} moves; the warm-up uses static cameras' depth")
-        out.append(dataclasses.replace(d, frames=np.zeros(1, np.int64), values=d.values[:1], conf=d.conf[:1]))
-    return tuple(out)
 
 
 def run_session(session, model: BodyModel | None = None, config: OnlineConfig | None = None,

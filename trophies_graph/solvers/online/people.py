@@ -23,6 +23,7 @@ import numpy as np
 
 from trophies_graph import keys as K
 from trophies_graph.body.kinematics import prepare_body
+from trophies_graph.errors import InputError
 from trophies_graph.graph.builder import build_problem
 from trophies_graph.init import initialize
 from trophies_graph.session import Session
@@ -116,4 +117,19 @@ class Roster:
         self.joint_kernels[h] = prepare_body(self.model, "joints", self.betas[h])
 
 
-__all__ = ["Roster", "WarmUp", "solve_window"]
+def warmup_depth(depth, cameras) -> tuple:
+    """The depth sources the warm-up of an up-to-scale estimator uses: the first view of each,
+    placed at the window's first frame (a static camera's depth holds for every frame)."""
+    names = {c.name: c for c in cameras}
+    out = []
+    for n, d in enumerate(depth):
+        cam = names.get(getattr(d, "camera", None))
+        if cam is None:
+            raise InputError(f"online depth[{n}]: camera {getattr(d, 'camera', None)!r} is not one of {list(names)}")
+        if not cam.static:
+            raise InputError(f"online depth[{n}]: camera {cam.name!r} moves; the warm-up uses static cameras' depth")
+        out.append(dataclasses.replace(d, frames=np.zeros(1, np.int64), values=d.values[:1], conf=d.conf[:1]))
+    return tuple(out)
+
+
+__all__ = ["Roster", "WarmUp", "solve_window", "warmup_depth"]
