@@ -4,11 +4,11 @@
     .venv/bin/python scripts/make_docs_figures.py real       # docs/real_pose2sim.png only
     .venv/bin/python scripts/make_docs_figures.py before-after   # docs/before_after_{static4,ego4}.png only
 
-- ``docs/real_pose2sim.png`` (issue 8): the vendored Pose2Sim balancing trial solved by
+- ``docs/real_pose2sim.png``: the vendored Pose2Sim balancing trial solved by
   :func:`trophies_graph.bench.real_pose2sim.solve_ours` (calibration given, cameras frozen), in
   ``Calib_scene.toml``'s world (z up, floor z = 0), and cam01's first video frame with the
   associated detections and our reprojection.
-- ``docs/before_after_static4.png``, ``docs/before_after_ego4.png`` (issue 6): ``static4`` / ``ego4``
+- ``docs/before_after_static4.png``, ``docs/before_after_ego4.png``: ``static4`` / ``ego4``
   (seed 0, 100 frames) from the DUSt3R-like up-to-scale cameras (ego4: with SLAM-like
   trajectories): the initial estimate (the front-end cameras through the closed-form Sim(3)s)
   and the batch solve, each SE(3)-aligned to the truth by its cameras.

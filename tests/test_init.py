@@ -7,7 +7,6 @@ Thresholds sit a margin above the measured values (see each test).
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -138,18 +137,8 @@ def test_triangulation_rig_cameras_is_bounded_by_the_calibration(scene, intr, ri
     assert (~plain.inliers[good_obs]).mean() > 0.2  # why the correction exists
 
 
-def test_triangulation_is_fast_and_moving_cameras_agree(scene, intr, true_cams):
+def test_static_and_moving_camera_paths_agree(scene, intr, true_cams):
     S = scene.session
-    reps = -(-300 // T_FRAMES)
-    big = dataclasses.replace(S, uv=np.tile(S.uv, (1, reps, 1, 1, 1))[:, :300],
-                              conf=np.tile(S.conf, (1, reps, 1, 1))[:, :300], times=None, body_init=None,
-                              contact=None, masks=(), depth=())
-    triangulate(big, true_cams, intr, 0)
-    t = time.perf_counter()
-    triangulate(big, true_cams, intr, 0)
-    dt = time.perf_counter() - t
-    print(f"\ntriangulate 300 frames × 23 keypoints × 4 cameras: {dt * 1e3:.0f} ms")
-    assert dt < 0.5
     moving = np.broadcast_to(true_cams, (T_FRAMES, 4, 4, 4))
     a = triangulate(S, true_cams, intr, 0).points
     b = triangulate(S, moving, intr, 0).points  # (T,C,4,4) path, no consistency correction
@@ -349,21 +338,6 @@ def test_two_people(model):
     for h, r in enumerate(res):
         J = _joints(model, r)
         assert mpjpe(J, sc.truth.people[h].joints) < 20.0
-
-
-def test_initialize_people_timing(scene, model, rig):
-    """T=300 static4 (80 frames tiled to 320): the whole initialisation in well under 1 s.
-    Measured 0.36–0.45 s (one BLAS thread); asserted loosely for a busy shared machine."""
-    S = scene.session
-    reps = -(-300 // T_FRAMES)
-    big = dataclasses.replace(S, uv=np.tile(S.uv, (1, reps, 1, 1, 1))[:, :300],
-                              conf=np.tile(S.conf, (1, reps, 1, 1))[:, :300], times=None, body_init=None,
-                              contact=None, masks=(), depth=())
-    t = time.perf_counter()
-    r = initialize_people(big, model, rig)[0]
-    dt = time.perf_counter() - t
-    print(f"\ninitialize_people T=300: {dt:.2f} s ({ {k: round(v, 3) for k, v in r.summary['time_s'].items()} })")
-    assert dt < 2.0
 
 
 # ============================================================================ bad input

@@ -1,8 +1,8 @@
 """``trophies-graph bench ablation``: the alignment-and-optimisation stage, row by row.
 
-The uncalibrated setting (issue 6): cameras start from the DUSt3R-like up-to-scale poses only
+The uncalibrated setting: cameras start from the DUSt3R-like up-to-scale poses only
 (``camera_source="dust3r"``; SLAM-like trajectories for the moving cameras of ``ego4``), no rig
-calibration; the world is placed by :func:`trophies_graph.graph.align.initialize_world` and
+calibration; the world is placed by :func:`trophies_graph.init.world.initialize_world` and
 refined in one graph (:mod:`trophies_graph.graph.world`). Presets ``static4`` (static ring, scene
 depth) and ``ego4`` (head-mounted cameras), seeds 0–2, median over seeds. Rows (each differs from
 ``full`` only by what its name says):

@@ -1,4 +1,4 @@
-"""Benchmark of the fused forward kinematics + projection with all Jacobians (issue 2 targets).
+"""Benchmark of the fused forward kinematics + projection with all Jacobians.
 
 Problem: the built-in body (24 joints), the ``coco23`` layout (23 keypoints), 4 distorted static
 cameras, all Jacobians (root, θ, β, camera). Figures are medians of wall-clock times after a

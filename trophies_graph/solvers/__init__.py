@@ -1,1 +1,1 @@
-"""Solvers: batch smoothing (LM / Dogleg); online iSAM2 comes next."""
+"""Solvers: batch smoothing (LM / Dogleg, :mod:`.batch`), online iSAM2 (:mod:`.online`), covariances (:mod:`.marginals`); they optimise a problem the graph layer builds."""
