@@ -5,7 +5,7 @@ STAMP  := $(VENV)/.installed
 export ANNY_CACHE_DIR ?= $(CURDIR)/$(VENV)/anny-cache
 export NUMBA_CACHE_DIR ?= $(CURDIR)/$(VENV)/numba-cache
 
-.PHONY: demo test bench setup clean
+.PHONY: demo test bench fuzz setup clean
 
 setup: $(STAMP)
 
@@ -23,6 +23,9 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+fuzz: $(STAMP)
+	FUZZ_EXAMPLES=2000 $(PY) -m pytest -q tests/test_fuzz.py
 
 bench: $(STAMP)
 	mkdir -p bench-results

@@ -11,9 +11,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-
-class FactorShapeError(ValueError):
-    """A callback produced a residual or Jacobian of the wrong shape (caught before gtsam sees it)."""
+from factors.errors import FactorShapeError
 
 
 def check_residual(e, rows: int, name: str) -> np.ndarray:

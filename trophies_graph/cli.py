@@ -2,6 +2,12 @@
 
 Each command's work lives in its own module; this file only parses arguments and dispatches.
 Benchmarks print a table and, with ``--json PATH``, write their figures as JSON.
+
+One error boundary (:func:`main`): the library's own errors (``TrophiesGraphError``) and the
+environment's (a file that cannot be read or written: ``OSError``) print
+``trophies-graph COMMAND: error: ...`` and exit 2; options are checked where they are parsed
+(argparse, exit 2); anything else is a bug: one line saying so with the path of a log file
+holding the traceback, exit 3 (``--debug`` shows the traceback instead).
 """
 
 from __future__ import annotations
@@ -10,16 +16,22 @@ import argparse
 import importlib
 import inspect
 import json
+import os
 import sys
+import tempfile
+import time
+import traceback
 from pathlib import Path
 
 from trophies_graph import demo, evaluate, synth
 from trophies_graph.body import load_model
 from trophies_graph.config import ProblemConfig
 from trophies_graph.detect.command import add_parser as add_detect_parser  # trophies-graph detect
-from trophies_graph.errors import TrophiesGraphError
+from trophies_graph.argtypes import non_negative_int, positive_float, positive_int
+from trophies_graph.errors import InputError, TrophiesGraphError
 from trophies_graph.frontends import cli as frontends_cli  # trophies-graph import (logic in frontends)
 from trophies_graph.session import Session
+from trophies_graph.storage import write_text
 from trophies_graph.solvers.batch import SolverConfig, solve
 
 #: bench name → module exposing ``run(quick: bool) -> dict`` and ``format_table(dict) -> str``.
@@ -37,8 +49,7 @@ BENCHMARKS = {
 
 def _write_json(result: dict, path: str | None) -> None:
     if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(result, indent=2, sort_keys=True, default=float) + "\n")
+        write_text(path, json.dumps(result, indent=2, sort_keys=True, default=float) + "\n")
         print(f"wrote {path}")
 
 
@@ -51,7 +62,7 @@ def _cmd_bench(args) -> None:
         for param, flag, value in (("presets", "--preset", args.preset), ("jobs", "--jobs", args.jobs),
                                    ("rows", "--row", args.row)):
             if value and param not in inspect.signature(mod.run).parameters:
-                raise SystemExit(f"bench {name}: {flag} is not an option of this benchmark")
+                raise InputError(f"bench {name}: {flag} is not an option of this benchmark")
             if value:
                 kw[param] = value
         result = mod.run(quick=args.quick, **kw)
@@ -82,19 +93,27 @@ def _cmd_demo(args) -> None:
 
 def _cmd_solve(args) -> None:
     session = Session.load(args.session)
-    cfg = SolverConfig(ProblemConfig(per_frame=args.per_frame, cameras=args.cameras,
-                                     sigma_px=args.sigma_px), optimizer=args.optimizer)
+    cfg = SolverConfig(ProblemConfig(per_frame=args.per_frame, cameras=args.cameras, sigma_px=args.sigma_px,
+                                     camera_source=args.camera_source), optimizer=args.optimizer)
     res = solve(session, model=load_model(args.model), config=cfg)
     out = Path(args.out)
-    res.estimate.save(out / "estimate.npz")
-    (out / "residuals.json").write_text(json.dumps(res.residuals, indent=2, default=float))
+    write_text(out / "residuals.json", json.dumps(res.residuals, indent=2, default=float))
+    res.estimate.save(out / "estimate.npz")  # last: a complete estimate means the solve finished
     print(f"{res.iterations} iterations, cost {res.initial_error:.1f} → {res.final_error:.1f}, "
           f"{res.wall_s:.2f} s; median reprojection {res.residuals['median_px']:.2f} px; "
           f"wrote {out / 'estimate.npz'}")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``trophies-graph COMMAND: error: ...`` and exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (--help lists the options)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="trophies-graph", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="trophies-graph", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true", help="show a traceback instead of the one-line error")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("bench", help="run a benchmark; prints a table, --json writes the figures")
@@ -105,14 +124,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="only this preset (repeatable; benchmarks with presets, e.g. ablation)")
     p.add_argument("--row", action="append", metavar="NAME",
                    help="only this row (repeatable; ablation: re-measure one row)")
-    p.add_argument("--jobs", type=int, metavar="N",
+    p.add_argument("--jobs", type=positive_int, metavar="N",
                    help="run the benchmark's cases in N processes (ablation; wall times then carry the load)")
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("demo", help="generate static4, solve it (init / per_frame / full), print and plot")
     p.add_argument("--out", default="out/demo", metavar="DIR")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--frames", type=int, default=300)
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--frames", type=positive_int, default=300)
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("solve", help="batch smoothing of a session folder")
@@ -122,13 +141,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cameras", choices=["variable", "frozen"], default="variable")
     p.add_argument("--per-frame", action="store_true", help="frames independent (baseline)")
     p.add_argument("--optimizer", choices=["lm", "dogleg"], default="lm")
-    p.add_argument("--sigma-px", type=float, default=2.0, help="keypoint noise (px)")
+    p.add_argument("--sigma-px", type=positive_float, default=2.0, help="keypoint noise (px)")
+    p.add_argument("--camera-source", metavar="NAME",
+                   help="pose source the cameras start from (default: the session's own; needed when it has several)")
     p.set_defaults(func=_cmd_solve)
 
     p = sub.add_parser("synth", help="generate a synthetic session with ground truth")
     p.add_argument("--preset", required=True)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--frames", type=int, default=None, help="override the preset's frame count")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--frames", type=positive_int, default=None, help="override the preset's frame count")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--png", metavar="PATH", help="also draw the scene (cameras, people, floor)")
     p.set_defaults(func=_cmd_synth)
@@ -147,13 +168,38 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _crash_log(command: str) -> Path:
+    """Write the current exception's traceback to a log file; its path."""
+    path = Path(tempfile.gettempdir()) / f"trophies-graph-{command}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log"
+    path.write_text(f"trophies-graph {command} ({' '.join(sys.argv[1:])})\n\n{traceback.format_exc()}")
+    return path
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.func(args)
     except TrophiesGraphError as exc:
-        print(f"trophies-graph {args.command}: error: {exc}", file=sys.stderr)
+        print(f"trophies-graph {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the environment: a file or folder that cannot be read or written
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"trophies-graph {args.command}: error: {where}{exc.strerror or _one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"trophies-graph {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: one line and the traceback in a log file
+        if args.debug:
+            raise
+        log = _crash_log(args.command)
+        print(f"trophies-graph {args.command}: internal error (a bug; please report it with the log): "
+              f"{type(exc).__name__}: {_one_line(exc)[:300]}; traceback in {log}", file=sys.stderr)
+        return 3
     return 0
 
 

@@ -1,8 +1,13 @@
-"""Exceptions and input checks shared by every module.
+"""One error hierarchy, and the input checks every module shares.
 
-Every check raises :class:`InputError` with a message that names the offending input, its
-expected shape and what was found, so that bad input never reaches gtsam (where a wrong shape can
-segfault the process).
+Every error this library raises on purpose is a :class:`TrophiesGraphError`: :class:`InputError`
+(bad input: an array, file, name or configuration — the message names it, its expected form and
+what was found) with its kinds (:class:`SessionFieldError`; ``frontends.FrontendError``,
+``detect.DetectorNotInstalled``), :class:`SolverError` (an optimisation that cannot go on), and
+the leaf package's ``factors.errors.FactorShapeError`` (the base class lives in ``factors``, which
+depends on gtsam and numpy only). Checks run where values enter,
+so bad input never reaches gtsam (where a wrong shape can segfault the process). The command line
+turns these into one line and exit code 2; anything else is a bug (exit 3).
 """
 
 from __future__ import annotations
@@ -12,13 +17,15 @@ from typing import Sequence
 
 import numpy as np
 
-
-class TrophiesGraphError(Exception):
-    """Base class of every error this library raises on purpose."""
+from factors.errors import FactorShapeError, TrophiesGraphError
 
 
 class InputError(TrophiesGraphError, ValueError):
     """An input (array, file, name, config) is malformed; the message says which and how."""
+
+
+class SolverError(TrophiesGraphError, RuntimeError):
+    """An optimisation that cannot go on (a NaN, a diverging step); the message says where."""
 
 
 class SessionFieldError(InputError):
@@ -47,6 +54,9 @@ def check_array(
     ``shape`` lists the expected sizes, ``None`` meaning any size, e.g. ``(None, 3)`` for N×3.
     ``finite=True`` rejects NaN and inf. Raises :class:`InputError` naming ``name``.
     """
+    kind = getattr(x, "dtype", None)
+    if kind is not None and np.dtype(dtype).kind in "fiu" and np.asarray(x).dtype.kind in "cUSOVmM":
+        raise InputError(f"{name}: expected real numbers, got {np.asarray(x).dtype.name} values")
     try:
         a = np.ascontiguousarray(x, dtype=dtype)
     except (TypeError, ValueError) as exc:
@@ -65,3 +75,7 @@ def check_name(value: str, name: str, available: Sequence[str]) -> str:
     if value not in available:
         raise InputError(f"unknown {name} {value!r}; available: {', '.join(available)}")
     return value
+
+
+__all__ = ["FactorShapeError", "InputError", "SessionFieldError", "SolverError", "TrophiesGraphError",
+           "check_array", "check_name"]

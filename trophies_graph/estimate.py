@@ -121,18 +121,35 @@ class Estimate:
             return data[key]
 
         people = []
-        for i, pm in enumerate(meta["people"]):
-            contact_key = f"person{i}/contact"
+        for i, pm in enumerate(_field(meta, "people", list, path)):
+            pid = _field(pm, "person_id", str, path, f"people[{i}]") if isinstance(pm, dict) else None
+            if pid is None:
+                raise InputError(f"{path}: manifest people[{i}]: expected an object with person_id and model")
             people.append(PersonTrack(
-                pm["person_id"], pm["model"], get(f"person{i}/w_T_root"), get(f"person{i}/theta"),
-                get(f"person{i}/betas"), get(f"person{i}/joints"), get(f"person{i}/present"),
-                data.get(contact_key),
+                pid, _field(pm, "model", str, path, f"people[{i}]"), get(f"person{i}/w_T_root"),
+                get(f"person{i}/theta"), get(f"person{i}/betas"), get(f"person{i}/joints"),
+                get(f"person{i}/present"), data.get(f"person{i}/contact"),
             ))
+        names = _field(meta, "camera_names", list, path)
+        if not all(isinstance(n, str) for n in names):
+            raise InputError(f"{path}: manifest camera_names: expected a list of names, got {names!r:.80}")
         covs = {k[4:]: v for k, v in data.items() if k.startswith("cov/")}
-        return cls(
-            tuple(meta["camera_names"]), get("w_T_c"), get("camera_static"), people, get("times"),
-            data.get("floor"), get("gravity"), covs, _info_from_json(meta.get("info", {}), data, path),
-        )
+        info = meta.get("info", {})
+        if not isinstance(info, dict):
+            raise InputError(f"{path}: manifest info: expected an object, got {type(info).__name__}")
+        return cls(tuple(names), get("w_T_c"), get("camera_static"), people, get("times"),
+                   data.get("floor"), get("gravity"), covs, _info_from_json(info, data, path))
+
+
+def _field(d: dict, key: str, kind, path, where: str = ""):
+    """``d[key]`` of the manifest, checked to be a ``kind``; else InputError naming file and field."""
+    if key not in d:
+        raise InputError(f"{path}: manifest {where + '.' if where else ''}{key}: missing")
+    v = d[key]
+    if not isinstance(v, kind) or isinstance(v, bool) and kind is not bool:
+        raise InputError(f"{path}: manifest {where + '.' if where else ''}{key}: expected {kind.__name__}, "
+                         f"got {type(v).__name__}")
+    return v
 
 
 def _info_to_json(info, arrays: dict, prefix: str = "info"):
@@ -153,7 +170,7 @@ def _info_to_json(info, arrays: dict, prefix: str = "info"):
 def _info_from_json(info, data, path):
     if isinstance(info, dict):
         if set(info) == {"__array__"}:
-            if info["__array__"] not in data:
+            if not isinstance(info["__array__"], str) or info["__array__"] not in data:
                 raise InputError(f"{path}: missing array {info['__array__']!r}")
             return data[info["__array__"]]
         return {k: _info_from_json(v, data, path) for k, v in info.items()}

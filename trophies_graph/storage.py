@@ -47,17 +47,76 @@ def save_npz(path, arrays: dict[str, np.ndarray], compress: bool = False) -> Pat
     return path
 
 
+#: Largest expansion a deflated entry may claim (a zip bomb claims far more).
+_MAX_DEFLATE_RATIO = 2000
+
+
 def load_npz(path, what: str = "file") -> dict[str, np.ndarray]:
     """Read every array of ``path`` eagerly; a missing, truncated or corrupt file raises
-    :class:`InputError` naming the file and ``what`` it was meant to be."""
+    :class:`InputError` naming the file and ``what`` it was meant to be.
+
+    Every entry's ``.npy`` header is checked against the entry's size before anything is
+    allocated (numpy allocates the header's shape before reading a zip member, so a corrupt
+    header could ask for gigabytes); object arrays are refused (no pickles)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such {what}")
     try:
-        with open(path, "rb") as f, np.load(f, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
-    except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError ...
+        with open(path, "rb") as f, zipfile.ZipFile(f) as zf:
+            return {_entry_name(info): _read_entry(zf, info) for info in zf.infolist()}
+    except InputError as exc:
+        raise InputError(f"{path}: {what} is truncated or corrupt ({exc})") from None
+    except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError, zlib.error, ...
         raise InputError(f"{path}: {what} is truncated or corrupt ({type(exc).__name__}: {exc})") from None
+
+
+def _entry_name(info: zipfile.ZipInfo) -> str:
+    if not info.filename.endswith(".npy"):
+        raise InputError(f"entry {info.filename!r} is not an array (.npy)")
+    return info.filename[:-4]
+
+
+def _read_entry(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.ndarray:
+    """One ``.npy`` entry, its declared shape and dtype checked against the entry's size first."""
+    if info.compress_type == zipfile.ZIP_STORED and info.compress_size != info.file_size:
+        raise InputError(f"entry {info.filename!r}: stored size {info.compress_size} ≠ its size {info.file_size}")
+    if info.compress_type != zipfile.ZIP_STORED and info.file_size > _MAX_DEFLATE_RATIO * info.compress_size + (1 << 20):
+        raise InputError(f"entry {info.filename!r}: claims {info.file_size} bytes from {info.compress_size}")
+    with zf.open(info) as fp:
+        version = np.lib.format.read_magic(fp)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fp)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fp)
+        else:
+            raise InputError(f"entry {info.filename!r}: unsupported .npy version {version}")
+        if dtype.hasobject:
+            raise InputError(f"entry {info.filename!r}: object arrays are not read (no pickles)")
+        n_bytes = int(np.prod(shape, dtype=object)) * dtype.itemsize
+        if n_bytes != info.file_size - fp.tell():
+            raise InputError(f"entry {info.filename!r}: header declares {dtype} {shape} ({n_bytes} bytes), "
+                             f"the entry holds {info.file_size - fp.tell()}")
+        data = bytearray(fp.read(n_bytes))
+    if len(data) != n_bytes:
+        raise InputError(f"entry {info.filename!r}: {len(data)} of {n_bytes} bytes")
+    return np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
+
+
+def write_text(path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically: a temp file beside it, fsync, rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
 
 
 #: The entry of a typed ``.npz`` holding its JSON manifest (:func:`save_npz_meta`).

@@ -28,7 +28,7 @@ from trophies_graph.body.model import BodyModel
 from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.init.cameras import is_up_to_scale, metric_cameras, resolve_source
-from trophies_graph.init.people import initialize_people
+from trophies_graph.init.people import initialize_people, usable_people
 from trophies_graph.init.result import SOURCES, CameraInit, Initialization, PersonInit
 from trophies_graph.init.world import World, initialize_world
 from trophies_graph.session import Session
@@ -50,6 +50,11 @@ def initialize(session: Session, model: BodyModel, config: ProblemConfig | None 
     if not isinstance(model, BodyModel):
         raise InputError(f"body model: expected a BodyModel, got {type(model).__name__}")
     config = config or ProblemConfig()
+    _, refused = usable_people(session)
+    if refused:
+        raise InputError("; ".join(f"person {pid!r}: {why}" for pid, why in refused.items())
+                         + (" — nobody in the take can be reconstructed" if len(refused) == session.n_people else
+                            " — leave them out (session.subset(people=...)); solve does so itself"))
     if cameras is not None:
         people = initialize_people(session, model, cameras)
         return Initialization(CameraInit(np.asarray(cameras, dtype=np.float64), None, None, "given"), people)
@@ -73,4 +78,4 @@ def initial_estimate(session: Session, model: BodyModel | None = None, config: P
 
 
 __all__ = ["SOURCES", "CameraInit", "Initialization", "PersonInit", "World", "initial_estimate", "initialize",
-           "initialize_people", "initialize_world"]
+           "initialize_people", "initialize_world", "usable_people"]

@@ -174,7 +174,29 @@ def _median_residual(res: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(med), med, np.inf)
 
 
-@one_blas_thread
+#: A person is usable when some frame has at least this many detected keypoints in some view.
+MIN_USABLE_KEYPOINTS = 4
+
+
+def usable_people(session) -> tuple[list[int], dict[str, str]]:
+    """Which people the take can reconstruct: (indices of the usable people, refused person id →
+    the reason). A person is refused when no camera detects at least
+    :data:`MIN_USABLE_KEYPOINTS` of its keypoints (confidence > 0) in any frame — an estimate
+    from the priors alone is not a reconstruction."""
+    seen = np.isfinite(session.uv[..., 0]) & (np.asarray(session.conf) > 0)   # (C, T, H, K)
+    best = seen.sum(-1).max(axis=(0, 1)) if seen.size else np.zeros(session.n_people, int)   # (H,)
+    kept, refused = [], {}
+    for h, pid in enumerate(session.people):
+        if best[h] >= MIN_USABLE_KEYPOINTS:
+            kept.append(h)
+            continue
+        n = int(seen[:, :, h].sum())
+        refused[pid] = (f"no usable detection: at most {int(best[h])} keypoints in any camera and frame "
+                        f"({n} detections over {session.n_cameras} cameras × {session.n_frames} frames; "
+                        f"{MIN_USABLE_KEYPOINTS} are needed in one view)")
+    return kept, refused
+
+
 class _Options(NamedTuple):
     threshold_px: float
     min_points: int
@@ -426,4 +448,4 @@ def _refine_views(model, layout, betas, roots, theta, source, view, supported, n
     return refined
 
 
-__all__ = ["PersonInit", "SOURCES", "initialize_people"]
+__all__ = ["MIN_USABLE_KEYPOINTS", "PersonInit", "SOURCES", "initialize_people", "usable_people"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import gtsam
@@ -26,7 +27,7 @@ from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack
 from trophies_graph.graph.builder import Problem, build_problem
-from trophies_graph.init import Initialization, initialize
+from trophies_graph.init import Initialization, initialize, usable_people
 from trophies_graph.solvers.lm import levenberg_marquardt
 
 OPTIMIZERS = ("lm", "dogleg")
@@ -200,6 +201,16 @@ def residual_stats(problem: Problem, values: gtsam.Values, session) -> dict:
     }
 
 
+def bridged_frames(estimate: Estimate) -> dict[str, int]:
+    """Per person the frames between its first and last measured frame that had no measurement
+    (``present`` False there: the values come from smoothness and priors)."""
+    out = {}
+    for p in estimate.people:
+        idx = np.flatnonzero(p.present)
+        out[p.person_id] = int((~p.present[idx[0]:idx[-1] + 1]).sum()) if len(idx) else 0
+    return out
+
+
 def _solve_frames(session, model, init: Initialization, cfg: SolverConfig):
     """Every frame its own problem and its own LM run (the per-frame baseline); merged result."""
     quiet = dataclasses.replace(cfg, progress=False)
@@ -231,6 +242,13 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
     model = model or BuiltinBody()
     cfg = config or SolverConfig()
     t0 = time.perf_counter()
+    kept, refused = usable_people(session)
+    if refused and init is None:
+        if not kept:
+            raise InputError("nothing to reconstruct: " + "; ".join(f"person {p!r}: {w}" for p, w in refused.items()))
+        warnings.warn("not reconstructed: " + "; ".join(f"person {p!r}: {w}" for p, w in refused.items()),
+                      stacklevel=2)
+        session = session.subset(people=kept)
     if init is None:
         init = initialize(session, model, cfg.problem)
     t_init = time.perf_counter() - t0
@@ -241,5 +259,6 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
         values, iters, e0, e1 = optimize(problem, cfg)
     estimate = to_estimate(problem, values, session, model)
     wall = time.perf_counter() - t0
-    estimate.info.update({"iterations": iters, "wall_s": wall, "per_frame": cfg.problem.per_frame})
+    estimate.info.update({"iterations": iters, "wall_s": wall, "per_frame": cfg.problem.per_frame,
+                          "refused_people": refused, "bridged_frames": bridged_frames(estimate)})
     return BatchResult(estimate, iters, e0, e1, wall, t_init, residual_stats(problem, values, session), problem)

@@ -199,8 +199,10 @@ def generate(preset: str, seed: int = 0, frames: int | None = None, **overrides)
     if unknown:
         raise InputError(f"unknown override(s) {sorted(unknown)}; available: {sorted(Preset.__dataclass_fields__)}")
     cfg = replace(cfg, **overrides, **({"frames": frames} if frames is not None else {}))
-    if cfg.frames < 3:
-        raise InputError(f"frames: need at least 3, got {cfg.frames}")
+    if isinstance(cfg.frames, bool) or not isinstance(cfg.frames, (int, np.integer)) or cfg.frames < 3:
+        raise InputError(f"frames: an integer ≥ 3, got {cfg.frames!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed: an integer ≥ 0, got {seed!r}")
     rng = np.random.default_rng([int(seed), sum(map(ord, preset))])
     T, fps, H, C = cfg.frames, cfg.fps, cfg.people, cfg.cameras
     model = BuiltinBody()

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trophies_graph.errors import InputError
+from trophies_graph.errors import InputError, check_array
 from trophies_graph.solvers.online.config import OnlineConfig
 from trophies_graph.solvers.online.people import WarmUp
 from trophies_graph.storage import load_npz_meta, save_npz_meta
@@ -45,19 +45,35 @@ def load_checkpoint(cls, path, cameras, model=None, check: bool = True, depth=()
     names = [c.name for c in cameras]
     if names != meta.get("cameras"):
         raise InputError(f"{path}: checkpoint cameras {meta.get('cameras')}, given {names}")
+    first, last = _field(meta, "first", int, path), _field(meta, "last", int, path)
+    warmed = _field(meta, "warmed_up", bool, path)
+    people = _field(meta, "people", list, path)
+    if not all(isinstance(p, str) for p in people):
+        raise InputError(f"{path}: checkpoint people: expected a list of ids")
+    config = _field(meta, "config", dict, path)
     try:
-        est = cls(cameras, meta["layout"], meta["people"], model, OnlineConfig.from_json(meta["config"]), depth)
-        first, last, warmed = meta["first"], meta["last"], bool(meta["warmed_up"])
+        cfg = OnlineConfig.from_json(config)
     except (KeyError, TypeError) as exc:
-        raise InputError(f"{path}: online checkpoint manifest is incomplete ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"{path}: checkpoint config is malformed ({type(exc).__name__}: {exc})") from None
+    est = cls(cameras, _field(meta, "layout", str, path), people, model, cfg, depth)
     if est.model.name != meta.get("model"):
         raise InputError(f"{path}: checkpoint body model {meta.get('model')!r}, given {est.model.name!r}")
     for k in ("uv", "conf"):
         if k not in a:
             raise InputError(f"{path}: online checkpoint has no {k!r} array")
-    est.log.first = first
-    frames = list(zip(a["uv"], a["conf"]))
-    warm = WarmUp.from_arrays({k[5:]: v for k, v in a.items() if k.startswith("warm_")}) if warmed else None
+    N = len(a["uv"])
+    uv = check_array(a["uv"], f"{path}: checkpoint uv", (N, est.C, est.H, est.Kp, 2), finite=False)
+    conf = check_array(a["conf"], f"{path}: checkpoint conf", (N, est.C, est.H, est.Kp), finite=False)
+    if N and (last - first + 1 != N):
+        raise InputError(f"{path}: checkpoint frames {first}–{last} but {N} frames logged")
+    est.log.first = first if N else None
+    frames = [est._sanitize(u, c) for u, c in zip(uv, conf)]
+    warm = None
+    if warmed:
+        warm = WarmUp.from_arrays({k[5:]: v for k, v in a.items() if k.startswith("warm_")}, est.H, est.cfg.warmup,
+                                  est.model.n_betas, est.A, est.C, est.up_to_scale, str(path))
+        if warm.start + est.cfg.warmup > N:
+            raise InputError(f"{path}: checkpoint warm-up starts at row {warm.start}, {N} frames logged")
     W = warm.start + est.cfg.warmup if warm is not None else len(frames)
     est._replay(frames, warm, W)
     if warm is not None and check:
@@ -73,11 +89,18 @@ def load_checkpoint(cls, path, cameras, model=None, check: bool = True, depth=()
     return est
 
 
+def _field(meta: dict, key: str, kind, path):
+    v = meta.get(key)
+    if not isinstance(v, kind) or (kind is int and isinstance(v, bool)):
+        raise InputError(f"{path}: online checkpoint manifest {key}: expected {kind.__name__}, got {v!r:.60}")
+    return v
+
+
 def _max_diff(a, b) -> float:
     """Largest |a − b| over the finite entries; inf if shapes or NaN positions differ (or b missing)."""
-    if b is None:
+    if b is None or np.asarray(b).dtype.kind not in "fiu":
         return np.inf
-    a, b = np.asarray(a), np.asarray(b)
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if a.shape != b.shape or not np.array_equal(np.isnan(a), np.isnan(b)):
         return np.inf
     m = ~np.isnan(a)

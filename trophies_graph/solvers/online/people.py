@@ -23,7 +23,8 @@ import numpy as np
 
 from trophies_graph import keys as K
 from trophies_graph.body.kinematics import prepare_body
-from trophies_graph.errors import InputError
+from trophies_graph.errors import InputError, check_array
+from trophies_graph.geometry import check_poses
 from trophies_graph.graph.builder import build_problem
 from trophies_graph.init import initialize
 from trophies_graph.session import Session
@@ -58,11 +59,27 @@ class WarmUp:
                 for k, v in dataclasses.asdict(self).items() if v is not None}
 
     @classmethod
-    def from_arrays(cls, a: dict) -> "WarmUp":
-        kw = {f.name: a.get(f.name) for f in dataclasses.fields(cls)}
-        kw["start"] = int(kw["start"])
-        kw["part"] = np.asarray(kw["part"]).astype(bool)
-        return cls(**kw)
+    def from_arrays(cls, a: dict, H: int, W: int, B: int, A: int, C: int, up_to_scale: bool, where: str) -> "WarmUp":
+        """The warm-up of a checkpoint's arrays, every shape checked (``where`` names the file)."""
+        def get(name, shape, dtype=np.float64, finite=True):
+            if name not in a:
+                raise InputError(f"{where}: online checkpoint has no warm-up array {name!r}")
+            return check_array(a[name], f"{where}: warm-up {name}", shape, dtype=dtype, finite=finite)
+
+        start = np.asarray(a.get("start"))
+        if start.shape != () or start.dtype.kind not in "iu":
+            raise InputError(f"{where}: warm-up start: expected one integer, got {start.dtype.name} {start.shape}")
+        out = cls(int(start), get("part", (H,), bool), get("cams", (C, 4, 4)), get("betas", (H, B)),
+                  get("roots", (H, W, 4, 4)), get("thetas", (H, W, A)), get("prior", (H, W, 4, 4)))
+        if up_to_scale:
+            out.measured, out.cam_sigmas = get("measured", (C, 4, 4)), get("cam_sigmas", (2,))
+            if not (out.cam_sigmas > 0).all():
+                raise InputError(f"{where}: warm-up cam_sigmas must be positive, got {out.cam_sigmas}")
+        for name in ("cams", "roots", "prior") + (("measured",) if up_to_scale else ()):
+            check_poses(getattr(out, name), f"{where}: warm-up {name}", getattr(out, name).shape[:-2])
+        if out.start < 0:
+            raise InputError(f"{where}: warm-up start {out.start} is negative")
+        return out
 
 
 def solve_window(cameras, layout, people, model, config, uv, conf, cams=None, depth=()) -> dict:
