@@ -24,6 +24,7 @@ BENCHMARKS = {
     "online": "trophies_graph.bench.online",
     "real-pose2sim": "trophies_graph.bench.real_pose2sim",
     "ablation": "trophies_graph.bench.ablation",
+    "export": "trophies_graph.bench.export",
 }
 
 
@@ -85,15 +86,27 @@ def _cmd_solve(args) -> None:
     from trophies_graph.solvers.batch import SolverConfig, solve
 
     session = Session.load(args.session)
+    out = Path(args.out)
+    if args.formats:  # refuse before solving what the exports would refuse after
+        from trophies_graph.io.exports import check_exports
+
+        check_exports(args.formats, out, session.people, session.camera_names, overwrite=args.overwrite,
+                      videos=args.videos)
     cfg = SolverConfig(ProblemConfig(per_frame=args.per_frame, cameras=args.cameras,
                                      sigma_px=args.sigma_px), optimizer=args.optimizer)
-    res = solve(session, model=load_model(args.model), config=cfg)
-    out = Path(args.out)
+    model = load_model(args.model)
+    res = solve(session, model=model, config=cfg)
     res.estimate.save(out / "estimate.npz")
     (out / "residuals.json").write_text(json.dumps(res.residuals, indent=2, default=float))
     print(f"{res.iterations} iterations, cost {res.initial_error:.1f} → {res.final_error:.1f}, "
           f"{res.wall_s:.2f} s; median reprojection {res.residuals['median_px']:.2f} px; "
           f"wrote {out / 'estimate.npz'}")
+    if args.formats:
+        from trophies_graph.io.command import print_result
+        from trophies_graph.io.exports import write_exports
+
+        print_result(write_exports(res.estimate, session, args.formats, out, model=model, overwrite=args.overwrite,
+                                   videos=args.videos, frame=args.frame, units=args.units))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -126,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per-frame", action="store_true", help="frames independent (baseline)")
     p.add_argument("--optimizer", choices=["lm", "dogleg"], default="lm")
     p.add_argument("--sigma-px", type=float, default=2.0, help="keypoint noise (px)")
+    from trophies_graph.io.command import add_export_options  # --export FORMAT... beside the estimate
+
+    add_export_options(p)
     p.set_defaults(func=_cmd_solve)
 
     p = sub.add_parser("synth", help="generate a synthetic session with ground truth")
@@ -151,6 +167,11 @@ def build_parser() -> argparse.ArgumentParser:
     from trophies_graph.detect.command import add_parser as add_detect_parser  # trophies-graph detect
 
     add_detect_parser(sub)
+    from trophies_graph.io.command import add_parser as add_export_parser  # trophies-graph export
+    from trophies_graph.viz.command import add_parser as add_view_parser  # trophies-graph view
+
+    add_export_parser(sub)
+    add_view_parser(sub)
     return parser
 
 

@@ -20,6 +20,23 @@ class InputError(TrophiesGraphError, ValueError):
     """An input (array, file, name, config) is malformed; the message says which and how."""
 
 
+class MissingExtraError(TrophiesGraphError, ImportError):
+    """An optional package is not installed; the message names the pip extra that brings it."""
+
+
+def import_optional(module: str, extra: str, purpose: str):
+    """Import ``module`` (an optional dependency) or raise :class:`MissingExtraError` saying which
+    extra installs it: ``pip install 'trophies-graph[<extra>]'``."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise MissingExtraError(
+            f"{purpose} needs the optional package {module.split('.')[0]!r}: "
+            f"pip install 'trophies-graph[{extra}]' ({exc})") from None
+
+
 def check_array(
     x,
     name: str,

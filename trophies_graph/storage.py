@@ -8,6 +8,7 @@ previous file intact.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 import zipfile
@@ -43,6 +44,30 @@ def save_npz(path, arrays: dict[str, np.ndarray], compress: bool = False) -> Pat
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Write a file through a temporary name: yields a fresh path beside ``path`` with the same
+    suffix (for writers that pick the format by extension, e.g. OpenCV, ezc3d, rerun); on normal
+    exit the written file is fsynced and renamed over ``path``, on an exception it is removed, so
+    ``path`` is either the complete new file or what it was before. A writer that produced no file
+    raises :class:`InputError`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        if not tmp.is_file() or tmp.stat().st_size == 0:
+            raise InputError(f"{path}: the writer produced no data")
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def load_npz(path, what: str = "file") -> dict[str, np.ndarray]:

@@ -18,6 +18,20 @@ The world is ours: z up, metres. Frames where a person is not ``present`` hold N
 File layout: arrays ``person<h>/<field>``, ``times`` (T,) s, ``w_T_c`` (T, C, 4, 4) and a JSON
 ``meta`` (format, version, person ids, model names, camera names), written atomically with
 :func:`trophies_graph.storage.save_npz`.
+
+**One file per person** (:func:`write_smpl_person`, the ``smpl`` export): the arrays smplx's
+forward pass takes, as top-level keys of a plain ``.npz`` (``np.load`` without pickles)::
+
+    global_orient (T, 3)   body_pose (T, 69 | 63)   betas (B,)   transl (T, 3)
+    joints (T, J, 3)       present (T,) bool        times (T,) s  root_joint (3,)
+    fps, mocap_framerate   () Hz                    world_up "z"  model, convention  (strings)
+
+``smplx.SMPL(...)(global_orient=..., body_pose=..., betas=..., transl=...)`` on the model the
+person was estimated with gives ``joints[:, :24]`` in our world (z up, metres): for an SMPL
+model ``root_joint`` is its J_0(β) and ``transl = root − J_0(β)``; for the built-in model and
+Anny J_0 = 0 and ``betas`` are that model's (not SMPL's) shape parameters. SMPL-H / SMPL-X bodies
+get ``body_pose`` (T, 63): their hand joints are posed by ``left_hand_pose`` /
+``right_hand_pose``, which this export leaves at zero. Absent frames are NaN.
 """
 
 from __future__ import annotations
@@ -33,7 +47,7 @@ from trophies_graph.errors import InputError, check_array
 from trophies_graph.storage import load_npz, save_npz
 
 __all__ = ["SMPLParams", "SMPLExport", "w_T_root_to_smpl", "smpl_to_w_T_root", "export_smpl_params",
-           "load_smpl_params"]
+           "load_smpl_params", "write_smpl_person"]
 
 FORMAT = "trophies_graph.smpl_params"
 FORMAT_VERSION = 1
@@ -172,3 +186,27 @@ def load_smpl_params(path) -> SMPLExport:
         people.append(SMPLParams(pm["person_id"], pm["model"], v["global_orient"], v["body_pose"], v["transl"],
                                  v["betas"], v["joints"], v["present"].astype(bool), v["root_joint"]))
     return SMPLExport(people, times, tuple(meta["camera_names"]), get("w_T_c"), {"convention": meta.get("convention")})
+
+
+def write_smpl_person(path, motion, times, rate: float) -> Path:
+    """One person (:class:`~trophies_graph.io.motion.PersonMotion`) as a per-person SMPL
+    parameter ``.npz`` (layout in the module docstring), atomically."""
+    model = motion.model
+    J0 = np.asarray(model.root_offset(motion.betas), dtype=np.float64) if hasattr(model, "root_offset") \
+        else np.zeros(3)
+    go, tr = w_T_root_to_smpl(motion.w_T_root, J0)
+    body_pose = np.array(motion.theta, dtype=np.float64)
+    if getattr(model, "kind", "smpl") in ("smplh", "smplx"):
+        body_pose = body_pose[:, :63]
+    joints = np.array(motion.joints, dtype=np.float64)
+    absent = ~np.asarray(motion.present, bool)
+    go[absent] = tr[absent] = body_pose[absent] = joints[absent] = np.nan
+    arrays = {
+        "global_orient": go, "body_pose": body_pose, "betas": np.asarray(motion.betas, np.float64),
+        "transl": tr, "joints": joints, "present": ~absent, "times": np.asarray(times, np.float64),
+        "root_joint": J0, "fps": np.float64(rate), "mocap_framerate": np.float64(rate),
+        "world_up": np.array("z"), "model": np.array(model.name), "person_id": np.array(motion.person_id),
+        "convention": np.array("world z up, metres; w_T_root = [Exp(global_orient) | transl + root_joint]; "
+                               "body_pose = local joint axis-angles (parent frame, SMPL-24 order without the root)"),
+    }
+    return save_npz(path, arrays)

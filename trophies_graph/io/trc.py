@@ -15,7 +15,6 @@ converted on read).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -23,8 +22,9 @@ from typing import Sequence
 import numpy as np
 
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.storage import atomic_path
 
-__all__ = ["TRCData", "read_trc", "write_trc", "TRC_FROM_WORLD", "WORLD_FROM_TRC"]
+__all__ = ["TRCData", "read_trc", "write_trc", "write_person_trc", "TRC_FROM_WORLD", "WORLD_FROM_TRC"]
 
 #: Column permutation: TRC (X, Y, Z) = world[..., TRC_FROM_WORLD] for a y-up TRC.
 TRC_FROM_WORLD = (1, 2, 0)
@@ -62,12 +62,13 @@ def _fmt(x: float) -> str:
 
 
 def write_trc(path, points, names: Sequence[str], rate: float, *, y_up: bool = True,
-              start_frame: int = 1, units: str = "m") -> Path:
+              start_frame: int = 1, units: str = "m", times=None) -> Path:
     """Write ``points`` (T, K, 3) (world z up, metres; NaN = missing) as a TRC, atomically.
 
     ``y_up=True`` writes Pose2Sim's y-up axes (TRC (X, Y, Z) = world (Y, Z, X)). ``units`` "m"
     or "mm" (values scaled accordingly). Frame numbers start at ``start_frame``; the time
-    column of frame number n is ``n / rate`` (s), as Pose2Sim writes it.
+    column is ``times`` (T,) s when given, else ``n / rate`` for frame number n, as Pose2Sim
+    writes it.
     """
     path = Path(path)
     P = check_array(points, f"{path}: points (T, K, 3)", (None, None, 3), finite=False)
@@ -83,6 +84,8 @@ def write_trc(path, points, names: Sequence[str], rate: float, *, y_up: bool = T
         raise InputError(f"{path}: rate must be a positive number of Hz, got {rate}")
     if np.isinf(P).any():
         raise InputError(f"{path}: points contain inf (use NaN for missing)")
+    if times is not None:
+        times = check_array(times, f"{path}: times (T,)", (T,))
     data = P[..., list(TRC_FROM_WORLD)] if y_up else P
     data = data / _UNITS[units]
     r = f"{rate:g}"
@@ -95,16 +98,22 @@ def write_trc(path, points, names: Sequence[str], rate: float, *, y_up: bool = T
     ]
     for t in range(T):
         n = start_frame + t
-        lines.append(f"{n}\t{repr(n / rate)}\t" + "\t".join(_fmt(x) for x in data[t].ravel()))
+        tt = n / rate if times is None else float(times[t])
+        lines.append(f"{n}\t{tt!r}\t" + "\t".join(_fmt(x) for x in data[t].ravel()))
     text = "\n".join(lines) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="\n") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="\n") as f:
+            f.write(text)
     return path
+
+
+def write_person_trc(path, motion, rate: float, times=None, *, units: str = "m") -> Path:
+    """A person's keypoints (:class:`~trophies_graph.io.motion.PersonMotion`, the session
+    layout's names as markers; the model's joints without a session) as a y-up TRC; frames where
+    the person is absent are empty fields."""
+    pts = np.array(motion.keypoints, dtype=np.float64)
+    pts[~np.asarray(motion.present, bool)] = np.nan
+    return write_trc(path, pts, motion.keypoint_names, rate, y_up=True, units=units, times=times)
 
 
 def read_trc(path, *, y_up: bool = True) -> TRCData:
