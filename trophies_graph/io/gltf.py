@@ -285,7 +285,7 @@ def write_scene_glb(path, estimate, people, frame: int, session=None, notes: lis
         pts_all.append(m.joints[t])
         if hasattr(m.model, "anny_forward"):
             out = m.model.anny_forward(m.w_T_root[t:t + 1], m.theta[t:t + 1], m.betas)
-            body = trimesh.Trimesh(out["vertices"][0], m.model.faces(), process=False)
+            body = trimesh.Trimesh(out["vertices"][0], m.model.faces, process=False)
             body.visual.face_colors = rgba
             add(body, f"{m.person_id}/body")
         else:

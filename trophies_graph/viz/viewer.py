@@ -18,6 +18,8 @@ another host is given.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import threading
 import time
 
@@ -56,8 +58,10 @@ class Viewer:
         self.T = estimate.n_frames
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._verbose = verbose
         try:
-            self.server = viser.ViserServer(host=host, port=int(port), verbose=verbose)
+            with self._quiet():  # viser prints a banner of its own
+                self.server = viser.ViserServer(host=host, port=int(port), verbose=verbose)
         except OSError as exc:
             raise InputError(f"viewer: cannot listen on {host}:{port} ({exc.strerror or exc})") from None
         self.host, self.port = host, int(self.server.get_port())
@@ -66,6 +70,9 @@ class Viewer:
         self.show_frame(0)
         self._player = threading.Thread(target=self._play_loop, name="trophies-graph-viewer-play", daemon=True)
         self._player.start()
+
+    def _quiet(self):
+        return contextlib.nullcontext() if self._verbose else contextlib.redirect_stdout(io.StringIO())
 
     @property
     def url(self) -> str:
@@ -207,7 +214,8 @@ class Viewer:
         """Stop playback and the server."""
         self._stop.set()
         self._player.join(timeout=2.0)
-        self.server.stop()
+        with self._quiet():
+            self.server.stop()
 
 
 def serve(estimate, session=None, model=None, *, host: str = "127.0.0.1", port: int = 8080,
