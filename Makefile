@@ -5,7 +5,7 @@ STAMP  := $(VENV)/.installed
 export ANNY_CACHE_DIR ?= $(CURDIR)/$(VENV)/anny-cache
 export NUMBA_CACHE_DIR ?= $(CURDIR)/$(VENV)/numba-cache
 
-.PHONY: demo test bench setup clean
+.PHONY: demo test bench setup clean browser
 
 setup: $(STAMP)
 
@@ -21,8 +21,16 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/trophies-graph demo --out out/demo
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(PY) -m pytest -q
+
+# Headless Chromium for the viewer test: Debian's package, where it is missing and apt can install
+# it (root); otherwise nothing (the test then skips, naming the reason).
+browser:
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
+	  { DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null 2>&1 || \
+	    { apt-get update -qq >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null 2>&1; }; } && \
+	  echo "installed chromium (viewer test)"; } || true
 
 bench: $(STAMP)
 	mkdir -p bench-results

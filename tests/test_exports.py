@@ -549,3 +549,12 @@ def test_export_and_solve_export_commands(take, tmp_path, capsys):
     # a second solve into the same folder refuses before solving, unless --overwrite
     assert main(["solve", str(tmp_path / "session"), "--out", str(solved), "--export", "trc"]) == 2
     assert "exist" in capsys.readouterr().err
+
+
+def test_a_person_never_present_gets_no_file(take, tmp_path):
+    est, session = take
+    est.people[0].present[:] = False
+    res = write_exports(est, session, ["bvh", "trc", "gltf-scene"], tmp_path)
+    assert res.files["bvh"] == [] and res.files["trc"] == []
+    assert "bvh: person0 is not present in any frame; no file" in res.notes
+    assert any("not present at frame" in n for n in res.notes) and (tmp_path / "scene.glb").is_file()

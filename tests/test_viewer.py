@@ -30,7 +30,7 @@ def test_viewer_draws_in_headless_chromium(tmp_path):
 
     if find_chromium() is None:
         pytest.skip("Chromium not installed (apt-get install chromium; make test installs it where apt can)")
-    from trophies_graph.viz.command import canvas_drawn
+    from trophies_graph.viz.command import HIDE_NOTIFICATIONS_CSS, canvas_drawn
     from trophies_graph.viz.headless import screenshot_when
     from trophies_graph.viz.viewer import serve
 
@@ -42,7 +42,7 @@ def test_viewer_draws_in_headless_chromium(tmp_path):
         color = viewer.people[0].color
         png = tmp_path / "viewer.png"
         img, drawn_s = screenshot_when(viewer.url, lambda im: canvas_drawn(im, color), size=(960, 540),
-                                       timeout=BROWSER_TIMEOUT_S, out_png=png)
+                                       timeout=BROWSER_TIMEOUT_S, out_png=png, css=HIDE_NOTIFICATIONS_CSS)
         assert drawn_s is not None, f"the person was not drawn within {BROWSER_TIMEOUT_S:.0f} s"
         assert img.shape == (540, 960, 3) and png.is_file()
         H, W = img.shape[:2]

@@ -40,7 +40,7 @@ def _viewer(estimate, session) -> dict:
         return {"note": "viser not installed (pip install 'trophies-graph[viewer]')"}
     if find_chromium() is None:
         return {"note": "no Chromium (apt-get install chromium)"}
-    from trophies_graph.viz.command import canvas_drawn
+    from trophies_graph.viz.command import HIDE_NOTIFICATIONS_CSS, canvas_drawn
     from trophies_graph.viz.headless import screenshot_when
     from trophies_graph.viz.viewer import serve
 
@@ -53,7 +53,8 @@ def _viewer(estimate, session) -> dict:
     try:
         color = v.people[0].color
         t1 = time.perf_counter()
-        _, drawn = screenshot_when(v.url, lambda im: canvas_drawn(im, color), size=(1280, 720), timeout=60.0)
+        _, drawn = screenshot_when(v.url, lambda im: canvas_drawn(im, color), size=(1280, 720), timeout=60.0,
+                                     css=HIDE_NOTIFICATIONS_CSS)
     finally:
         v.stop()
     out = {"serve_s": serve_s, "browser_s": None if drawn is None else drawn}

@@ -9,8 +9,8 @@ Conventions of the files written here:
 - rate: ``POINT:RATE`` = the estimate's frame rate (Hz); the header's first frame is 1;
 - markers: ``POINT:LABELS`` = the session layout's keypoint names (the model's joint names
   without a session), in that order;
-- missing: a frame where the person is absent has NaN coordinates, which ezc3d stores as an
-  invalid point (residual −1) and reads back as NaN.
+- missing: a frame where the person is absent is written as NaN coordinates (ezc3d's missing
+  point), which ezc3d reads back as NaN.
 
 Only points are written (no analog channels, no force plates).
 """
@@ -55,7 +55,7 @@ def write_c3d(path, points, names: Sequence[str], rate: float) -> Path:
 
 def write_person_c3d(path, motion, rate: float) -> Path:
     """A person's keypoints (:class:`~trophies_graph.io.motion.PersonMotion`) as a C3D; absent
-    frames are invalid points."""
+    frames are missing points."""
     pts = np.array(motion.keypoints, dtype=np.float64)
     pts[~np.asarray(motion.present, bool)] = np.nan
     return write_c3d(path, pts, motion.keypoint_names, rate)

@@ -186,6 +186,10 @@ def write_exports(estimate, session, formats, out_dir, *, model=None, overwrite:
 
 def _write_format(f, paths, estimate, session, people, rate, frame, units, videos, notes) -> list[Path]:
     times = estimate.times
+    if "{person}" in FORMATS[f].pattern:  # no file for a person who is never present
+        pairs = [(p, m) for p, m in zip(paths, people) if m.present.any()]
+        notes += [f"{f}: {m.person_id} is not present in any frame; no file" for m in people if not m.present.any()]
+        paths, people = [p for p, _ in pairs], [m for _, m in pairs]
     if f == "trc":
         from trophies_graph.io.trc import write_person_trc
 

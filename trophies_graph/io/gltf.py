@@ -162,9 +162,9 @@ def write_animated_glb(path, motion, times) -> Path:
 
     g = _GLB()
     doc = g.doc
-    # nodes: 0 person (axes), 1..J joints, J+1 mesh
+    # nodes: 0 person (the y-up axes), 1..J joints below it, J+1 the skinned mesh (a scene root)
     qA = _quat_xyzw(Y_UP_FROM_WORLD[None])[0]
-    nodes = [{"name": motion.person_id, "rotation": [float(x) for x in qA], "children": [1, J + 1]}]
+    nodes = [{"name": motion.person_id, "rotation": [float(x) for x in qA], "children": [1]}]
     for j in range(J):
         node = {"name": motion.joint_names[j]}
         kids = [c + 1 for c in np.flatnonzero(par == j)]
@@ -180,7 +180,7 @@ def write_animated_glb(path, motion, times) -> Path:
     nodes.append({"name": f"{motion.person_id}_capsules", "mesh": 0, "skin": 0})
     doc["nodes"] = nodes
     doc["scene"] = 0
-    doc["scenes"] = [{"name": motion.person_id, "nodes": [0]}]
+    doc["scenes"] = [{"name": motion.person_id, "nodes": [0, J + 1]}]  # a skinned mesh node is a root
 
     V, F, N, owner = capsule_mesh(rest, par)
     joints4 = np.zeros((len(V), 4), dtype=np.uint8)

@@ -190,11 +190,12 @@ def prepare_people(estimate, session=None, model=None) -> list[PersonMotion]:
         m = resolve_model(p, model, cache)
         fk = forward_kinematics(m, p.w_T_root, p.theta, p.betas)
         pres = np.asarray(p.present, bool)
-        if pres.any() and p.joints.shape == fk.joints.shape:
-            err = np.linalg.norm(fk.joints[pres] - p.joints[pres], axis=-1)
-            worst = float(err.max())
-        else:
+        if p.joints.shape != fk.joints.shape:
             worst = np.inf
+        elif pres.any():
+            worst = float(np.linalg.norm(fk.joints[pres] - p.joints[pres], axis=-1).max())
+        else:  # never present: nothing to compare (and nothing per person will be written)
+            worst = 0.0
         if worst > JOINT_TOLERANCE_M:
             raise InputError(f"person {p.person_id}: body model {m.name!r} does not reproduce the estimate's joints "
                              f"(largest difference {1e3 * worst:.1f} mm; joints {p.joints.shape}, model "

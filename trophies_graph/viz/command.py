@@ -8,7 +8,10 @@ import time
 
 import numpy as np
 
-__all__ = ["add_parser", "canvas_drawn"]
+__all__ = ["HIDE_NOTIFICATIONS_CSS", "add_parser", "canvas_drawn"]
+
+#: Hides the viewer page's pop-up notifications (viser warns about software WebGL) in screenshots.
+HIDE_NOTIFICATIONS_CSS = ".mantine-Notifications-root { display: none !important; }"
 
 
 def canvas_drawn(img: np.ndarray, color, *, min_pixels: int = 60, tol: int = 60) -> bool:
@@ -30,7 +33,8 @@ def _cmd(args) -> None:
         from trophies_graph.session import Session
 
         session = Session.load(args.session)
-    viewer = serve(estimate, session, args.model, host=args.host, port=args.port, verbose=False)
+    viewer = serve(estimate, session, args.model, host=args.host, port=args.port, uncertainty=args.uncertainty,
+                   sigma_scale=args.sigma_scale)
     try:
         if args.screenshot:
             from trophies_graph.viz.headless import screenshot_when
@@ -38,7 +42,7 @@ def _cmd(args) -> None:
             color = viewer.people[0].color if viewer.people else (60, 60, 60)
             w, h = args.size
             _, secs = screenshot_when(viewer.url, lambda im: canvas_drawn(im, color), size=(w, h),
-                                      timeout=args.timeout, out_png=args.screenshot)
+                                      timeout=args.timeout, out_png=args.screenshot, css=HIDE_NOTIFICATIONS_CSS)
             state = f"drawn after {secs:.1f} s" if secs is not None else f"not drawn within {args.timeout:g} s"
             print(f"wrote {args.screenshot} ({state})")
             return
@@ -59,6 +63,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--model", help="body model the estimate was made with (default: the one it names)")
     p.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--uncertainty", action="store_true", help="show the 1σ ellipsoids from the start")
+    p.add_argument("--sigma-scale", type=float, default=1.0, metavar="K",
+                   help="draw the ellipsoids K × 1σ (default 1; joints' σ are millimetres)")
     p.add_argument("--screenshot", metavar="PNG", help="take one headless-Chromium screenshot, then exit")
     p.add_argument("--size", type=int, nargs=2, default=(1280, 720), metavar=("W", "H"), help="screenshot size")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the screenshot to draw")

@@ -36,6 +36,11 @@ CHROMIUM_FLAGS = (
 )
 
 
+_STYLE_JS = ("(() => {{ if (!document.getElementById('trophies-graph-css')) {{ const s = document.createElement('style');"
+             " s.id = 'trophies-graph-css'; s.textContent = {css};"
+             " (document.head || document.documentElement).appendChild(s); }} }})()")
+
+
 def find_chromium() -> str | None:
     """Path of a Chromium executable (``chromium``, ``chromium-browser``, ``google-chrome``) or None."""
     for name in ("chromium", "chromium-browser", "google-chrome"):
@@ -82,9 +87,11 @@ def _decode_png(data: str) -> np.ndarray:
 
 
 def screenshot_when(url: str, ready, *, size=(1280, 720), timeout: float = 20.0, poll: float = 0.25,
-                    chromium: str | None = None, out_png=None) -> tuple[np.ndarray | None, float | None]:
+                    chromium: str | None = None, out_png=None, css: str | None = None
+                    ) -> tuple[np.ndarray | None, float | None]:
     """Screenshots of ``url`` until ``ready(img)`` (see the module docstring); also writes the
-    last screenshot to ``out_png`` when given. Raises :class:`InputError` without Chromium."""
+    last screenshot to ``out_png`` when given; ``css`` is added to the page before each
+    screenshot (e.g. to hide pop-up notifications). Raises :class:`InputError` without Chromium."""
     exe = chromium or find_chromium()
     if exe is None:
         raise InputError("headless screenshots need Chromium (apt-get install chromium)")
@@ -111,8 +118,8 @@ def screenshot_when(url: str, ready, *, size=(1280, 720), timeout: float = 20.0,
         cdp.call("Emulation.setDeviceMetricsOverride", {"width": int(size[0]), "height": int(size[1]),
                                                         "deviceScaleFactor": 1, "mobile": False}, sess)
         while time.monotonic() - t0 < timeout:
-            if os.environ.get("TG_HEADLESS_DEBUG"):
-                print(f"shot at {time.monotonic() - t0:.2f} s")
+            if css:
+                cdp.call("Runtime.evaluate", {"expression": _STYLE_JS.format(css=json.dumps(css))}, sess)
             shot = cdp.call("Page.captureScreenshot", {"format": "png"}, sess, timeout=max(1.0, timeout))
             img = _decode_png(shot["data"])
             if ready(img):

@@ -9,7 +9,8 @@ The scene, in our world (z up, metres; viser's up direction set to +z):
   person's colour (:mod:`trophies_graph.viz.colors`), hidden where the person is absent;
 - ``/scene_points``: the estimate's scene points;
 - ``/sigma/...``: 1σ ellipsoids of the joints (``person<h>/points`` covariances) and of the
-  static camera centres (``camera_center``), shown with the *uncertainty* checkbox.
+  static camera centres (``camera_center``), shown with the *uncertainty* checkbox and drawn
+  *σ drawn ×* times larger than 1σ (millimetre ellipsoids are invisible at room scale).
 
 Controls (right panel): a frame slider, *play* (at the estimate's frame rate × *speed*), the
 uncertainty toggle, and the people with their colours. The server binds to 127.0.0.1 unless
@@ -46,7 +47,7 @@ class Viewer:
     """
 
     def __init__(self, estimate, session=None, model=None, *, host: str = "127.0.0.1", port: int = 8080,
-                 verbose: bool = False):
+                 uncertainty: bool = False, sigma_scale: float = 1.0, verbose: bool = False):
         viser = import_optional("viser", "viewer", "the browser viewer (trophies-graph view)")
         from trophies_graph.io.motion import check_session_matches, frame_rate, prepare_people
 
@@ -66,7 +67,7 @@ class Viewer:
             raise InputError(f"viewer: cannot listen on {host}:{port} ({exc.strerror or exc})") from None
         self.host, self.port = host, int(self.server.get_port())
         self._build_static()
-        self._build_gui()
+        self._build_gui(uncertainty, sigma_scale)
         self.show_frame(0)
         self._player = threading.Thread(target=self._play_loop, name="trophies-graph-viewer-play", daemon=True)
         self._player.start()
@@ -108,15 +109,10 @@ class Viewer:
         if sp is not None and len(np.asarray(sp)):
             sc.add_point_cloud("/scene_points", points=np.asarray(sp, dtype=np.float32).reshape(-1, 3),
                                colors=SCENE_POINT_COLOR, point_size=0.03, point_shape="circle")
-        self._sigma_nodes = []
+        self._camera_sigma = None
         cc = est.covariances.get("camera_center")
         if cc is not None and len(cc) == len(est.camera_names):
-            half, Rs = ellipsoid_axes(cc)
-            for i, name in enumerate(est.camera_names):
-                if est.camera_static[i]:
-                    V, F = self._ellipsoids(est.w_T_c[0, i, :3, 3][None], half[i:i + 1], Rs[i:i + 1])
-                    self._sigma_nodes.append(sc.add_mesh_simple(f"/sigma/cameras/{name}", V, F, color=(60, 60, 60),
-                                                                opacity=0.5, visible=False))
+            self._camera_sigma = ellipsoid_axes(cc)
         # look at the people from above camera 0's side, close enough that they fill the view
         spread = float(np.max(np.linalg.norm(body - centre, axis=1))) if len(body) else 1.0
         d = est.w_T_c[0, 0, :3, 3] - centre
@@ -137,7 +133,7 @@ class Viewer:
         F = f0[None] + (np.arange(len(centres)) * len(v0))[:, None, None]
         return V.reshape(-1, 3).astype(np.float32), F.reshape(-1, 3)
 
-    def _build_gui(self) -> None:
+    def _build_gui(self, uncertainty: bool, sigma_scale: float) -> None:
         from trophies_graph.viz.colors import color_name
 
         gui = self.server.gui
@@ -145,19 +141,35 @@ class Viewer:
         self.slider = gui.add_slider("frame", min=0, max=max(self.T - 1, 0), step=1, initial_value=0)
         self.playing = gui.add_checkbox("play", initial_value=False)
         self.speed = gui.add_number("speed", initial_value=1.0, min=0.1, max=10.0, step=0.1)
-        has_sigma = bool(self._sigma_nodes) or any(
+        has_sigma = self._camera_sigma is not None or any(
             f"person{m.index}/points" in self.estimate.covariances for m in self.people)
-        self.sigma = gui.add_checkbox("uncertainty (1σ)", initial_value=False, disabled=not has_sigma,
+        self.sigma = gui.add_checkbox("uncertainty (1σ)", initial_value=bool(uncertainty and has_sigma),
+                                      disabled=not has_sigma,
                                       hint=None if has_sigma else "the estimate has no covariances")
+        self.sigma_scale = gui.add_number("σ drawn ×", initial_value=float(sigma_scale), min=1.0, max=1000.0,
+                                          step=1.0, disabled=not has_sigma,
+                                          hint="draw the ellipsoids this many times larger than 1σ")
         rows = "".join(f'<div><span style="color:rgb{m.color};font-weight:bold">&#9632;</span> {m.person_id} '
                        f"({color_name(m.index)})</div>" for m in self.people)
         gui.add_html(f'<div style="font-size:0.85em">{rows}</div>')
         self.slider.on_update(lambda _: self.show_frame(int(self.slider.value)))
         self.sigma.on_update(lambda _: self._toggle_sigma())
+        self.sigma_scale.on_update(lambda _: self._toggle_sigma())
+        self._draw_camera_sigma()
+
+    def _draw_camera_sigma(self) -> None:
+        if self._camera_sigma is None:
+            return
+        half, Rs = self._camera_sigma
+        est, k = self.estimate, float(self.sigma_scale.value)
+        for i, name in enumerate(est.camera_names):
+            if est.camera_static[i]:
+                V, F = self._ellipsoids(est.w_T_c[0, i, :3, 3][None], k * half[i:i + 1], Rs[i:i + 1])
+                self.server.scene.add_mesh_simple(f"/sigma/cameras/{name}", V, F, color=(60, 60, 60), opacity=0.5,
+                                                  cast_shadow=False, visible=bool(self.sigma.value))
 
     def _toggle_sigma(self) -> None:
-        for node in self._sigma_nodes:
-            node.visible = bool(self.sigma.value)
+        self._draw_camera_sigma()
         self.show_frame(int(self.slider.value))
 
     def _draw_camera(self, i: int, t: int) -> None:
@@ -185,9 +197,9 @@ class Viewer:
                 vis = bool(m.present[t])
                 j = np.arange(1, len(m.parents))
                 segs = np.stack([m.joints[t, m.parents[j]], m.joints[t, j]], axis=1).astype(np.float32)
-                sc.add_line_segments(f"{base}/bones", points=segs, colors=m.color, thickness=0.035, visible=vis)
+                sc.add_line_segments(f"{base}/bones", points=segs, colors=m.color, thickness=0.03, visible=vis)
                 sc.add_point_cloud(f"{base}/joints", points=m.joints[t].astype(np.float32), colors=m.color,
-                                   point_size=0.07, point_shape="circle", visible=vis)
+                                   point_size=0.05, point_shape="circle", visible=vis)
                 cov = est.covariances.get(f"person{m.index}/points")
                 if cov is not None and cov.shape[1] in (m.joints.shape[1], m.keypoints.shape[1]):
                     centres = (m.joints if cov.shape[1] == m.joints.shape[1] else m.keypoints)[t]
@@ -195,8 +207,9 @@ class Viewer:
                     show = vis and bool(self.sigma.value) and ok.any()
                     if show:
                         half, R = ellipsoid_axes(cov[t][ok])
-                        V, F = self._ellipsoids(centres[ok], half, R)
-                        sc.add_mesh_simple(f"/sigma/people/{m.person_id}", V, F, color=m.color, opacity=0.45)
+                        V, F = self._ellipsoids(centres[ok], float(self.sigma_scale.value) * half, R)
+                        sc.add_mesh_simple(f"/sigma/people/{m.person_id}", V, F, color=m.color, opacity=0.45,
+                                           cast_shadow=False)
                     else:
                         sc.add_mesh_simple(f"/sigma/people/{m.person_id}", np.zeros((3, 3), np.float32),
                                            np.array([[0, 1, 2]]), visible=False)
@@ -219,6 +232,8 @@ class Viewer:
 
 
 def serve(estimate, session=None, model=None, *, host: str = "127.0.0.1", port: int = 8080,
-          verbose: bool = False) -> Viewer:
-    """Start a :class:`Viewer` (returns at once; the server runs in its own threads)."""
-    return Viewer(estimate, session, model, host=host, port=port, verbose=verbose)
+          uncertainty: bool = False, sigma_scale: float = 1.0, verbose: bool = False) -> Viewer:
+    """Start a :class:`Viewer` (returns at once; the server runs in its own threads);
+    ``uncertainty`` shows the ellipsoids from the start, drawn ``sigma_scale`` × 1σ."""
+    return Viewer(estimate, session, model, host=host, port=port, uncertainty=uncertainty, sigma_scale=sigma_scale,
+                  verbose=verbose)
