@@ -549,6 +549,8 @@ def test_export_and_solve_export_commands(take, tmp_path, capsys):
     # a second solve into the same folder refuses before solving, unless --overwrite
     assert main(["solve", str(tmp_path / "session"), "--out", str(solved), "--export", "trc"]) == 2
     assert "exist" in capsys.readouterr().err
+    assert main(["solve", str(tmp_path / "session"), "--out", str(solved), "--videos", "a.mp4"]) == 2
+    assert "no format given" in capsys.readouterr().err
 
 
 def test_a_person_never_present_gets_no_file(take, tmp_path):

@@ -87,7 +87,7 @@ def _cmd_solve(args) -> None:
 
     session = Session.load(args.session)
     out = Path(args.out)
-    if args.formats:  # refuse before solving what the exports would refuse after
+    if args.formats or args.videos:  # refuse before solving what the exports would refuse after
         from trophies_graph.io.exports import check_exports
 
         check_exports(args.formats, out, session.people, session.camera_names, overwrite=args.overwrite,

@@ -87,7 +87,7 @@ class ExportResult:
 def _check_formats(formats) -> list[str]:
     if isinstance(formats, str):
         formats = [formats]
-    formats = list(dict.fromkeys(formats))
+    formats = list(dict.fromkeys(formats or ()))
     if not formats:
         raise InputError(f"export: no format given; formats: {', '.join(FORMATS)}")
     unknown = [f for f in formats if f not in FORMATS]

@@ -43,7 +43,8 @@ from trophies_graph.errors import InputError
 from trophies_graph.io.bvh import Y_UP_FROM_WORLD
 from trophies_graph.storage import atomic_path
 
-__all__ = ["Y_UP_FROM_WORLD", "FRUSTUM_DEPTH", "capsule_mesh", "write_animated_glb", "write_scene_glb"]
+__all__ = ["Y_UP_FROM_WORLD", "FRUSTUM_DEPTH", "capsule_mesh", "floor_frame", "floor_square", "write_animated_glb",
+           "write_scene_glb"]
 
 #: Depth (m) of the image plane drawn for a camera frustum.
 FRUSTUM_DEPTH = 0.3
@@ -241,16 +242,23 @@ def _frustum(w_T_c, intrinsics, depth: float) -> np.ndarray:
     return np.array(segs)
 
 
-def _floor_quad(floor, center, half: float) -> tuple[np.ndarray, np.ndarray]:
-    """A square (4 vertices, 2 faces) of half-size ``half`` on the plane n·x + d = 0 around the
-    projection of ``center``."""
+def floor_frame(floor, center) -> tuple[np.ndarray, np.ndarray]:
+    """A frame on the plane ``floor`` (n·x + d = 0): origin = the projection of ``center`` (3,),
+    rotation (3,3) whose columns are two in-plane axes a, b and the unit normal n (det +1)."""
     n = np.asarray(floor[:3], dtype=np.float64)
     n = n / np.linalg.norm(n)
     c = np.asarray(center, dtype=np.float64)
     c = c - (n @ c + floor[3]) * n
     a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
     a /= np.linalg.norm(a)
-    b = np.cross(n, a)
+    return c, np.column_stack([a, np.cross(n, a), n])
+
+
+def floor_square(floor, center, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """A square (4 vertices, 2 triangles facing +n) of half-size ``half`` m on the plane
+    ``floor`` around the projection of ``center``."""
+    c, R = floor_frame(floor, center)
+    a, b = R[:, 0], R[:, 1]
     V = np.array([c + half * (sa * a + sb * b) for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
     return V, np.array([[0, 1, 2], [0, 2, 3]])
 
@@ -313,7 +321,7 @@ def write_scene_glb(path, estimate, people, frame: int, session=None, notes: lis
     if estimate.floor is not None:
         centre = np.mean(pts_all, axis=(0, 1)) if pts_all else cams[:, :3, 3].mean(axis=0)
         half = max(2.0, 1.2 * float(np.max(np.linalg.norm(cams[:, :3, 3] - centre, axis=1))))
-        V, F = _floor_quad(estimate.floor, centre, half)
+        V, F = floor_square(estimate.floor, centre, half)
         fl = trimesh.Trimesh(V, F, process=False)
         fl.visual.face_colors = list(FLOOR_COLOR) + [255]
         add(fl, "floor")

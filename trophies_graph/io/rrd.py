@@ -38,6 +38,7 @@ from trophies_graph.storage import atomic_path
 __all__ = ["write_rrd", "ellipsoid_axes"]
 
 APPLICATION_ID = "trophies_graph"
+_VIDEO_CHUNK = 30  # video frames encoded before they are sent to the recording
 
 
 def ellipsoid_axes(cov) -> tuple[np.ndarray, np.ndarray]:
@@ -184,13 +185,13 @@ def write_rrd(path, estimate, people, session=None, videos=None, notes: list | N
             sp = np.asarray(sp, dtype=np.float64).reshape(-1, 3)
             rec.log("world/scene_points", rr.Points3D(sp, colors=[SCENE_POINT_COLOR], radii=0.01), static=True)
         if estimate.floor is not None:
-            from trophies_graph.io.gltf import _floor_quad
+            from trophies_graph.io.gltf import floor_square
 
             cams = estimate.w_T_c[0, :, :3, 3]
             centre = np.mean([m.joints[m.present].reshape(-1, 3).mean(axis=0) for m in people if m.present.any()]
                              or [cams.mean(axis=0)], axis=0)
             half = max(2.0, 1.2 * float(np.max(np.linalg.norm(cams - centre, axis=1))))
-            V, F = _floor_quad(estimate.floor, centre, half)
+            V, F = floor_square(estimate.floor, centre, half)
             rec.log("world/floor", rr.Mesh3D(vertex_positions=V, triangle_indices=F,
                                              albedo_factor=list(FLOOR_COLOR) + [160]), static=True)
         else:
@@ -216,11 +217,24 @@ def _log_videos(rr, rec, session, videos, T: int, idx) -> None:
         if (v.width, v.height) != (k.width, k.height):
             raise InputError(f"{v.path}: video is {v.width}×{v.height} px, camera {cam.name}'s image "
                              f"{k.width}×{k.height} px (the video must be the calibrated image)")
+    names = session.camera_names
     blobs: list[list[bytes]] = [[] for _ in videos]
-    for _, imgs in synced.read(np.arange(T)):
+    start = 0
+
+    def flush(stop: int) -> None:
+        for i, name in enumerate(names):
+            rec.send_columns(f"world/cameras/{name}/image", indexes=idx(slice(start, stop)),
+                             columns=rr.EncodedImage.columns(blob=blobs[i], media_type=["image/jpeg"] * len(blobs[i])))
+            blobs[i].clear()
+
+    for t, imgs in synced.read(np.arange(T)):
         for i, img in enumerate(imgs):
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])
+            if not ok:
+                raise InputError(f"{synced.infos[i].path}: frame {t} could not be encoded as JPEG")
             blobs[i].append(buf.tobytes())
-    for i, name in enumerate(session.camera_names):
-        rec.send_columns(f"world/cameras/{name}/image", indexes=idx(slice(None)),
-                         columns=rr.EncodedImage.columns(blob=blobs[i], media_type=["image/jpeg"] * T))
+        if t + 1 - start == _VIDEO_CHUNK:  # bounded memory: send every _VIDEO_CHUNK frames
+            flush(t + 1)
+            start = t + 1
+    if start < T:
+        flush(T)

@@ -49,13 +49,14 @@ class Viewer:
     def __init__(self, estimate, session=None, model=None, *, host: str = "127.0.0.1", port: int = 8080,
                  uncertainty: bool = False, sigma_scale: float = 1.0, verbose: bool = False):
         viser = import_optional("viser", "viewer", "the browser viewer (trophies-graph view)")
-        from trophies_graph.io.motion import check_session_matches, frame_rate, prepare_people
+        from trophies_graph.io.motion import check_session_matches, prepare_people
 
         if session is not None:
             check_session_matches(estimate, session)
         self.estimate, self.session = estimate, session
         self.people = prepare_people(estimate, session, model)
-        self.rate = frame_rate(estimate.times, fallback=float((session.info.get("fps") if session else None) or 30.0))
+        dt = np.diff(np.asarray(estimate.times, dtype=np.float64))
+        self.rate = 1.0 / float(np.median(dt)) if len(dt) else 30.0  # playback only
         self.T = estimate.n_frames
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -66,9 +67,14 @@ class Viewer:
         except OSError as exc:
             raise InputError(f"viewer: cannot listen on {host}:{port} ({exc.strerror or exc})") from None
         self.host, self.port = host, int(self.server.get_port())
-        self._build_static()
-        self._build_gui(uncertainty, sigma_scale)
-        self.show_frame(0)
+        try:
+            self._build_static()
+            self._build_gui(uncertainty, sigma_scale)
+            self.show_frame(0)
+        except BaseException:
+            with self._quiet():
+                self.server.stop()
+            raise
         self._player = threading.Thread(target=self._play_loop, name="trophies-graph-viewer-play", daemon=True)
         self._player.start()
 
@@ -81,6 +87,7 @@ class Viewer:
 
     # ------------------------------------------------------------------ scene
     def _build_static(self) -> None:
+        from trophies_graph.io.gltf import floor_frame
         from trophies_graph.io.rrd import ellipsoid_axes
         from trophies_graph.viz.colors import SCENE_POINT_COLOR
 
@@ -92,13 +99,8 @@ class Viewer:
         centre = body.mean(axis=0)
         extent = float(max(2.0, np.max(np.linalg.norm(np.concatenate([cams, body]) - centre, axis=1))))
         floor = est.floor if est.floor is not None else np.array([0.0, 0.0, 1.0, 0.0])
-        n = floor[:3] / np.linalg.norm(floor[:3])
-        on_plane = centre - (n @ centre + floor[3]) * n
-        from trophies_graph.io.gltf import _floor_quad
-
-        V, _ = _floor_quad(floor, centre, 1.0)
-        R = np.column_stack([V[1] - V[0], V[3] - V[0], n])
-        R[:, :2] /= np.linalg.norm(R[:, :2], axis=0)
+        on_plane, R = floor_frame(floor, centre)
+        n = R[:, 2]
         size = 2 * np.ceil(1.3 * extent)
         sc.add_grid("/floor", width=size, height=size, plane="xy", cell_size=0.5, section_size=1.0,
                     position=on_plane, wxyz=_wxyz(R))
