@@ -560,3 +560,20 @@ def test_a_person_never_present_gets_no_file(take, tmp_path):
     assert res.files["bvh"] == [] and res.files["trc"] == []
     assert "bvh: person0 is not present in any frame; no file" in res.notes
     assert any("not present at frame" in n for n in res.notes) and (tmp_path / "scene.glb").is_file()
+
+
+def test_rerun_moving_camera_has_a_pose_per_frame(take, tmp_path):
+    pytest.importorskip("rerun")
+    est, _ = take
+    T = est.n_frames
+    moving = ef.copy_estimate(est, camera_static=np.array([False, True, True, True]))
+    moving.w_T_c[:, 0, 0, 3] += 0.05 * np.arange(T)  # cam0 slides along x
+    write_exports(moving, None, ["rerun"], tmp_path)
+    rows = {}
+    for c in _rrd_chunks(tmp_path / "recording.rrd"):
+        if c.entity_path == "/world/cameras/cam0" and "frame" in c.timeline_names:
+            b = c.to_record_batch()
+            rows.update(zip(b.column("frame").to_pylist(), b.column("Transform3D:translation").to_pylist()))
+    assert sorted(rows) == list(range(T))
+    got = np.array([rows[t][0] for t in range(T)])
+    assert np.abs(got - moving.w_T_c[:, 0, :3, 3]).max() < MM

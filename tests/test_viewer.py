@@ -1,5 +1,5 @@
 """The browser viewer as a person sees it: served on a free local port, opened in headless
-Chromium (Debian's ``chromium``), screenshot until the person is drawn (bounded: 60 s), checked
+Chromium (Debian's ``chromium``), screenshot until the person is drawn (bounded: 90 s), checked
 for drawn pixels where the 3D canvas is, then the server is shut down and its port closed."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 import export_fixture as ef  # noqa: E402
 
-BROWSER_TIMEOUT_S = 60.0
+BROWSER_TIMEOUT_S = 90.0  # software WebGL on a loaded 2-core machine; typically 10–20 s
 
 
 def _port_open(port: int) -> bool:

@@ -50,14 +50,20 @@ def _viewer(estimate, session) -> dict:
     except TrophiesGraphError as exc:
         return {"note": f"viewer did not start: {exc}"}
     serve_s = time.perf_counter() - t0
+    first_paint: list[float] = []
     try:
         color = v.people[0].color
         t1 = time.perf_counter()
-        _, drawn = screenshot_when(v.url, lambda im: canvas_drawn(im, color), size=(1280, 720), timeout=60.0,
-                                     css=HIDE_NOTIFICATIONS_CSS)
+
+        def ready(img):
+            if not first_paint and (np.abs(img.astype(np.int64) - 255).sum(axis=-1) > 60).any():
+                first_paint.append(time.perf_counter() - t1)  # the page (panel) painted
+            return canvas_drawn(img, color)
+
+        _, drawn = screenshot_when(v.url, ready, size=(1280, 720), timeout=90.0, css=HIDE_NOTIFICATIONS_CSS)
     finally:
         v.stop()
-    out = {"serve_s": serve_s, "browser_s": None if drawn is None else drawn}
+    out = {"serve_s": serve_s, "browser_s": drawn, "browser_first_paint_s": first_paint[0] if first_paint else None}
     out["start_to_first_frame_s"] = None if drawn is None else (t1 - t0) + drawn
     return out
 
@@ -113,8 +119,10 @@ def format_table(result: dict) -> str:
     if "note" in v:
         rows.append(f"viewer: {v['note']}")
     elif v["start_to_first_frame_s"] is None:
-        rows.append(f"viewer: served in {v['serve_s']:.2f} s; the person was not drawn within 60 s")
+        rows.append(f"viewer: served in {v['serve_s']:.2f} s; the person was not drawn within 90 s")
     else:
+        paint = v.get("browser_first_paint_s")
         rows.append(f"viewer: start → first frame drawn {v['start_to_first_frame_s']:.1f} s "
-                    f"(server {v['serve_s']:.2f} s, Chromium {v['browser_s']:.1f} s)")
+                    f"(server {v['serve_s']:.2f} s, Chromium {v['browser_s']:.1f} s, of which "
+                    f"{paint if paint is not None else float('nan'):.1f} s to the page's first paint)")
     return "\n".join(rows)
