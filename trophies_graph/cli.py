@@ -24,15 +24,19 @@ import traceback
 from pathlib import Path
 
 from trophies_graph import demo, evaluate, synth
+from trophies_graph.argtypes import non_negative_int, positive_float, positive_int
 from trophies_graph.body import load_model
 from trophies_graph.config import ProblemConfig
 from trophies_graph.detect.command import add_parser as add_detect_parser  # trophies-graph detect
-from trophies_graph.argtypes import non_negative_int, positive_float, positive_int
 from trophies_graph.errors import InputError, TrophiesGraphError
 from trophies_graph.frontends import cli as frontends_cli  # trophies-graph import (logic in frontends)
+from trophies_graph.io.command import add_export_options, print_result
+from trophies_graph.io.command import add_parser as add_export_parser  # trophies-graph export
+from trophies_graph.io.exports import check_exports, write_exports
 from trophies_graph.session import Session
-from trophies_graph.storage import write_text
 from trophies_graph.solvers.batch import SolverConfig, solve
+from trophies_graph.storage import write_text
+from trophies_graph.viz.command import add_parser as add_view_parser  # trophies-graph view
 
 #: bench name → module exposing ``run(quick: bool) -> dict`` and ``format_table(dict) -> str``.
 BENCHMARKS = {
@@ -44,6 +48,7 @@ BENCHMARKS = {
     "real-pose2sim": "trophies_graph.bench.real_pose2sim",
     "ablation": "trophies_graph.bench.ablation",
     "frontends-real": "trophies_graph.bench.frontends_real",
+    "export": "trophies_graph.bench.export",
 }
 
 
@@ -93,15 +98,22 @@ def _cmd_demo(args) -> None:
 
 def _cmd_solve(args) -> None:
     session = Session.load(args.session)
+    out = Path(args.out)
+    if args.formats or args.videos:  # refuse before solving what the exports would refuse after
+        check_exports(args.formats, out, session.people, session.camera_names, overwrite=args.overwrite,
+                      videos=args.videos)
     cfg = SolverConfig(ProblemConfig(per_frame=args.per_frame, cameras=args.cameras, sigma_px=args.sigma_px,
                                      camera_source=args.camera_source), optimizer=args.optimizer)
-    res = solve(session, model=load_model(args.model), config=cfg)
-    out = Path(args.out)
+    model = load_model(args.model)
+    res = solve(session, model=model, config=cfg)
     write_text(out / "residuals.json", json.dumps(res.residuals, indent=2, default=float))
-    res.estimate.save(out / "estimate.npz")  # last: a complete estimate means the solve finished
+    res.estimate.save(out / "estimate.npz")  # after the residuals: a complete estimate means the solve finished
     print(f"{res.iterations} iterations, cost {res.initial_error:.1f} → {res.final_error:.1f}, "
           f"{res.wall_s:.2f} s; median reprojection {res.residuals['median_px']:.2f} px; "
           f"wrote {out / 'estimate.npz'}")
+    if args.formats:
+        print_result(write_exports(res.estimate, session, args.formats, out, model=model, overwrite=args.overwrite,
+                                   videos=args.videos, frame=args.frame, units=args.units))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -144,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sigma-px", type=positive_float, default=2.0, help="keypoint noise (px)")
     p.add_argument("--camera-source", metavar="NAME",
                    help="pose source the cameras start from (default: the session's own; needed when it has several)")
+    add_export_options(p)  # --export FORMAT... beside the estimate
     p.set_defaults(func=_cmd_solve)
 
     p = sub.add_parser("synth", help="generate a synthetic session with ground truth")
@@ -165,6 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=lambda a: print(frontends_cli.run_import(a)))
 
     add_detect_parser(sub)
+    add_export_parser(sub)
+    add_view_parser(sub)
     return parser
 
 
