@@ -32,7 +32,7 @@ def real_pose2sim(path=DOCS / "real_pose2sim.png", camera: int = 0, frame: int =
 
     from trophies_graph.bench import real_pose2sim as rp
     from trophies_graph.camera import project
-    from trophies_graph.detect.video import image_map, open_videos
+    from trophies_graph.io.video import image_map, open_videos
     from trophies_graph.viz.plots import ImageOverlay, reconstruction_figure
 
     trial = rp.load_trial()

@@ -39,11 +39,11 @@ def test_bench_synth_quick_writes_json(tmp_path):
     assert result["synth_static4_s"] > 0 and result["frames"] == 300
 
 
-def test_bench_options_a_benchmark_lacks_are_named():
-    with pytest.raises(SystemExit, match="--preset is not an option"):
-        main(["bench", "synth", "--quick", "--preset", "static4"])
-    with pytest.raises(SystemExit, match="--row is not an option"):
-        main(["bench", "synth", "--quick", "--row", "full"])
+def test_bench_options_a_benchmark_lacks_are_named(capsys):
+    assert main(["bench", "synth", "--quick", "--preset", "static4"]) == 2
+    assert "bench synth: --preset is not an option" in capsys.readouterr().err
+    assert main(["bench", "synth", "--quick", "--row", "full"]) == 2
+    assert "--row is not an option" in capsys.readouterr().err
 
 
 def test_bench_ablation_rejects_unknown_rows_and_presets():

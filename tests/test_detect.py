@@ -243,7 +243,8 @@ def test_cli_detect_writes_a_session(blob_videos, tmp_path, monkeypatch, capsys)
 
 # ============================================================================ bad input
 def test_missing_and_unreadable_videos(blob_videos, tmp_path):
-    from trophies_graph.detect import detect_videos, open_videos
+    from trophies_graph.detect import detect_videos
+    from trophies_graph.io.video import open_videos
 
     with pytest.raises(InputError, match=r"nope\.mp4: no such video file"):
         open_videos([blob_videos[0], tmp_path / "nope.mp4"])
@@ -328,7 +329,7 @@ def test_real_videos_disagree_with_the_calibration_size():
 @pytest.fixture(scope="module")
 def mp_run():
     pytest.importorskip("mediapipe", reason="the 'video' extra (MediaPipe) is not installed")
-    from trophies_graph.detect import run_video_pipeline
+    from trophies_graph.pipeline.video import run_video_pipeline
 
     return run_video_pipeline(VIDEOS, CALIB_SCENE, frames=range(0, 10))
 

@@ -18,8 +18,8 @@ import export_fixture as ef  # noqa: E402
 from trophies_graph.body.kinematics import forward_kinematics  # noqa: E402
 from trophies_graph.errors import InputError, MissingExtraError  # noqa: E402
 from trophies_graph.io.bvh import Y_UP_FROM_WORLD as A  # noqa: E402
+from trophies_graph.io.colors import person_color, person_color_bgr  # noqa: E402
 from trophies_graph.io.exports import ExportError, write_exports  # noqa: E402
-from trophies_graph.viz.colors import person_color, person_color_bgr  # noqa: E402
 
 MM = 1e-3
 
@@ -122,8 +122,8 @@ def test_smpl_parameters_give_smplx_the_same_joints(tmp_path):
     import smpl_fixture as fx
 
     from trophies_graph.body.smpl import SMPLBody
-    from trophies_graph.body.so3 import exp_so3
     from trophies_graph.estimate import Estimate, PersonTrack
+    from trophies_graph.geometry import exp_so3
 
     data = fx.make_model("smpl", seed=4, posedirs="zero")
     pkl = fx.write_model(data, tmp_path / "SMPL_NEUTRAL.pkl", "pkl")
@@ -395,7 +395,7 @@ def test_reprojection_videos_blank_and_on_the_videos(take, tmp_path):
     assert [p.name for p in res.files["video"]] == ["cam0_reprojection.mp4", "cam2_reprojection.mp4"]
     frames, fps = _read_video(tmp_path / "blank" / "cam2_reprojection.mp4")
     assert frames.shape == (6, 1080, 1920, 3) and abs(fps - 30.0) < 1e-6
-    from trophies_graph.viz.reprojection import BLANK_LEVEL
+    from trophies_graph.io.reprojection import BLANK_LEVEL
 
     bgr = np.array(person_color_bgr(0))
     for t in (0, 5):
@@ -421,7 +421,7 @@ def test_reprojection_videos_blank_and_on_the_videos(take, tmp_path):
 
 def test_frame_errors_are_median_pixel_distances(take):
     from trophies_graph.io.motion import prepare_people, project_track
-    from trophies_graph.viz.reprojection import frame_errors
+    from trophies_graph.io.reprojection import frame_errors
 
     est, session = take
     people = prepare_people(est, session)

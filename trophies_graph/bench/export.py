@@ -21,7 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from trophies_graph import synth
+from trophies_graph.errors import TrophiesGraphError
 from trophies_graph.io.exports import FORMATS, write_exports
+from trophies_graph.viz.command import HIDE_NOTIFICATIONS_CSS, canvas_drawn
+from trophies_graph.viz.headless import find_chromium, screenshot_when
+from trophies_graph.viz.viewer import serve
 
 
 def _timed(fn) -> float:
@@ -31,19 +35,12 @@ def _timed(fn) -> float:
 
 
 def _viewer(estimate, session) -> dict:
-    from trophies_graph.errors import TrophiesGraphError
-    from trophies_graph.viz.headless import find_chromium
-
     try:
         import viser  # noqa: F401
     except ImportError:
         return {"note": "viser not installed (pip install 'trophies-graph[viewer]')"}
     if find_chromium() is None:
         return {"note": "no Chromium (apt-get install chromium)"}
-    from trophies_graph.viz.command import HIDE_NOTIFICATIONS_CSS, canvas_drawn
-    from trophies_graph.viz.headless import screenshot_when
-    from trophies_graph.viz.viewer import serve
-
     t0 = time.perf_counter()
     try:
         v = serve(estimate, session, port=0)

@@ -72,7 +72,6 @@ from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.model import BodyModel, LinearBodyModel
 from trophies_graph.camera import project, w_T_c_to_opencv
 from trophies_graph.config import ProblemConfig
-from trophies_graph.detect import run_video_pipeline
 from trophies_graph.errors import InputError, TrophiesGraphError, check_array
 from trophies_graph.geometry import rotation_angle_deg
 from trophies_graph.init import CameraInit, Initialization, initialize_people
@@ -81,6 +80,7 @@ from trophies_graph.init.bodyfit import fit_body
 from trophies_graph.init.cameras import metric_cameras
 from trophies_graph.init.selfcal import compare_to_calibration, self_calibrate
 from trophies_graph.io import read_pose2sim_trial, to_session
+from trophies_graph.pipeline.video import run_video_pipeline
 from trophies_graph.solvers.batch import SolverConfig, solve
 
 #: The vendored Pose2Sim demo and the balancing trial.

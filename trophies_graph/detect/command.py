@@ -6,10 +6,9 @@ import argparse
 
 import numpy as np
 
-from trophies_graph.detect.frontend import DETECTORS, detect_videos
-from trophies_graph.detect.pipeline import REPROJ_MIN_CONFIDENCE
-from trophies_graph.detect.video import FITS
+from trophies_graph.detect.frontend import DETECTORS, REPROJ_MIN_CONFIDENCE, detect_videos
 from trophies_graph.errors import InputError
+from trophies_graph.io.video import FITS
 
 __all__ = ["add_parser", "parse_frames"]
 

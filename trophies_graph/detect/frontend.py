@@ -32,13 +32,16 @@ import numpy as np
 from trophies_graph.body.layouts import LAYOUTS
 from trophies_graph.camera import Intrinsics
 from trophies_graph.detect.protocol import Detector, check_detection, detector_name
-from trophies_graph.detect.video import FITS, SyncedVideos, frame_selection, image_map, open_videos
 from trophies_graph.errors import InputError, check_name
 from trophies_graph.io.calibration import Calibration, match_cameras, read_calibration
 from trophies_graph.io.openpose import OpenPoseDetections, to_session
+from trophies_graph.io.video import FITS, SyncedVideos, frame_selection, image_map, open_videos
 from trophies_graph.session import CameraInfo, PersonMasks, apply_affine, resize_affine
 
 __all__ = ["DETECTORS", "DetectionResult", "detect_videos", "detector_factory", "downsample_labels"]
+
+#: Confidence (MediaPipe visibility) a detection needs to count as seen (reprojection figures, coverage).
+REPROJ_MIN_CONFIDENCE = 0.5
 
 #: Detector name → "module:class" (imported only when used; optional packages stay optional).
 DETECTORS = {"mediapipe": "trophies_graph.detect.mediapipe_pose:MediaPipePose"}

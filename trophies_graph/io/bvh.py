@@ -30,8 +30,8 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from trophies_graph.body.so3 import exp_so3
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.geometry import exp_so3
 from trophies_graph.storage import atomic_path
 
 __all__ = ["Y_UP_FROM_WORLD", "write_bvh", "write_person_bvh", "EULER_ORDER"]

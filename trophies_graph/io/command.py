@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import argparse
 
+from trophies_graph.estimate import Estimate
+from trophies_graph.io.exports import FORMATS, write_exports
+from trophies_graph.session import Session
+
 __all__ = ["add_export_options", "add_parser", "print_result"]
 
 
 def add_export_options(p: argparse.ArgumentParser, *, flag: str = "--export") -> None:
     """``FLAG FORMAT...`` (``--format`` for ``export``, ``--export`` for ``solve``), ``--videos``,
     ``--frame``, ``--units``, ``--overwrite``."""
-    from trophies_graph.io.exports import FORMATS
-
     p.add_argument(flag, dest="formats", nargs="+", metavar="FORMAT", choices=list(FORMATS),
                    required=flag == "--format", help=f"one or more of: {', '.join(FORMATS)}")
     p.add_argument("--videos", nargs="+", metavar="VIDEO",
@@ -31,14 +33,9 @@ def print_result(result) -> None:
 
 
 def _cmd(args) -> None:
-    from trophies_graph.estimate import Estimate
-    from trophies_graph.io.exports import write_exports
-
     estimate = Estimate.load(args.estimate)
     session = None
     if args.session:
-        from trophies_graph.session import Session
-
         session = Session.load(args.session)
     print_result(write_exports(estimate, session, args.formats, args.out, model=args.model, overwrite=args.overwrite,
                                videos=args.videos, frame=args.frame, units=args.units))

@@ -39,7 +39,15 @@ from pathlib import Path
 from typing import Sequence
 
 from trophies_graph.errors import InputError, TrophiesGraphError, import_optional
+from trophies_graph.estimate import Estimate
+from trophies_graph.io.bvh import write_person_bvh
+from trophies_graph.io.c3d import write_person_c3d
+from trophies_graph.io.estimate_export import write_smpl_person
+from trophies_graph.io.gltf import write_animated_glb, write_scene_glb
 from trophies_graph.io.motion import check_session_matches, file_stems, frame_rate, prepare_people
+from trophies_graph.io.reprojection import write_reprojection_videos
+from trophies_graph.io.rrd import write_rrd
+from trophies_graph.io.trc import write_person_trc
 
 __all__ = ["ExportError", "ExportFormat", "ExportResult", "FORMATS", "check_exports", "export_paths", "write_exports"]
 
@@ -154,8 +162,6 @@ def write_exports(estimate, session, formats, out_dir, *, model=None, overwrite:
     ``rerun``; ``frame``: the frame of ``gltf-scene`` (default: the middle frame); ``units``:
     TRC units, "m" or "mm".
     """
-    from trophies_graph.estimate import Estimate
-
     if not isinstance(estimate, Estimate):
         raise InputError(f"export: expected an Estimate, got {type(estimate).__name__}")
     if units not in ("m", "mm"):
@@ -191,35 +197,19 @@ def _write_format(f, paths, estimate, session, people, rate, frame, units, video
         notes += [f"{f}: {m.person_id} is not present in any frame; no file" for m in people if not m.present.any()]
         paths, people = [p for p, _ in pairs], [m for _, m in pairs]
     if f == "trc":
-        from trophies_graph.io.trc import write_person_trc
-
         return [write_person_trc(p, m, rate, times, units=units) for p, m in zip(paths, people)]
     if f == "c3d":
-        from trophies_graph.io.c3d import write_person_c3d
-
         return [write_person_c3d(p, m, rate) for p, m in zip(paths, people)]
     if f == "smpl":
-        from trophies_graph.io.estimate_export import write_smpl_person
-
         return [write_smpl_person(p, m, times, rate) for p, m in zip(paths, people)]
     if f == "bvh":
-        from trophies_graph.io.bvh import write_person_bvh
-
         return [write_person_bvh(p, m, rate) for p, m in zip(paths, people)]
     if f == "gltf":
-        from trophies_graph.io.gltf import write_animated_glb
-
         return [write_animated_glb(p, m, times) for p, m in zip(paths, people)]
     if f == "gltf-scene":
-        from trophies_graph.io.gltf import write_scene_glb
-
         return [write_scene_glb(paths[0], estimate, people, frame, session, notes)]
     if f == "rerun":
-        from trophies_graph.io.rrd import write_rrd
-
         return [write_rrd(paths[0], estimate, people, session, videos, notes)]
     if f == "video":
-        from trophies_graph.viz.reprojection import write_reprojection_videos
-
         return write_reprojection_videos(paths, estimate, session, people, rate, videos)
     raise InputError(f"export: unknown format {f!r}")  # unreachable: formats were checked

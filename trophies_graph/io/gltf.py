@@ -40,7 +40,9 @@ from pathlib import Path
 import numpy as np
 
 from trophies_graph.errors import InputError
+from trophies_graph.geometry import exp_so3
 from trophies_graph.io.bvh import Y_UP_FROM_WORLD
+from trophies_graph.io.colors import CAMERA_COLOR, FLOOR_COLOR, SCENE_POINT_COLOR
 from trophies_graph.storage import atomic_path
 
 __all__ = ["Y_UP_FROM_WORLD", "FRUSTUM_DEPTH", "capsule_mesh", "floor_frame", "floor_square", "write_animated_glb",
@@ -148,8 +150,6 @@ def _quat_xyzw(R: np.ndarray) -> np.ndarray:
 def write_animated_glb(path, motion, times) -> Path:
     """One person (:class:`~trophies_graph.io.motion.PersonMotion`) as an animated, skinned
     capsule skeleton (conventions in the module docstring), atomically."""
-    from trophies_graph.body.so3 import exp_so3
-
     path = Path(path)
     keep = motion.held_frames()
     par = motion.parents
@@ -268,8 +268,6 @@ def write_scene_glb(path, estimate, people, frame: int, session=None, notes: lis
     :class:`~trophies_graph.io.motion.PersonMotion` list; ``session`` gives the cameras'
     intrinsics (else a 60° frustum); ``notes`` collects what was drawn instead of what."""
     import trimesh
-
-    from trophies_graph.viz.colors import CAMERA_COLOR, FLOOR_COLOR, SCENE_POINT_COLOR
 
     notes = [] if notes is None else notes
     T = estimate.n_frames

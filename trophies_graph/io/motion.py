@@ -28,7 +28,9 @@ from trophies_graph.body import load_model
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.layouts import JOINTS_LAYOUT
 from trophies_graph.body.model import BodyModel
+from trophies_graph.camera import project
 from trophies_graph.errors import InputError
+from trophies_graph.io.colors import person_color
 
 __all__ = ["PersonMotion", "check_session_matches", "file_stems", "frame_rate", "prepare_people", "project_track",
            "resolve_model", "JOINT_TOLERANCE_M"]
@@ -181,8 +183,6 @@ def prepare_people(estimate, session=None, model=None) -> list[PersonMotion]:
     """One :class:`PersonMotion` per person of ``estimate`` (keypoints in ``session``'s layout,
     the model's joints without a session or for the ``joints`` layout); checks as in
     :func:`resolve_model`."""
-    from trophies_graph.viz.colors import person_color
-
     cache: dict = {}
     stems = file_stems([p.person_id for p in estimate.people])
     out = []
@@ -217,8 +217,6 @@ def project_track(intrinsics, w_T_c, points) -> tuple[np.ndarray, np.ndarray]:
     """Project ``points`` (T,N,3) world m into one camera with poses ``w_T_c`` (T,4,4)
     (:func:`trophies_graph.camera.project`, distortion included) → uv (T,N,2) px, valid (T,N)
     (in front of the camera). A camera whose pose never changes is projected in one call."""
-    from trophies_graph.camera import project
-
     P = np.asarray(points, dtype=np.float64)
     C = np.asarray(w_T_c, dtype=np.float64)
     T, N, _ = P.shape

@@ -23,7 +23,7 @@ Entities (world z up, metres: ``world`` carries ``ViewCoordinates.RIGHT_HAND_Z_U
 
 Timelines: ``frame`` (sequence, the estimate's frame index t from 0) and ``time`` (duration,
 ``times[t]`` s). Static data carries no timeline. Each person has its colour
-(:mod:`trophies_graph.viz.colors`); frames where a person is absent have no rows.
+(:mod:`trophies_graph.io.colors`); frames where a person is absent have no rows.
 """
 
 from __future__ import annotations
@@ -33,6 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from trophies_graph.errors import InputError, import_optional
+from trophies_graph.io.colors import CAMERA_COLOR, FLOOR_COLOR, SCENE_POINT_COLOR
+from trophies_graph.io.gltf import floor_square
+from trophies_graph.io.motion import project_track
+from trophies_graph.io.video import open_videos
 from trophies_graph.storage import atomic_path
 
 __all__ = ["write_rrd", "ellipsoid_axes"]
@@ -69,9 +73,6 @@ def write_rrd(path, estimate, people, session=None, videos=None, notes: list | N
     and intrinsics (optional); ``videos``: one video file per session camera (optional, needs
     the session)."""
     rr = import_optional("rerun", "rerun", "rerun export")
-    from trophies_graph.io.motion import project_track
-    from trophies_graph.viz.colors import CAMERA_COLOR, FLOOR_COLOR, SCENE_POINT_COLOR
-
     notes = [] if notes is None else notes
     path = Path(path)
     T = estimate.n_frames
@@ -185,8 +186,6 @@ def write_rrd(path, estimate, people, session=None, videos=None, notes: list | N
             sp = np.asarray(sp, dtype=np.float64).reshape(-1, 3)
             rec.log("world/scene_points", rr.Points3D(sp, colors=[SCENE_POINT_COLOR], radii=0.01), static=True)
         if estimate.floor is not None:
-            from trophies_graph.io.gltf import floor_square
-
             cams = estimate.w_T_c[0, :, :3, 3]
             centre = np.mean([m.joints[m.present].reshape(-1, 3).mean(axis=0) for m in people if m.present.any()]
                              or [cams.mean(axis=0)], axis=0)
@@ -204,8 +203,6 @@ def write_rrd(path, estimate, people, session=None, videos=None, notes: list | N
 def _log_videos(rr, rec, session, videos, T: int, idx) -> None:
     """Video frame t of camera i → ``world/cameras/<camera>/image`` (JPEG) at frame t."""
     import cv2
-
-    from trophies_graph.detect.video import open_videos
 
     videos = list(videos)
     if len(videos) != session.n_cameras:

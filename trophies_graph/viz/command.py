@@ -8,6 +8,11 @@ import time
 
 import numpy as np
 
+from trophies_graph.estimate import Estimate
+from trophies_graph.session import Session
+from trophies_graph.viz.headless import screenshot_when
+from trophies_graph.viz.viewer import serve
+
 __all__ = ["HIDE_NOTIFICATIONS_CSS", "add_parser", "canvas_drawn"]
 
 #: Hides the viewer page's pop-up notifications (viser warns about software WebGL) in screenshots.
@@ -24,21 +29,14 @@ def canvas_drawn(img: np.ndarray, color, *, min_pixels: int = 60, tol: int = 60)
 
 
 def _cmd(args) -> None:
-    from trophies_graph.estimate import Estimate
-    from trophies_graph.viz.viewer import serve
-
     estimate = Estimate.load(args.estimate)
     session = None
     if args.session:
-        from trophies_graph.session import Session
-
         session = Session.load(args.session)
     viewer = serve(estimate, session, args.model, host=args.host, port=args.port, uncertainty=args.uncertainty,
                    sigma_scale=args.sigma_scale)
     try:
         if args.screenshot:
-            from trophies_graph.viz.headless import screenshot_when
-
             color = viewer.people[0].color if viewer.people else (60, 60, 60)
             w, h = args.size
             _, secs = screenshot_when(viewer.url, lambda im: canvas_drawn(im, color), size=(w, h),

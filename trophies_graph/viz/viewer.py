@@ -6,7 +6,7 @@ The scene, in our world (z up, metres; viser's up direction set to +z):
 - ``/cameras/<name>``: each camera as a frustum (field of view and aspect from the session's
   intrinsics, else 60° and 16:9), OpenCV axes, moved every frame for a moving camera;
 - ``/people/<id>/bones`` and ``/joints``: each person's skeleton at the current frame in the
-  person's colour (:mod:`trophies_graph.viz.colors`), hidden where the person is absent;
+  person's colour (:mod:`trophies_graph.io.colors`), hidden where the person is absent;
 - ``/scene_points``: the estimate's scene points;
 - ``/sigma/...``: 1σ ellipsoids of the joints (``person<h>/points`` covariances) and of the
   static camera centres (``camera_center``), shown with the *uncertainty* checkbox and drawn
@@ -27,6 +27,10 @@ import time
 import numpy as np
 
 from trophies_graph.errors import InputError, import_optional
+from trophies_graph.io.colors import CAMERA_COLOR, SCENE_POINT_COLOR, color_name
+from trophies_graph.io.gltf import floor_frame
+from trophies_graph.io.motion import check_session_matches, prepare_people
+from trophies_graph.io.rrd import ellipsoid_axes
 
 __all__ = ["Viewer", "serve"]
 
@@ -49,8 +53,6 @@ class Viewer:
     def __init__(self, estimate, session=None, model=None, *, host: str = "127.0.0.1", port: int = 8080,
                  uncertainty: bool = False, sigma_scale: float = 1.0, verbose: bool = False):
         viser = import_optional("viser", "viewer", "the browser viewer (trophies-graph view)")
-        from trophies_graph.io.motion import check_session_matches, prepare_people
-
         if session is not None:
             check_session_matches(estimate, session)
         self.estimate, self.session = estimate, session
@@ -87,10 +89,6 @@ class Viewer:
 
     # ------------------------------------------------------------------ scene
     def _build_static(self) -> None:
-        from trophies_graph.io.gltf import floor_frame
-        from trophies_graph.io.rrd import ellipsoid_axes
-        from trophies_graph.viz.colors import SCENE_POINT_COLOR
-
         sc, est = self.server.scene, self.estimate
         sc.set_up_direction("+z")
         cams = est.w_T_c[:, :, :3, 3].reshape(-1, 3)
@@ -136,8 +134,6 @@ class Viewer:
         return V.reshape(-1, 3).astype(np.float32), F.reshape(-1, 3)
 
     def _build_gui(self, uncertainty: bool, sigma_scale: float) -> None:
-        from trophies_graph.viz.colors import color_name
-
         gui = self.server.gui
         gui.configure_theme(control_width="small", show_share_button=False)
         self.slider = gui.add_slider("frame", min=0, max=max(self.T - 1, 0), step=1, initial_value=0)
@@ -175,8 +171,6 @@ class Viewer:
         self.show_frame(int(self.slider.value))
 
     def _draw_camera(self, i: int, t: int) -> None:
-        from trophies_graph.viz.colors import CAMERA_COLOR
-
         k = self._intrinsics[i] if self._intrinsics else None
         fov = 2 * np.arctan2(0.5 * k.height, k.fy) if k else np.radians(60.0)
         aspect = k.width / k.height if k else 16 / 9
@@ -187,8 +181,6 @@ class Viewer:
 
     def show_frame(self, t: int) -> None:
         """Draw frame ``t`` (cameras, people, joint ellipsoids)."""
-        from trophies_graph.io.rrd import ellipsoid_axes
-
         t = int(np.clip(t, 0, self.T - 1))
         sc, est = self.server.scene, self.estimate
         with self._lock:

@@ -23,14 +23,12 @@ import numpy as np
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.projection import project_body
 from trophies_graph.config import ProblemConfig
-from trophies_graph.detect.frontend import detect_videos
+from trophies_graph.detect.frontend import REPROJ_MIN_CONFIDENCE, detect_videos
 from trophies_graph.errors import InputError
 from trophies_graph.solvers.batch import SolverConfig, solve
 
 __all__ = ["CALIBRATION_SOURCE", "REPROJ_MIN_CONFIDENCE", "reprojection_errors", "run_video_pipeline"]
 
-#: Confidence (MediaPipe visibility) a detection needs to enter the reprojection median.
-REPROJ_MIN_CONFIDENCE = 0.5
 #: Pose source name of calibrated cameras in a session built from a Calibration.
 CALIBRATION_SOURCE = "calibration"
 

@@ -4,7 +4,7 @@ Each frame t of camera i shows, on the camera's video frame t (``videos``) or on
 image of the calibrated size:
 
 - every detection of person p (the session's keypoints, image pixels) as a ring in p's colour
-  (:mod:`trophies_graph.viz.colors`);
+  (:mod:`trophies_graph.io.colors`);
 - p's skeleton (the model's joints, projected with the estimate's camera i at frame t,
   distortion included) as lines and filled dots in p's colour;
 - in the top-left corner, the frame's median reprojection error (px) over every detected
@@ -23,6 +23,9 @@ from typing import Sequence
 import numpy as np
 
 from trophies_graph.errors import InputError
+from trophies_graph.io.colors import person_color_bgr
+from trophies_graph.io.motion import project_track
+from trophies_graph.io.video import open_videos
 from trophies_graph.storage import atomic_path
 
 __all__ = ["BLANK_LEVEL", "draw_frame", "frame_errors", "write_reprojection_videos"]
@@ -88,17 +91,12 @@ def write_reprojection_videos(paths: Sequence, estimate, session, people, rate: 
     for blank images."""
     import cv2
 
-    from trophies_graph.io.motion import project_track
-    from trophies_graph.viz.colors import person_color_bgr
-
     paths = [Path(p) for p in paths]
     C, T = session.n_cameras, session.n_frames
     if len(paths) != C:
         raise InputError(f"video export: {len(paths)} output paths for {C} cameras")
     synced = None
     if videos:
-        from trophies_graph.detect.video import open_videos
-
         videos = list(videos)
         if len(videos) != C:
             raise InputError(f"videos: {len(videos)} given, the session has {C} cameras {list(session.camera_names)} "

@@ -1,0 +1,1 @@
+"""Pipelines over whole takes: videos → detection → solve → figures (:mod:`.video`)."""
