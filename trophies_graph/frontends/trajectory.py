@@ -77,14 +77,19 @@ def pose_rows_to_matrices(rows: np.ndarray, quat_order: str, fe: str, fld: str =
     return out
 
 
-def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: str = "xyzw",
-                    convention: str | None = None, frames=None, timestamps=None, times=None,
-                    n_frames: int | None = None, stride: int | None = None, t0: int = 0, tol: float | None = None,
-                    sigma_rot: float = 0.5 * _DEG, sigma_trans: float | None = None, source: str = "slam",
-                    frame: str | None = None, time_offset=0.0, allow_pickle: bool = False) -> Trajectory:
-    """A trajectory (array, tensor, file or DROID-SLAM reconstruction folder) → :class:`Trajectory`."""
-    fe = frontend
-    ts_col = None
+def _stream_frames(stamps: np.ndarray, fe: str, fld: str, t0: int, stride: int | None) -> np.ndarray:
+    """DROID-SLAM's keyframe stream indices ``tstamps`` (N,) float → session frames (N,) int64:
+    ``t0 + stride · tstamp``."""
+    if not np.allclose(stamps, np.round(stamps)):
+        raise FrontendError(fe, fld, "non-integer stream indices", "pass frames= explicitly")
+    return t0 + (stride or 1) * np.round(stamps).astype(np.int64)
+
+
+def _load_trajectory(traj, fe: str, convention: str | None, frames, timestamps, t0: int,
+                     stride: int | None, allow_pickle: bool):
+    """A path, reconstruction folder, dict or array → ``(poses, convention, frames)``: the raw pose
+    array (not yet checked), "c2w" / "w2c", and the frames of DROID-SLAM's ``tstamps`` when the
+    caller gave neither ``frames`` nor ``timestamps`` (else ``frames`` unchanged)."""
     if isinstance(traj, (str, Path)) and Path(traj).is_dir():
         folder = Path(traj)
         if not (folder / "poses.npy").is_file():
@@ -92,9 +97,7 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
         traj = load_file(folder / "poses.npy", fe)
         if (folder / "tstamps.npy").is_file() and frames is None and timestamps is None:
             stamps = np.asarray(load_file(folder / "tstamps.npy", fe), dtype=np.float64)
-            if not np.allclose(stamps, np.round(stamps)):
-                raise FrontendError(fe, "tstamps.npy", "non-integer stream indices", "pass frames= explicitly")
-            frames = t0 + (stride or 1) * np.round(stamps).astype(np.int64)
+            frames = _stream_frames(stamps, fe, "tstamps.npy", t0, stride)
         convention = convention or "w2c"
     elif isinstance(traj, (str, Path)):
         traj = load_file(traj, fe, allow_pickle)
@@ -104,35 +107,45 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
                                 "pass DROID-SLAM's reconstruction (poses, tstamps) or an N×7 trajectory")
         if traj.get("tstamps") is not None and frames is None and timestamps is None:
             stamps = as_float(traj["tstamps"], fe, "tstamps", (None,), finite=True, ints_ok=True)
-            if not np.allclose(stamps, np.round(stamps)):
-                raise FrontendError(fe, "tstamps", "non-integer stream indices", "pass frames= explicitly")
-            frames = t0 + (stride or 1) * np.round(stamps).astype(np.int64)
+            frames = _stream_frames(stamps, fe, "tstamps", t0, stride)
         traj = traj["poses"]
         convention = convention or "w2c"
     convention = convention or "c2w"
     if convention not in ("c2w", "w2c"):
         raise FrontendError(fe, "convention", f"expected 'c2w' or 'w2c', got {convention!r}",
                             "say whether poses map camera → world (c2w) or world → camera (w2c)")
-    a = as_float(traj, fe, "trajectory",
-                 fix="pass N×7 [tx ty tz qx qy qz qw], N×8 with timestamps (TUM), N×12 (KITTI) or N×4×4")
-    if a.ndim in (2, 3) and len(a) and not np.isfinite(a).all():
-        # a tracker that lost the camera writes NaN poses: drop them, keep the frame of each kept pose
-        keep = np.isfinite(a.reshape(len(a), -1)).all(axis=1)
-        if a.ndim == 2 and a.shape[1] == 8 and not np.isfinite(a[:, 0]).all():
-            n = int(np.argmax(~np.isfinite(a[:, 0])))
-            raise FrontendError(fe, "timestamps", f"row {n}: the timestamp is not a number", "fix the file's time column")
-        if not keep.any():
-            raise FrontendError(fe, "trajectory", f"all {len(a)} poses are NaN or inf (the tracker lost the camera)",
-                                "pass a trajectory with valid poses")
-        if frames is None and timestamps is None and stride is None and not (a.ndim == 2 and a.shape[1] == 8):
-            frames = np.flatnonzero(keep)
-        elif frames is not None:
-            frames = as_int(frames, fe, "frames", (len(a),), fix=f"pass one frame index per pose ({len(a)})")[keep]
-        elif timestamps is not None:
-            timestamps = as_float(timestamps, fe, "timestamps", (len(a),), ints_ok=True)[keep]
-        elif stride is not None:
-            frames, stride = t0 + int(stride) * np.flatnonzero(keep), None
-        a = a[keep]
+    return traj, convention, frames
+
+
+def _drop_nonfinite(a: np.ndarray, fe: str, frames, timestamps, stride: int | None, t0: int):
+    """Drop NaN / inf poses (a tracker that lost the camera writes NaN rows) from ``a`` (N, …) →
+    ``(a, frames, timestamps, stride)`` for the kept poses, each kept pose keeping its own frame
+    (a stride becomes explicit frames). Arrays that are all finite pass unchanged."""
+    if not (a.ndim in (2, 3) and len(a) and not np.isfinite(a).all()):
+        return a, frames, timestamps, stride
+    keep = np.isfinite(a.reshape(len(a), -1)).all(axis=1)
+    if a.ndim == 2 and a.shape[1] == 8 and not np.isfinite(a[:, 0]).all():
+        n = int(np.argmax(~np.isfinite(a[:, 0])))
+        raise FrontendError(fe, "timestamps", f"row {n}: the timestamp is not a number", "fix the file's time column")
+    if not keep.any():
+        raise FrontendError(fe, "trajectory", f"all {len(a)} poses are NaN or inf (the tracker lost the camera)",
+                            "pass a trajectory with valid poses")
+    if frames is None and timestamps is None and stride is None and not (a.ndim == 2 and a.shape[1] == 8):
+        frames = np.flatnonzero(keep)
+    elif frames is not None:
+        frames = as_int(frames, fe, "frames", (len(a),), fix=f"pass one frame index per pose ({len(a)})")[keep]
+    elif timestamps is not None:
+        timestamps = as_float(timestamps, fe, "timestamps", (len(a),), ints_ok=True)[keep]
+    elif stride is not None:
+        frames, stride = t0 + int(stride) * np.flatnonzero(keep), None
+    return a[keep], frames, timestamps, stride
+
+
+def _pose_matrices(a: np.ndarray, quat_order: str, fe: str):
+    """Finite pose rows → ``(M, ts_col)``: (N, 4, 4) poses as given (not yet checked or inverted)
+    from (N, 4, 4), KITTI (N, 12), (N, 7) or TUM (N, 8) rows; ``ts_col`` (N,) the TUM time column
+    (strictly increasing) or None."""
+    ts_col = None
     if a.ndim == 3 and a.shape[1:] == (4, 4):
         M = a
     elif a.ndim == 2 and a.shape[1] == 12:  # KITTI: [R | t] row-major
@@ -153,6 +166,12 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
         raise FrontendError(fe, "trajectory", f"expected N×7, N×8, N×12 or N×4×4, got {'×'.join(map(str, a.shape))}",
                             "pass tx ty tz qx qy qz qw rows (timestamps first for TUM files), KITTI 3×4 rows, or "
                             "4×4 poses")
+    return M, ts_col
+
+
+def _rigid_poses(M: np.ndarray, fe: str) -> np.ndarray:
+    """(N, 4, 4) poses whose rotation blocks lie within ``ROT_TOL_TRAJECTORY`` of SO(3) (else an
+    error naming the pose) → the same poses with exact rotations."""
     R = M[:, :3, :3]
     err = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
     if (err > ROT_TOL_TRAJECTORY).any() or (np.linalg.det(R) <= 0).any():
@@ -160,42 +179,50 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
         raise FrontendError(fe, "trajectory", f"pose {n}: the rotation block is not a rotation (|RᵀR − I| = "
                             f"{err[n]:.2e}, det = {np.linalg.det(R[n]):.4g}; tolerance {ROT_TOL_TRAJECTORY:g})",
                             "pass rigid camera poses (check the column order: KITTI rows are r11 r12 r13 tx r21 …)")
-    M = orthonormal_pose(M)
-    if convention == "w2c":
-        M = np.linalg.inv(M)
-    N = len(M)
-    if N == 0:
-        raise FrontendError(fe, "trajectory", "no poses", "pass at least one pose")
+    return orthonormal_pose(M)
 
+
+def _frames_at_times(ts, fe: str, N: int, times, tol: float | None, time_offset) -> np.ndarray:
+    """Pose timestamps (N,) s → session frames (N,) int64: the nearest of the session ``times``
+    (T,) s within ``tol`` (default half the median frame period), after subtracting
+    ``time_offset`` (seconds, or "first": the first timestamp)."""
+    ts = as_float(ts, fe, "timestamps", (N,), finite=True, ints_ok=True)
+    if isinstance(time_offset, str):
+        if time_offset != "first":
+            raise FrontendError(fe, "time_offset", f"unknown {time_offset!r}", "pass seconds or 'first'")
+        ts = ts - ts[0]
+    else:
+        ts = ts - float(time_offset)
+    if (np.diff(ts) <= 0).any():
+        n = int(np.argmax(np.diff(ts) <= 0))
+        raise FrontendError(fe, "timestamps", f"timestamps not strictly increasing at rows {n} and {n + 1} "
+                            f"({ts[n]!r}, {ts[n + 1]!r})", "sort the poses by time and drop the repeated ones")
+    if times is None:
+        raise FrontendError(fe, "times", "timestamps given without the session's frame times",
+                            "pass times=(T,) seconds of the session frames, or frames=")
+    tm = as_float(times, fe, "times", (None,), finite=True, ints_ok=True)
+    period = float(np.median(np.diff(tm))) if len(tm) > 1 else 1.0
+    tol_ = 0.5 * period if tol is None else tol
+    j = np.clip(np.searchsorted(tm, ts), 1, len(tm) - 1) if len(tm) > 1 else np.zeros(N, int)
+    if len(tm) > 1:
+        j = np.where(np.abs(tm[j - 1] - ts) <= np.abs(tm[j] - ts), j - 1, j)
+    off = np.abs(tm[j] - ts)
+    if (off > tol_).any():
+        n = int(np.argmax(off > tol_))
+        raise FrontendError(fe, "timestamps", f"pose {n} at t = {ts[n]:.6g} s is {off[n]:.3g} s from the nearest "
+                            f"frame (tolerance {tol_:.3g} s)", "pass timestamps on the session's clock, or frames=")
+    return j.astype(np.int64)
+
+
+def _pose_frames(fe: str, N: int, frames, timestamps, ts_col, times, n_frames: int | None,
+                 stride: int | None, t0: int, tol: float | None, time_offset):
+    """Session frame (N,) int64 of each of the N poses from ``frames``, timestamps (given, or the
+    TUM column ``ts_col`` when ``times`` is known), or ``stride``/``t0``; None when the poses are
+    one per session frame. Frames are checked non-negative, strictly increasing, in the session."""
     if frames is not None:
         fr = as_int(frames, fe, "frames", (N,), fix=f"pass one frame index per pose ({N})")
     elif timestamps is not None or (ts_col is not None and times is not None):
-        ts = as_float(timestamps if timestamps is not None else ts_col, fe, "timestamps", (N,), finite=True, ints_ok=True)
-        if isinstance(time_offset, str):
-            if time_offset != "first":
-                raise FrontendError(fe, "time_offset", f"unknown {time_offset!r}", "pass seconds or 'first'")
-            ts = ts - ts[0]
-        else:
-            ts = ts - float(time_offset)
-        if (np.diff(ts) <= 0).any():
-            n = int(np.argmax(np.diff(ts) <= 0))
-            raise FrontendError(fe, "timestamps", f"timestamps not strictly increasing at rows {n} and {n + 1} "
-                                f"({ts[n]!r}, {ts[n + 1]!r})", "sort the poses by time and drop the repeated ones")
-        if times is None:
-            raise FrontendError(fe, "times", "timestamps given without the session's frame times",
-                                "pass times=(T,) seconds of the session frames, or frames=")
-        tm = as_float(times, fe, "times", (None,), finite=True, ints_ok=True)
-        period = float(np.median(np.diff(tm))) if len(tm) > 1 else 1.0
-        tol_ = 0.5 * period if tol is None else tol
-        j = np.clip(np.searchsorted(tm, ts), 1, len(tm) - 1) if len(tm) > 1 else np.zeros(N, int)
-        if len(tm) > 1:
-            j = np.where(np.abs(tm[j - 1] - ts) <= np.abs(tm[j] - ts), j - 1, j)
-        off = np.abs(tm[j] - ts)
-        if (off > tol_).any():
-            n = int(np.argmax(off > tol_))
-            raise FrontendError(fe, "timestamps", f"pose {n} at t = {ts[n]:.6g} s is {off[n]:.3g} s from the nearest "
-                                f"frame (tolerance {tol_:.3g} s)", "pass timestamps on the session's clock, or frames=")
-        fr = j.astype(np.int64)
+        fr = _frames_at_times(timestamps if timestamps is not None else ts_col, fe, N, times, tol, time_offset)
     elif stride is not None:
         fr = t0 + int(stride) * np.arange(N)
     else:
@@ -213,6 +240,28 @@ def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: s
                                 "pass frames of the session")
         if n_frames is not None and len(fr) == n_frames:
             fr = None
+    return fr
+
+
+def read_trajectory(traj, *, camera: str, frontend: str = "droid", quat_order: str = "xyzw",
+                    convention: str | None = None, frames=None, timestamps=None, times=None,
+                    n_frames: int | None = None, stride: int | None = None, t0: int = 0, tol: float | None = None,
+                    sigma_rot: float = 0.5 * _DEG, sigma_trans: float | None = None, source: str = "slam",
+                    frame: str | None = None, time_offset=0.0, allow_pickle: bool = False) -> Trajectory:
+    """A trajectory (array, tensor, file or DROID-SLAM reconstruction folder) → :class:`Trajectory`."""
+    fe = frontend
+    traj, convention, frames = _load_trajectory(traj, fe, convention, frames, timestamps, t0, stride, allow_pickle)
+    a = as_float(traj, fe, "trajectory",
+                 fix="pass N×7 [tx ty tz qx qy qz qw], N×8 with timestamps (TUM), N×12 (KITTI) or N×4×4")
+    a, frames, timestamps, stride = _drop_nonfinite(a, fe, frames, timestamps, stride, t0)
+    M, ts_col = _pose_matrices(a, quat_order, fe)
+    M = _rigid_poses(M, fe)
+    if convention == "w2c":
+        M = np.linalg.inv(M)
+    N = len(M)
+    if N == 0:
+        raise FrontendError(fe, "trajectory", "no poses", "pass at least one pose")
+    fr = _pose_frames(fe, N, frames, timestamps, ts_col, times, n_frames, stride, t0, tol, time_offset)
     if sigma_trans is None:
         extent = float(np.linalg.norm(M[:, :3, 3] - M[0, :3, 3], axis=1).max())
         sigma_trans = max(0.01 * extent, 1e-6)
