@@ -158,6 +158,79 @@ def _from_object(scene):
     return out
 
 
+def _reconstruction_fields(output, fe: str, points_frame: str, allow_pickle: bool):
+    """``output`` (dict, its file, CUT3R folder, GlobalAligner-like object or None) → ``(fields,
+    points_frame)``: a mapping of the reconstruction's fields ({} for None) and the frame of its
+    points ("camera" for a CUT3R folder, else ``points_frame`` unchanged)."""
+    from pathlib import Path
+
+    if isinstance(output, (str, Path)) and Path(output).is_dir():  # CUT3R demo.py output folder
+        output = read_cut3r_folder(output, fe)
+        points_frame = "camera"
+    out = maybe_load(output, fe, allow_pickle) if output is not None else {}
+    if not isinstance(out, Mapping):
+        out = _from_object(out) if hasattr(out, "get_pts3d") else None
+        if out is None:
+            raise FrontendError(fe, "output", f"unsupported output of type {type(output).__name__}",
+                                "pass a dict of pts3d / conf / im_poses (or its file), or a GlobalAligner")
+    return out, points_frame
+
+
+def _checked_views(views, fe: str) -> list:
+    """(camera, frame) per image → a non-empty list of distinct ``(str, int)`` pairs."""
+    views = [(str(c), int(t)) for c, t in views]
+    N = len(views)
+    if N == 0:
+        raise FrontendError(fe, "views", "no views", "pass one (camera, frame) per image")
+    if len(set(views)) != N:
+        dup = next(v for v in views if views.count(v) > 1)
+        raise FrontendError(fe, "views", f"view {dup} appears twice", "pass each (camera, frame) once")
+    return views
+
+
+def _view_arrays(out: Mapping, fe: str, N: int, pts3d, conf, im_poses):
+    """The per-view arrays (keyword arrays over ``out``'s fields) → ``(P (N, h, w, 3) points,
+    Cf (N, h, w) confidences, poses (N, 4, 4) camera → reconstruction world)``; a single view may
+    come without its leading axis."""
+    P = as_float(pts3d if pts3d is not None else pick(out, ("pts3d", "pts3d_in_other_view"), fe, "pts3d"), fe, "pts3d")
+    if P.ndim == 3 and N == 1:
+        P = P[None]
+    if P.ndim != 4 or P.shape[0] != N or P.shape[-1] != 3:
+        raise FrontendError(fe, "pts3d", f"expected shape N×h×w×3 with N = {N} views, got {'×'.join(map(str, P.shape))}",
+                            "pass one pointmap per view, in the order of views")
+    h, w = P.shape[1:3]
+    Cf = as_float(conf if conf is not None else pick(out, ("conf", "im_conf", "confs"), fe, "conf"), fe, "conf")
+    if Cf.ndim == 2 and N == 1:
+        Cf = Cf[None]
+    if Cf.shape != (N, h, w):
+        raise FrontendError(fe, "conf", f"expected shape {N}×{h}×{w} (one per pointmap pixel), got "
+                            f"{'×'.join(map(str, Cf.shape))}", "pass the confidence maps of the same views")
+    poses = as_float(im_poses if im_poses is not None else pick(out, ("im_poses", "cam2w", "poses", "camera_pose"), fe,
+                     "im_poses"), fe, "im_poses", (N, 4, 4), dims="N×4×4", finite=True,
+                     fix="pass the camera-to-world poses (N×4×4) of the views")
+    return P, Cf, poses
+
+
+def _camera_points(fe: str, poses: np.ndarray, P: np.ndarray, Cf: np.ndarray, points_frame: str,
+                   min_conf: float):
+    """Points P (N, h, w, 3) in the reconstruction world (or camera) frame, poses (N, 4, 4)
+    camera → world → ``(values (N, h, w, 3) camera-frame points, NaN where dropped; conf (N, h, w),
+    0 where dropped; ok (N, h, w) bool kept)``: kept = finite, ``conf > min_conf``, in front (z > 0)."""
+    R, t = poses[:, :3, :3], poses[:, :3, 3]
+    orth = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+    if (orth > 1e-4).any() or (np.linalg.det(R) <= 0).any():
+        n = int(np.argmax((orth > 1e-4) | (np.linalg.det(R) <= 0)))
+        raise FrontendError(fe, "im_poses", f"view {n}: rotation block is not a rotation (|RᵀR − I| = {orth[n]:.2e})",
+                            "pass camera-to-world rigid poses (DUSt3R's get_im_poses())")
+    if points_frame == "world":
+        Pc = np.einsum("nji,nhwj->nhwi", R, P - t[:, None, None, :])
+    else:
+        Pc = P
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(Pc).all(axis=-1) & np.isfinite(Cf) & (Cf > min_conf) & (Pc[..., 2] > 0)
+    return np.where(ok[..., None], Pc, np.nan), np.where(ok, Cf, 0.0), ok
+
+
 def read_pointmaps(output=None, *, views: Sequence, frontend: str = "dust3r", pts3d=None, conf=None,
                    im_poses=None, focals=None, principal_points=None, points_frame: str = "world",
                    to_image=None, original_size=None, size: int | None = None, square_ok: bool = False,
@@ -176,40 +249,11 @@ def read_pointmaps(output=None, *, views: Sequence, frontend: str = "dust3r", pt
     if fe not in FRONTENDS:
         raise FrontendError(fe, "frontend", f"unknown pointmap front-end {fe!r}", f"pass one of {', '.join(FRONTENDS)}")
     src, frame_id = source or fe, frame or (source or fe)
-    from pathlib import Path
-
-    if isinstance(output, (str, Path)) and Path(output).is_dir():  # CUT3R demo.py output folder
-        output = read_cut3r_folder(output, fe)
-        points_frame = "camera"
-    out = maybe_load(output, fe, allow_pickle) if output is not None else {}
-    if not isinstance(out, Mapping):
-        out = _from_object(out) if hasattr(out, "get_pts3d") else None
-        if out is None:
-            raise FrontendError(fe, "output", f"unsupported output of type {type(output).__name__}",
-                                "pass a dict of pts3d / conf / im_poses (or its file), or a GlobalAligner")
-    views = [(str(c), int(t)) for c, t in views]
+    out, points_frame = _reconstruction_fields(output, fe, points_frame, allow_pickle)
+    views = _checked_views(views, fe)
     N = len(views)
-    if N == 0:
-        raise FrontendError(fe, "views", "no views", "pass one (camera, frame) per image")
-    if len(set(views)) != N:
-        dup = next(v for v in views if views.count(v) > 1)
-        raise FrontendError(fe, "views", f"view {dup} appears twice", "pass each (camera, frame) once")
-    P = as_float(pts3d if pts3d is not None else pick(out, ("pts3d", "pts3d_in_other_view"), fe, "pts3d"), fe, "pts3d")
-    if P.ndim == 3 and N == 1:
-        P = P[None]
-    if P.ndim != 4 or P.shape[0] != N or P.shape[-1] != 3:
-        raise FrontendError(fe, "pts3d", f"expected shape N×h×w×3 with N = {N} views, got {'×'.join(map(str, P.shape))}",
-                            "pass one pointmap per view, in the order of views")
+    P, Cf, poses = _view_arrays(out, fe, N, pts3d, conf, im_poses)
     h, w = P.shape[1:3]
-    Cf = as_float(conf if conf is not None else pick(out, ("conf", "im_conf", "confs"), fe, "conf"), fe, "conf")
-    if Cf.ndim == 2 and N == 1:
-        Cf = Cf[None]
-    if Cf.shape != (N, h, w):
-        raise FrontendError(fe, "conf", f"expected shape {N}×{h}×{w} (one per pointmap pixel), got "
-                            f"{'×'.join(map(str, Cf.shape))}", "pass the confidence maps of the same views")
-    poses = as_float(im_poses if im_poses is not None else pick(out, ("im_poses", "cam2w", "poses", "camera_pose"), fe,
-                     "im_poses"), fe, "im_poses", (N, 4, 4), dims="N×4×4", finite=True,
-                     fix="pass the camera-to-world poses (N×4×4) of the views")
     foc = focals if focals is not None else out.get("focals")
     pp = principal_points if principal_points is not None else out.get("pp", out.get("principal_points"))
     if points_frame not in ("world", "camera"):
@@ -222,23 +266,10 @@ def read_pointmaps(output=None, *, views: Sequence, frontend: str = "dust3r", pt
     sizes = _sizes(original_size, cams, fe)
 
     # ---- camera-frame points, validity
-    R, t = poses[:, :3, :3], poses[:, :3, 3]
-    orth = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
-    if (orth > 1e-4).any() or (np.linalg.det(R) <= 0).any():
-        n = int(np.argmax((orth > 1e-4) | (np.linalg.det(R) <= 0)))
-        raise FrontendError(fe, "im_poses", f"view {n}: rotation block is not a rotation (|RᵀR − I| = {orth[n]:.2e})",
-                            "pass camera-to-world rigid poses (DUSt3R's get_im_poses())")
-    if points_frame == "world":
-        Pc = np.einsum("nji,nhwj->nhwi", R, P - t[:, None, None, :])
-    else:
-        Pc = P
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(Pc).all(axis=-1) & np.isfinite(Cf) & (Cf > min_conf) & (Pc[..., 2] > 0)
-    values = np.where(ok[..., None], Pc, np.nan)
-    conf_out = np.where(ok, Cf, 0.0)
+    values, conf_out, ok = _camera_points(fe, poses, P, Cf, points_frame, min_conf)
 
     # ---- per camera records
-    centres = t
+    centres = poses[:, :3, 3]
     spread = float(np.linalg.norm(centres - centres.mean(0), axis=1).max()) if N > 1 else 0.0
     if sigma_trans is None:
         scale = spread if spread > 0 else float(np.nanmedian(values[..., 2])) if ok.any() else 1.0
