@@ -575,25 +575,12 @@ def pick_detection(scores: np.ndarray, det: np.ndarray, valid: np.ndarray) -> in
     return int(idx[order[-1]])
 
 
-def read_keypoints(detections, *, layout: str = "auto", frontend: str = "vitpose", target_layout: str | None = None,
-                   cameras: Sequence[str] | None = None, n_frames: int | None = None, ids=None,
-                   max_people: int | None = None, person: str = "person0", people: Sequence[str] | None = None,
-                   min_score: float = 0.0, score_scale: float = 1.0, min_box_score: float = 0.0,
-                   to_image=None, image_ids=None, frames: str = "compact", max_empty_frames: int = MAX_EMPTY_FRAMES,
-                   fill_missing: bool = False, allow_pickle: bool = False) -> Keypoints2D:
-    """Detections of every camera → :class:`Keypoints2D` (see the module docstring).
-
-    ``detections``: dict camera name → that camera's output (lists, arrays, tensors or a path:
-    ``.json`` / ``.npz`` / ``.pt``, or a folder of per-frame JSON files), or a sequence with
-    ``cameras``. ``layout``: the detector's layout (:data:`NATIVE_LAYOUTS`), or "auto" (from the
-    keypoint count: :func:`sniff_layout`); ``target_layout``: the session layout (default
-    :data:`DEFAULT_TARGET`). ``to_image``: (2, 3) affine detector pixels → original pixels, or
-    dict camera → affine. Per-image files (COCO / AlphaPose results, folders) map images to frames
-    by ``image_ids`` (dict, list in frame order, COCO annotation file; or dict camera → one of
-    these), else ``frames`` ("compact": the images in sorted order; "number": the number in the
-    id / name), refusing more than ``max_empty_frames`` empty frames (:mod:`.images`).
-    ``people``: order of the H axis (default: sorted ids)."""
-    fe = frontend
+def _layout_index(detections, layout: str, target_layout: str | None, fill_missing: bool, fe: str,
+                  allow_pickle: bool):
+    """The detector's layout (given, or sniffed from the first camera's output) and the session
+    layout → ``(target, index, K)``: the session layout's name, ``index`` (Kt,) int the detector
+    keypoint of each session keypoint (−1 = missing, only with ``fill_missing``), K the detector's
+    keypoint count."""
     if isinstance(detections, Mapping):
         first = next(iter(detections.values()), None)
     else:
@@ -612,46 +599,46 @@ def read_keypoints(detections, *, layout: str = "auto", frontend: str = "vitpose
         raise FrontendError(fe, "target_layout", f"{layout} has no {missing} of layout {target!r}",
                             f"pass target_layout={DEFAULT_TARGET[layout]!r}, or fill_missing=True to leave them missing")
     index = np.array([src_names.index(n) if n in src_names else -1 for n in dst_names])
-    K = len(src_names)
+    return target, index, len(src_names)
 
+
+def _camera_outputs(detections, cameras: Sequence[str] | None, fe: str) -> tuple[list, list]:
+    """``detections`` (dict camera → output, or a sequence with ``cameras``) → ``(cams, outputs)``,
+    two lists of the same length in camera order."""
     if isinstance(detections, Mapping):
         cams = list(cameras) if cameras is not None else list(detections)
         missing_c = [c for c in cams if c not in detections]
         if missing_c:
             raise FrontendError(fe, "detections", f"no detections for cameras {missing_c}", "give every camera's output")
-        outputs = [detections[c] for c in cams]
-    else:
-        if cameras is None:
-            raise FrontendError(fe, "cameras", "detections given as a sequence without camera names",
-                                "pass cameras=[...] (one name per entry) or a dict camera → detections")
-        cams, outputs = list(cameras), list(detections)
-        if len(cams) != len(outputs):
-            raise FrontendError(fe, "cameras", f"{len(cams)} names for {len(outputs)} detection sets",
-                                "pass one camera name per detection set")
-    affines = per_camera(to_image, cams, fe, "to_image")
-    per_cam_ids = per_camera(image_ids, cams, fe, "image_ids") if not (isinstance(image_ids, Mapping)
-                                                                       and "images" in image_ids) else [image_ids] * len(cams)
-    parsed = []
-    for c, x, im in zip(cams, outputs, per_cam_ids):
-        kw = {"image_ids": None if im is None else mapping_from(im, fe), "frames": frames,
-              "max_empty_frames": max_empty_frames}
-        parsed.append(_parse_camera(x, K, fe, c, kw, allow_pickle))
-    T = n_frames if n_frames is not None else max((d.kp.shape[0] for d in parsed), default=0)
-    if T == 0:
-        raise FrontendError(fe, "detections", "no frames", "pass at least one frame of detections")
-    assigned = []
-    for c, d in zip(cams, parsed):
-        if d.kp.shape[0] > T:
-            raise FrontendError(fe, f"{c}.frames", f"{d.kp.shape[0]} frames of detections, n_frames = {T}",
-                                "pass n_frames covering every detection")
-        assigned.append(_assign(d, c, fe, ids if ids is not None else None, max_people, person))
+        return cams, [detections[c] for c in cams]
+    if cameras is None:
+        raise FrontendError(fe, "cameras", "detections given as a sequence without camera names",
+                            "pass cameras=[...] (one name per entry) or a dict camera → detections")
+    cams, outputs = list(cameras), list(detections)
+    if len(cams) != len(outputs):
+        raise FrontendError(fe, "cameras", f"{len(cams)} names for {len(outputs)} detection sets",
+                            "pass one camera name per detection set")
+    return cams, outputs
+
+
+def _people_order(assigned: list, people: Sequence[str] | None, fe: str) -> tuple:
+    """Person ids of the H axis: ``people``, or the sorted ids found in ``assigned`` (per camera
+    (T, P) person id per detection, "" = none); every id found must be listed."""
     found = sorted({n for a in assigned for n in a.ravel() if n})
     order = tuple(people) if people is not None else tuple(found)
     extra = [p for p in found if p not in order]
     if extra:
         raise FrontendError(fe, "people", f"detections of people {extra} not in people={list(order)}",
                             "list every person, or map the extra tracks away with ids")
-    C, H, Kt = len(cams), len(order), len(dst_names)
+    return order
+
+
+def _session_arrays(parsed: list, assigned: list, affines: list, cams: list, order: tuple, index: np.ndarray,
+                    T: int, fe: str, min_score: float, score_scale: float, min_box_score: float):
+    """Parsed detections of C cameras, their person assignment and ``to_image`` affines →
+    ``(uv (C, T, H, Kt, 2) original pixels, NaN = missing; conf (C, T, H, Kt) in [0, 1];
+    boxes (C, T, H, 4) [x1, y1, x2, y2] original pixels, NaN = none)`` in the session layout."""
+    C, H, Kt = len(cams), len(order), len(index)
     uv = np.full((C, T, H, Kt, 2), np.nan)
     conf = np.zeros((C, T, H, Kt))
     boxes = np.full((C, T, H, 4), np.nan)
@@ -672,5 +659,49 @@ def read_keypoints(detections, *, layout: str = "auto", frontend: str = "vitpose
             if np.isfinite(b).all():
                 corners = b.reshape(2, 2) if A is None else apply_affine(A, b.reshape(2, 2))
                 boxes[i, t, h] = corners.ravel()
+    return uv, conf, boxes
+
+
+def read_keypoints(detections, *, layout: str = "auto", frontend: str = "vitpose", target_layout: str | None = None,
+                   cameras: Sequence[str] | None = None, n_frames: int | None = None, ids=None,
+                   max_people: int | None = None, person: str = "person0", people: Sequence[str] | None = None,
+                   min_score: float = 0.0, score_scale: float = 1.0, min_box_score: float = 0.0,
+                   to_image=None, image_ids=None, frames: str = "compact", max_empty_frames: int = MAX_EMPTY_FRAMES,
+                   fill_missing: bool = False, allow_pickle: bool = False) -> Keypoints2D:
+    """Detections of every camera → :class:`Keypoints2D` (see the module docstring).
+
+    ``detections``: dict camera name → that camera's output (lists, arrays, tensors or a path:
+    ``.json`` / ``.npz`` / ``.pt``, or a folder of per-frame JSON files), or a sequence with
+    ``cameras``. ``layout``: the detector's layout (:data:`NATIVE_LAYOUTS`), or "auto" (from the
+    keypoint count: :func:`sniff_layout`); ``target_layout``: the session layout (default
+    :data:`DEFAULT_TARGET`). ``to_image``: (2, 3) affine detector pixels → original pixels, or
+    dict camera → affine. Per-image files (COCO / AlphaPose results, folders) map images to frames
+    by ``image_ids`` (dict, list in frame order, COCO annotation file; or dict camera → one of
+    these), else ``frames`` ("compact": the images in sorted order; "number": the number in the
+    id / name), refusing more than ``max_empty_frames`` empty frames (:mod:`.images`).
+    ``people``: order of the H axis (default: sorted ids)."""
+    fe = frontend
+    target, index, K = _layout_index(detections, layout, target_layout, fill_missing, fe, allow_pickle)
+    cams, outputs = _camera_outputs(detections, cameras, fe)
+    affines = per_camera(to_image, cams, fe, "to_image")
+    per_cam_ids = per_camera(image_ids, cams, fe, "image_ids") if not (isinstance(image_ids, Mapping)
+                                                                       and "images" in image_ids) else [image_ids] * len(cams)
+    parsed = []
+    for c, x, im in zip(cams, outputs, per_cam_ids):
+        kw = {"image_ids": None if im is None else mapping_from(im, fe), "frames": frames,
+              "max_empty_frames": max_empty_frames}
+        parsed.append(_parse_camera(x, K, fe, c, kw, allow_pickle))
+    T = n_frames if n_frames is not None else max((d.kp.shape[0] for d in parsed), default=0)
+    if T == 0:
+        raise FrontendError(fe, "detections", "no frames", "pass at least one frame of detections")
+    assigned = []
+    for c, d in zip(cams, parsed):
+        if d.kp.shape[0] > T:
+            raise FrontendError(fe, f"{c}.frames", f"{d.kp.shape[0]} frames of detections, n_frames = {T}",
+                                "pass n_frames covering every detection")
+        assigned.append(_assign(d, c, fe, ids if ids is not None else None, max_people, person))
+    order = _people_order(assigned, people, fe)
+    uv, conf, boxes = _session_arrays(parsed, assigned, affines, cams, order, index, T, fe,
+                                      min_score, score_scale, min_box_score)
     images = {c: d.images for c, d in zip(cams, parsed) if d.images}
     return Keypoints2D(fe, target, tuple(cams), order, uv, conf, boxes, images)
