@@ -78,6 +78,95 @@ def _camera_infos(cameras):
     return out
 
 
+def _pose_sources(names: list, T: int, pointmaps, trajectories, depth, use_pointmap_intrinsics: bool):
+    """Pose, depth and intrinsics records of the pointmaps and trajectories → ``(extra_poses,
+    new_intr, depth_recs)``: camera → [(front-end, CameraPoses)], camera → reconstruction
+    Intrinsics (only with ``use_pointmap_intrinsics``), and the DepthSource records (``depth``
+    first, then the pointmaps'). A trajectory without ``frames`` has one pose per frame (T)."""
+    extra_poses: dict[str, list] = {n: [] for n in names}
+    new_intr: dict[str, Intrinsics] = {}
+    depth_recs = _as_list(depth, DepthSource)
+    for pm in _as_list(pointmaps, Pointmaps):
+        for cam, rec in pm.poses.items():
+            if cam not in extra_poses:
+                raise FrontendError(pm.frontend, "views", f"camera {cam!r} is not a session camera ({names})",
+                                    "name the views with the session's camera names")
+            extra_poses[cam].append((pm.frontend, rec))
+        depth_recs.extend(pm.depth)
+        if use_pointmap_intrinsics:
+            new_intr.update(pm.intrinsics)
+    for tr in _as_list(trajectories, Trajectory):
+        if tr.camera not in extra_poses:
+            raise FrontendError(tr.frontend, "camera", f"unknown camera {tr.camera!r} ({names})", "name a session camera")
+        p = tr.poses
+        if p.frames is None and len(p.w_T_c) != T:
+            raise FrontendError(tr.frontend, "trajectory", f"camera {tr.camera!r}: {len(p.w_T_c)} poses for {T} frames",
+                                "pass frames= (keyframe indices), timestamps= with times=, or stride= to "
+                                "read_trajectory for a keyframe or strided trajectory")
+        extra_poses[tr.camera].append((tr.frontend, p))
+    return extra_poses, new_intr, depth_recs
+
+
+def _gravity_by_camera(gravity, names: list) -> dict:
+    """:class:`Gravity` records → camera name → its record (the last one of a camera wins)."""
+    grav = {}
+    for g in _as_list(gravity, Gravity):
+        if g.camera not in names:
+            raise FrontendError(g.frontend, "camera", f"unknown camera {g.camera!r} ({names})", "name a session camera")
+        grav[g.camera] = g
+    return grav
+
+
+def _updated_infos(infos: list, extra_poses: dict, new_intr: dict, grav: dict) -> list:
+    """CameraInfo records with the front-ends' pose sources (replacing a source of the same name),
+    their intrinsics and gravity; a camera with a per-frame pose source becomes moving, and a
+    moving camera may not take a single static pose."""
+    new_infos = []
+    for c in infos:
+        poses = [p for p in c.poses if p.source not in {r.source for _, r in extra_poses[c.name]}]
+        poses += [r for _, r in extra_poses[c.name]]
+        static = c.static and not any(p.per_frame for p in poses)
+        if not static:
+            for fe, p in extra_poses[c.name]:
+                if not p.per_frame:  # a single view of a moving camera
+                    raise FrontendError(fe, "views", f"camera {c.name!r} moves but this source gives one static pose",
+                                        "give the frame of the view (static=False in read_pointmaps)")
+        kw = {}
+        if c.name in grav:
+            g = grav[c.name]
+            if static and g.gravity.ndim == 2:
+                raise FrontendError(g.frontend, "static", f"camera {c.name!r} is static but gravity is per frame",
+                                    "read_gravity(..., static=True)")
+            kw = {"gravity": g.gravity, "gravity_sigma": g.sigma}
+        new_infos.append(dataclasses.replace(c, intrinsics=new_intr.get(c.name, c.intrinsics), static=static,
+                                             poses=tuple(poses), **kw))
+    return new_infos
+
+
+def _body_init(bodies, names: list, T: int, people: tuple):
+    """:class:`BodyViews` (or a list, concatenated in order) → the session's ``BodyInit``, or None."""
+    views = _as_list(bodies, BodyViews)
+    if not views:
+        return None
+    merged = views[0]
+    for v in views[1:]:
+        merged = merged + v
+    return merged.to_body_init(names, T, people)
+
+
+def _person_masks(masks, names: list, people: tuple, uv: np.ndarray, check_masks: bool) -> list:
+    """:class:`Segmentation` records → ``PersonMasks`` of ``people``; with ``check_masks`` their
+    identities are checked against the keypoints ``uv`` (C, T, H, K, 2) pixels."""
+    person_masks = []
+    for seg in _as_list(masks, Segmentation):
+        if seg.camera not in names:
+            raise FrontendError(seg.frontend, "camera", f"unknown camera {seg.camera!r} ({names})", "name a session camera")
+        person_masks.append(seg.to_person_masks(people))
+    if check_masks and person_masks:
+        check_identities(person_masks, uv, names, people, frontend=_as_list(masks, Segmentation)[0].frontend)
+    return person_masks
+
+
 def from_frontends(cameras, *, keypoints: Keypoints2D, bodies=None, pointmaps=None, trajectories=None, depth=None,
                    masks=None, gravity=None, people: Sequence[str] | None = None, n_frames: int | None = None,
                    times=None, contact=None, info: dict | None = None, check_masks: bool = True,
@@ -107,68 +196,12 @@ def from_frontends(cameras, *, keypoints: Keypoints2D, bodies=None, pointmaps=No
     people = tuple(people) if people is not None else keypoints.people
     uv, conf = keypoints.reindex(names, people, T)
 
-    extra_poses: dict[str, list] = {n: [] for n in names}
-    new_intr: dict[str, Intrinsics] = {}
-    depth_recs = _as_list(depth, DepthSource)
-    for pm in _as_list(pointmaps, Pointmaps):
-        for cam, rec in pm.poses.items():
-            if cam not in extra_poses:
-                raise FrontendError(pm.frontend, "views", f"camera {cam!r} is not a session camera ({names})",
-                                    "name the views with the session's camera names")
-            extra_poses[cam].append((pm.frontend, rec))
-        depth_recs.extend(pm.depth)
-        if use_pointmap_intrinsics:
-            new_intr.update(pm.intrinsics)
-    for tr in _as_list(trajectories, Trajectory):
-        if tr.camera not in extra_poses:
-            raise FrontendError(tr.frontend, "camera", f"unknown camera {tr.camera!r} ({names})", "name a session camera")
-        p = tr.poses
-        if p.frames is None and len(p.w_T_c) != T:
-            raise FrontendError(tr.frontend, "trajectory", f"camera {tr.camera!r}: {len(p.w_T_c)} poses for {T} frames",
-                                "pass frames= (keyframe indices), timestamps= with times=, or stride= to "
-                                "read_trajectory for a keyframe or strided trajectory")
-        extra_poses[tr.camera].append((tr.frontend, p))
-    grav = {}
-    for g in _as_list(gravity, Gravity):
-        if g.camera not in extra_poses:
-            raise FrontendError(g.frontend, "camera", f"unknown camera {g.camera!r} ({names})", "name a session camera")
-        grav[g.camera] = g
-
-    new_infos = []
-    for c in infos:
-        poses = [p for p in c.poses if p.source not in {r.source for _, r in extra_poses[c.name]}]
-        poses += [r for _, r in extra_poses[c.name]]
-        static = c.static and not any(p.per_frame for p in poses)
-        if not static:
-            for fe, p in extra_poses[c.name]:
-                if not p.per_frame:  # a single view of a moving camera
-                    raise FrontendError(fe, "views", f"camera {c.name!r} moves but this source gives one static pose",
-                                        "give the frame of the view (static=False in read_pointmaps)")
-        kw = {}
-        if c.name in grav:
-            g = grav[c.name]
-            if static and g.gravity.ndim == 2:
-                raise FrontendError(g.frontend, "static", f"camera {c.name!r} is static but gravity is per frame",
-                                    "read_gravity(..., static=True)")
-            kw = {"gravity": g.gravity, "gravity_sigma": g.sigma}
-        new_infos.append(dataclasses.replace(c, intrinsics=new_intr.get(c.name, c.intrinsics), static=static,
-                                             poses=tuple(poses), **kw))
-
-    body_init = None
-    views = _as_list(bodies, BodyViews)
-    if views:
-        merged = views[0]
-        for v in views[1:]:
-            merged = merged + v
-        body_init = merged.to_body_init(names, T, people)
-
-    person_masks = []
-    for seg in _as_list(masks, Segmentation):
-        if seg.camera not in names:
-            raise FrontendError(seg.frontend, "camera", f"unknown camera {seg.camera!r} ({names})", "name a session camera")
-        person_masks.append(seg.to_person_masks(people))
-    if check_masks and person_masks:
-        check_identities(person_masks, uv, names, people, frontend=_as_list(masks, Segmentation)[0].frontend)
+    extra_poses, new_intr, depth_recs = _pose_sources(names, T, pointmaps, trajectories, depth,
+                                                      use_pointmap_intrinsics)
+    grav = _gravity_by_camera(gravity, names)
+    new_infos = _updated_infos(infos, extra_poses, new_intr, grav)
+    body_init = _body_init(bodies, names, T, people)
+    person_masks = _person_masks(masks, names, people, uv, check_masks)
 
     return Session(tuple(new_infos), people, keypoints.layout, uv, conf, times=times, masks=tuple(person_masks),
                    depth=tuple(depth_recs), body_init=body_init, contact=contact,
