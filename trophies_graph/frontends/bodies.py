@@ -184,6 +184,77 @@ def _root_offset(root_offset, betas, fe) -> np.ndarray:
                         "pass the rest pelvis J₀(β) in the model frame (m)")
 
 
+def _hmr2_params(out: Mapping, fe: str, rotation_format: str, focal_length, principal_point, intrinsics):
+    """4D-Humans / SMPL parameters → ``(R_root (N, 3, 3), R_body (N, 23, 3, 3), betas (N, B),
+    transl (N, 3) m camera frame, None)``; the translation from ``pred_cam_t_full`` or the
+    weak-perspective crop camera (:func:`_hmr2_translation`)."""
+    params = out.get("pred_smpl_params", out.get("smpl_params", out))
+    go = pick(params, ("global_orient",), fe, "pred_smpl_params.global_orient")
+    N = int(np.shape(go)[0])
+    R_root = rotation_matrices(go, fe, "pred_smpl_params.global_orient", 1, rotation_format, (N,))[:, 0]
+    R_body = rotation_matrices(pick(params, ("body_pose",), fe, "pred_smpl_params.body_pose"), fe,
+                               "pred_smpl_params.body_pose", 23, rotation_format, (N,))
+    betas = as_float(pick(params, ("betas",), fe, "pred_smpl_params.betas"), fe, "pred_smpl_params.betas",
+                     (N, None), dims="N×B", finite=True)
+    transl = _hmr2_translation(out, params, N, fe, focal_length, principal_point, intrinsics)
+    return R_root, R_body, betas, transl, None
+
+
+def _tram_params(out: Mapping, fe: str, rotation_format: str):
+    """TRAM's ``hps_track`` → ``(R_root (N, 3, 3), R_body (N, 23, 3, 3), betas (N, B), transl (N, 3)
+    m camera frame, frames (N,) int or None)``."""
+    rot = pick(out, ("pred_rotmat",), fe, "pred_rotmat")
+    N = int(np.shape(rot)[0])
+    R = rotation_matrices(rot, fe, "pred_rotmat", 24, rotation_format, (N,))
+    R_root, R_body = R[:, 0], R[:, 1:]
+    betas = as_float(pick(out, ("pred_shape",), fe, "pred_shape"), fe, "pred_shape", (N, None), dims="N×B", finite=True)
+    tr = as_float(pick(out, ("pred_trans",), fe, "pred_trans"), fe, "pred_trans", finite=True)
+    transl = tr.reshape(N, 3) if tr.shape in ((N, 1, 3), (N, 3)) else None
+    if transl is None:
+        raise FrontendError(fe, "pred_trans", f"expected shape N×1×3 or N×3 (N = {N}), got {tr.shape}",
+                            "pass TRAM's pred_trans (full-image camera translation)")
+    row_frames = as_int(out["frame"], fe, "frame", (N,)) if "frame" in out else None
+    return R_root, R_body, betas, transl, row_frames
+
+
+def _gvhmr_params(out: Mapping, fe: str, rotation_format: str):
+    """GVHMR's ``smpl_params_incam`` → ``(R_root (N, 3, 3), R_body (N, 23, 3, 3), betas (N, B),
+    transl (N, 3) m camera frame, None)``; SMPL-X's 21 body joints, SMPL's hand joints at identity."""
+    params = out.get("smpl_params_incam")
+    if params is None:
+        raise FrontendError(fe, "smpl_params_incam", f"missing (keys: {sorted(map(str, out))})",
+                            "pass GVHMR's hmr4d_results.pt (its camera-frame parameters)")
+    go = pick(params, ("global_orient",), fe, "smpl_params_incam.global_orient")
+    N = int(np.shape(go)[0])
+    R_root = rotation_matrices(go, fe, "smpl_params_incam.global_orient", None, rotation_format, (N,))
+    bp = as_float(pick(params, ("body_pose",), fe, "smpl_params_incam.body_pose"), fe, "smpl_params_incam.body_pose")
+    if bp.shape in ((N, 63), (N, 21, 3)):  # SMPL-X body: 21 joints, SMPL's hands get identity
+        bp = np.concatenate([bp.reshape(N, 63), np.zeros((N, 6))], axis=1)
+    R_body = rotation_matrices(bp, fe, "smpl_params_incam.body_pose", 23, rotation_format, (N,))
+    betas = as_float(pick(params, ("betas",), fe, "smpl_params_incam.betas"), fe, "smpl_params_incam.betas",
+                     (N, None), dims="N×B", finite=True)
+    transl = as_float(pick(params, ("transl",), fe, "smpl_params_incam.transl"), fe, "smpl_params_incam.transl",
+                      (N, 3), dims="N×3", finite=True)
+    return R_root, R_body, betas, transl, None
+
+
+def _row_ids(fe: str, N: int, frames, row_frames, person) -> tuple[np.ndarray, tuple]:
+    """Frame (N,) int and person id (N,) str of each row: ``frames`` over the output's own
+    frames (TRAM's ``frame``; GVHMR's row order); ``person`` one id or one per row."""
+    if frames is not None:
+        row_frames = as_int(frames, fe, "frames", (N,))
+    if row_frames is None:
+        if fe in ("hmr2", "4dhumans", "smpl"):
+            raise FrontendError(fe, "frames", "no frame index per row", "pass frames=(N,) frame indices")
+        row_frames = np.arange(N)
+    if person is None:
+        raise FrontendError(fe, "person", "no person id", "pass person='id' (or one id per row)")
+    persons = (str(person),) * N if isinstance(person, (str, int, np.integer)) else tuple(str(p) for p in person)
+    if len(persons) != N:
+        raise FrontendError(fe, "person", f"{len(persons)} ids for {N} rows", "pass one id, or one per row")
+    return row_frames, persons
+
+
 def body_views(frontend: str, output, *, camera: str, person=None, frames=None, root_offset=None,
                model: str = "smpl", batch: Mapping | None = None, focal_length=None, principal_point=None,
                intrinsics=None, rotation_format: str = "auto", rot_sigma=5.0 * _DEG, xy_sigma=0.02,
@@ -207,57 +278,15 @@ def body_views(frontend: str, output, *, camera: str, person=None, frames=None, 
     out = dict(out)
     if batch is not None:
         out.update({k: v for k, v in dict(batch).items() if k not in out})
-    row_frames = None
     if fe in ("hmr2", "4dhumans", "smpl"):
-        params = out.get("pred_smpl_params", out.get("smpl_params", out))
-        go = pick(params, ("global_orient",), fe, "pred_smpl_params.global_orient")
-        N = int(np.shape(go)[0])
-        R_root = rotation_matrices(go, fe, "pred_smpl_params.global_orient", 1, rotation_format, (N,))[:, 0]
-        R_body = rotation_matrices(pick(params, ("body_pose",), fe, "pred_smpl_params.body_pose"), fe,
-                                   "pred_smpl_params.body_pose", 23, rotation_format, (N,))
-        betas = as_float(pick(params, ("betas",), fe, "pred_smpl_params.betas"), fe, "pred_smpl_params.betas",
-                         (N, None), dims="N×B", finite=True)
-        transl = _hmr2_translation(out, params, N, fe, focal_length, principal_point, intrinsics)
+        R_root, R_body, betas, transl, row_frames = _hmr2_params(out, fe, rotation_format, focal_length,
+                                                                 principal_point, intrinsics)
     elif fe == "tram":
-        rot = pick(out, ("pred_rotmat",), fe, "pred_rotmat")
-        N = int(np.shape(rot)[0])
-        R = rotation_matrices(rot, fe, "pred_rotmat", 24, rotation_format, (N,))
-        R_root, R_body = R[:, 0], R[:, 1:]
-        betas = as_float(pick(out, ("pred_shape",), fe, "pred_shape"), fe, "pred_shape", (N, None), dims="N×B", finite=True)
-        tr = as_float(pick(out, ("pred_trans",), fe, "pred_trans"), fe, "pred_trans", finite=True)
-        transl = tr.reshape(N, 3) if tr.shape in ((N, 1, 3), (N, 3)) else None
-        if transl is None:
-            raise FrontendError(fe, "pred_trans", f"expected shape N×1×3 or N×3 (N = {N}), got {tr.shape}",
-                                "pass TRAM's pred_trans (full-image camera translation)")
-        if "frame" in out:
-            row_frames = as_int(out["frame"], fe, "frame", (N,))
+        R_root, R_body, betas, transl, row_frames = _tram_params(out, fe, rotation_format)
     else:  # gvhmr
-        params = out.get("smpl_params_incam")
-        if params is None:
-            raise FrontendError(fe, "smpl_params_incam", f"missing (keys: {sorted(map(str, out))})",
-                                "pass GVHMR's hmr4d_results.pt (its camera-frame parameters)")
-        go = pick(params, ("global_orient",), fe, "smpl_params_incam.global_orient")
-        N = int(np.shape(go)[0])
-        R_root = rotation_matrices(go, fe, "smpl_params_incam.global_orient", None, rotation_format, (N,))
-        bp = as_float(pick(params, ("body_pose",), fe, "smpl_params_incam.body_pose"), fe, "smpl_params_incam.body_pose")
-        if bp.shape in ((N, 63), (N, 21, 3)):  # SMPL-X body: 21 joints, SMPL's hands get identity
-            bp = np.concatenate([bp.reshape(N, 63), np.zeros((N, 6))], axis=1)
-        R_body = rotation_matrices(bp, fe, "smpl_params_incam.body_pose", 23, rotation_format, (N,))
-        betas = as_float(pick(params, ("betas",), fe, "smpl_params_incam.betas"), fe, "smpl_params_incam.betas",
-                         (N, None), dims="N×B", finite=True)
-        transl = as_float(pick(params, ("transl",), fe, "smpl_params_incam.transl"), fe, "smpl_params_incam.transl",
-                          (N, 3), dims="N×3", finite=True)
-    if frames is not None:
-        row_frames = as_int(frames, fe, "frames", (N,))
-    if row_frames is None:
-        if fe in ("hmr2", "4dhumans", "smpl"):
-            raise FrontendError(fe, "frames", "no frame index per row", "pass frames=(N,) frame indices")
-        row_frames = np.arange(N)
-    if person is None:
-        raise FrontendError(fe, "person", "no person id", "pass person='id' (or one id per row)")
-    persons = (str(person),) * N if isinstance(person, (str, int, np.integer)) else tuple(str(p) for p in person)
-    if len(persons) != N:
-        raise FrontendError(fe, "person", f"{len(persons)} ids for {N} rows", "pass one id, or one per row")
+        R_root, R_body, betas, transl, row_frames = _gvhmr_params(out, fe, rotation_format)
+    N = len(R_root)
+    row_frames, persons = _row_ids(fe, N, frames, row_frames, person)
 
     J0 = _root_offset(root_offset, betas, fe)
     c_T_root = np.tile(np.eye(4), (N, 1, 1))
