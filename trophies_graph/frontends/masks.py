@@ -105,36 +105,30 @@ def _is_float(x) -> bool:
     return dt is not None and ("float" in str(dt))
 
 
-def read_masks(masks, *, camera: str, frames=None, frontend: str = "sam2", ids=None, to_image=None,
-               original_size=None, class_name: str | None = "person") -> Segmentation:
-    """One camera's masks → :class:`Segmentation` (fields in the module docstring).
-
-    ``masks``: (N, h, w) label images (array / tensor), a list of per-frame entries (label image,
-    ``{obj_id: mask}``, ``(obj_ids, masks)`` or a file), or a Grounded-SAM-2 output folder
-    (``mask_data/``, optional ``json_data/``; frames in file order unless ``frames`` is given;
-    objects whose ``class_name`` differs from ``class_name`` are dropped)."""
-    fe = frontend
+def _grounded_sam2_folder(folder: Path, fe: str, class_name: str | None) -> tuple[list, set]:
+    """Grounded-SAM-2's output folder → ``(entries, drop)``: the per-frame label images of
+    ``mask_data/*.npy`` in file order, and the object ids whose ``json_data`` ``class_name``
+    differs from ``class_name``."""
+    mdir = folder / "mask_data" if (folder / "mask_data").is_dir() else folder
+    files = sorted(mdir.glob("*.npy"))
+    if not files:
+        raise FrontendError(fe, str(mdir), "no .npy label images", "pass Grounded-SAM-2's output folder")
+    entries = [load_file(f, fe) for f in files]
     drop: set[int] = set()
-    if isinstance(masks, (str, Path)) and Path(masks).is_dir():
-        folder = Path(masks)
-        mdir = folder / "mask_data" if (folder / "mask_data").is_dir() else folder
-        files = sorted(mdir.glob("*.npy"))
-        if not files:
-            raise FrontendError(fe, str(mdir), "no .npy label images", "pass Grounded-SAM-2's output folder")
-        entries = [load_file(f, fe) for f in files]
-        jdir = folder / "json_data"
-        if class_name is not None and jdir.is_dir():
-            for f in files:
-                j = jdir / (f.stem + ".json")
-                if j.is_file():
-                    for k, v in load_file(j, fe).get("labels", {}).items():
-                        if isinstance(v, Mapping) and v.get("class_name", class_name) != class_name:
-                            drop.add(int(k))
-        masks = entries
-    elif isinstance(masks, (str, Path)):  # one file: a label stack (N, h, w) or one frame
-        masks = load_file(masks, fe)
-        if isinstance(masks, Mapping):
-            masks = next(iter(masks.values()))
+    jdir = folder / "json_data"
+    if class_name is not None and jdir.is_dir():
+        for f in files:
+            j = jdir / (f.stem + ".json")
+            if j.is_file():
+                for k, v in load_file(j, fe).get("labels", {}).items():
+                    if isinstance(v, Mapping) and v.get("class_name", class_name) != class_name:
+                        drop.add(int(k))
+    return entries, drop
+
+
+def _label_stack(masks, fe: str) -> np.ndarray:
+    """Per-frame entries (label image, ``{obj_id: mask}``, ``(obj_ids, masks)`` or a file) or an
+    (N, h, w) / (h, w) label array → (N, h, w) int64 object ids, N ≥ 1."""
     if isinstance(masks, (list, tuple)):
         labs = [_frame_labels(load_file(e, fe) if isinstance(e, (str, Path)) else e, fe, f"masks[{n}]")
                 for n, e in enumerate(masks)]
@@ -151,19 +145,14 @@ def read_masks(masks, *, camera: str, frames=None, frontend: str = "sam2", ids=N
         L = L.astype(np.int64)
     if L is None or len(L) == 0:
         raise FrontendError(fe, "masks", "no frames", "pass at least one frame")
-    N, h, w = L.shape
-    fr = np.arange(N) if frames is None else as_int(frames, fe, "frames", (N,), fix=f"pass one frame index per mask ({N})")
-    if (L < 0).any():
-        raise FrontendError(fe, "masks", "negative object id", "object ids are ≥ 0 (0 = background)")
-    for obj in drop:
-        L[L == obj] = 0
-    if to_image is not None:
-        A = as_float(to_image, fe, "to_image", (2, 3), dims="2×3", finite=True, ints_ok=True)
-    elif original_size is not None:
-        A = resize_to_image((w, h), as_size(original_size, fe, "original_size"))
-    else:
-        raise FrontendError(fe, "to_image", "masks without their pixel transform",
-                            "pass original_size=(W, H) of the images (identity when the masks have that size), or to_image=")
+    return L
+
+
+def _person_table(L: np.ndarray, fr: np.ndarray, camera: str, ids, fe: str) -> dict:
+    """Object id → person id for the objects of the labels L (N, h, w) (``ids``, or ``str(obj)``);
+    unmapped objects are set to background in L (in place). Two objects of one person are an
+    error when they appear together in a frame (``fr`` (N,) names it)."""
+    N = len(L)
     objs = sorted(int(o) for o in np.unique(L) if o > 0)
     mapping = ids.get(camera, ids) if isinstance(ids, Mapping) else None
     if isinstance(mapping, Mapping) and mapping and all(isinstance(v, Mapping) for v in mapping.values()):
@@ -185,6 +174,40 @@ def read_masks(masks, *, camera: str, frames=None, frontend: str = "sam2", ids=N
         if together:
             raise FrontendError(fe, "ids", f"camera {camera!r}: objects {both} both map to person {p!r} and appear "
                                 f"together in frame {together[0]}", "map each object to a different person")
+    return table
+
+
+def read_masks(masks, *, camera: str, frames=None, frontend: str = "sam2", ids=None, to_image=None,
+               original_size=None, class_name: str | None = "person") -> Segmentation:
+    """One camera's masks → :class:`Segmentation` (fields in the module docstring).
+
+    ``masks``: (N, h, w) label images (array / tensor), a list of per-frame entries (label image,
+    ``{obj_id: mask}``, ``(obj_ids, masks)`` or a file), or a Grounded-SAM-2 output folder
+    (``mask_data/``, optional ``json_data/``; frames in file order unless ``frames`` is given;
+    objects whose ``class_name`` differs from ``class_name`` are dropped)."""
+    fe = frontend
+    drop: set[int] = set()
+    if isinstance(masks, (str, Path)) and Path(masks).is_dir():
+        masks, drop = _grounded_sam2_folder(Path(masks), fe, class_name)
+    elif isinstance(masks, (str, Path)):  # one file: a label stack (N, h, w) or one frame
+        masks = load_file(masks, fe)
+        if isinstance(masks, Mapping):
+            masks = next(iter(masks.values()))
+    L = _label_stack(masks, fe)
+    N, h, w = L.shape
+    fr = np.arange(N) if frames is None else as_int(frames, fe, "frames", (N,), fix=f"pass one frame index per mask ({N})")
+    if (L < 0).any():
+        raise FrontendError(fe, "masks", "negative object id", "object ids are ≥ 0 (0 = background)")
+    for obj in drop:
+        L[L == obj] = 0
+    if to_image is not None:
+        A = as_float(to_image, fe, "to_image", (2, 3), dims="2×3", finite=True, ints_ok=True)
+    elif original_size is not None:
+        A = resize_to_image((w, h), as_size(original_size, fe, "original_size"))
+    else:
+        raise FrontendError(fe, "to_image", "masks without their pixel transform",
+                            "pass original_size=(W, H) of the images (identity when the masks have that size), or to_image=")
+    table = _person_table(L, fr, camera, ids, fe)
     return Segmentation(fe, camera, fr, L, A, table)
 
 
