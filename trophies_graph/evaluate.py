@@ -112,6 +112,89 @@ def _penetration(depths: list[np.ndarray]) -> tuple[float, float]:
     return float(np.percentile(d, 95)), float(d.mean())
 
 
+def _world_alignment(P: np.ndarray, G: np.ndarray, pe: np.ndarray, pg: np.ndarray, T: int):
+    """Camera metrics and the world alignment → ``(A, scores, sources)``.
+
+    ``P``, ``G`` (T, C, 4, 4) predicted / true ``w_T_c`` of the matched cameras; ``pe``, ``pg``
+    (N, 3) m all evaluated joint samples. ``A``: the cameras' SE(3) (:func:`M.align_cameras`), else
+    the joints' SE(3) Umeyama, else None; ``scores``: the camera metrics and ``scale_err_pct``
+    (cameras when their centres spread, else joints); ``sources``: ``alignment`` and
+    ``scale_source`` ("cameras", "people" or None)."""
+    scores: dict = {}
+    sources: dict = {"alignment": None, "scale_source": None}
+    A = None
+    if P.shape[1] and T:
+        A = M.align_cameras(P, G)
+        sources["alignment"] = "cameras"
+        scores["te_m"] = M.translation_error(P, G)
+        scores["s_te_m"] = M.translation_error(P, G, with_scale=True)
+        scores["rot_err_deg"] = M.rotation_error_deg(P, G, alignment=A)
+        scores["rra_5"] = M.rra(P, G, 5.0)
+        scores["rra_10"] = M.rra(P, G, 10.0)
+        scores["cca_10"] = M.cca(P, G, 10.0)
+        scores["s_cca_10"] = M.cca(P, G, 10.0, with_scale=True)
+        cp, cg = P[..., :3, 3].reshape(-1, 3), G[..., :3, 3].reshape(-1, 3)
+        spread = min(np.ptp(cp, axis=0).max(), np.ptp(cg, axis=0).max())
+        if spread > 1e-9:
+            scores["scale_err_pct"] = M.scale_pct(M.align_cameras(P, G, with_scale=True).s)
+            sources["scale_source"] = "cameras"
+    elif len(pe):
+        A = M.umeyama(pe, pg, with_scale=False)
+        sources["alignment"] = "people"
+    if sources["scale_source"] is None and len(pe):
+        scores["scale_err_pct"] = M.scale_error_pct(pe, pg)
+        sources["scale_source"] = "people"
+    return A, scores, sources
+
+
+def _person_samples(e: PersonTrack, t: PersonTrack, m: np.ndarray, A, floor, up: np.ndarray,
+                    chunk: int) -> tuple[dict, np.ndarray, np.ndarray]:
+    """One matched person on its evaluated frames ``m`` (T,) bool → ``(r, skate, pen)``: ``r``
+    metric key → per-sample errors (mm; NaN arrays for the aligned metrics when ``A`` is None),
+    ``skate`` (mm/frame) and ``pen`` (mm) samples of the predicted joints moved by ``A`` under the
+    truth contact (empty without contact or alignment; ``pen`` also without the true ``floor``)."""
+    pj, gj = e.joints, t.joints
+    r = {
+        "w_mpjpe_mm": M.w_mpjpe(pj, gj, m, chunk=chunk, reduce=False),
+        "wa_mpjpe_mm": M.wa_mpjpe(pj, gj, m, chunk=chunk, reduce=False),
+        "pa_mpjpe_mm": M.pa_mpjpe(pj, gj, m, reduce=False),
+    }
+    aligned = A.apply(pj) if A is not None else None
+    r["w_mpjpe_se3_mm"] = M.mpjpe(aligned, gj, m, reduce=False) if A is not None else np.full(m.shape, NAN)
+    r["accel_mm"] = M.accel_error(aligned, gj, m, reduce=False) if A is not None else np.full(m.shape, NAN)
+    pen = np.zeros(0)
+    skate = np.zeros(0)
+    if t.contact is not None and A is not None:
+        skate = M.foot_skating(aligned, t.contact, m, up=up, reduce=False)
+        if floor is not None:
+            pen = M.penetration_depths_mm(aligned, floor, t.contact & m[:, None])
+    return r, skate, pen
+
+
+def _people_metrics(pairs: list, masks: list, A, floor, up: np.ndarray, chunk: int) -> tuple[dict, dict]:
+    """Matched people → ``(pools, people)``: pool name → per-person sample arrays (pooled by the
+    caller), and truth person id → {:data:`PERSON_METRICS`, "n_frames", "coverage"}."""
+    pools: dict[str, list] = {k: [] for k in ("w", "wa", "se3", "pa", "acc", "skate", "pen")}
+    people = {}
+    for (e, t), m in zip(pairs, masks):
+        r, skate, pen = _person_samples(e, t, m, A, floor, up, chunk)
+        for key, pool in (("w_mpjpe_mm", "w"), ("wa_mpjpe_mm", "wa"), ("w_mpjpe_se3_mm", "se3"),
+                          ("pa_mpjpe_mm", "pa"), ("accel_mm", "acc")):
+            pools[pool].append(r[key])
+        pools["skate"].append(skate)
+        pools["pen"].append(pen)
+        p95, mean = _penetration([pen])
+        n_truth = int(t.present.sum())
+        people[t.person_id] = {
+            **{k: M._nanmean(v) for k, v in r.items()},
+            "penetration_p95_mm": p95, "penetration_mean_mm": mean,
+            "foot_skate_mm": M._nanmean(skate),
+            "n_frames": int(m.sum()), "coverage": (float(m.sum()) / n_truth) if n_truth else NAN,
+        }
+        people[t.person_id] = {k: people[t.person_id][k] for k in (*PERSON_METRICS, "n_frames", "coverage")}
+    return pools, people
+
+
 def evaluate(estimate: Estimate, truth: Estimate, person_map: dict[str, str] | None = None,
              chunk: int = 100) -> dict:
     """All metrics of ``estimate`` against ``truth`` as one flat dict (see the module docstring).
@@ -145,29 +228,9 @@ def evaluate(estimate: Estimate, truth: Estimate, person_map: dict[str, str] | N
     masks = [e.present & t.present for e, t in pairs]
     pe = np.concatenate([e.joints[m].reshape(-1, 3) for (e, _), m in zip(pairs, masks)]) if pairs else np.zeros((0, 3))
     pg = np.concatenate([t.joints[m].reshape(-1, 3) for (_, t), m in zip(pairs, masks)]) if pairs else np.zeros((0, 3))
-
-    A = None
-    if common and T:
-        A = M.align_cameras(P, G)
-        meta["alignment"] = "cameras"
-        out["te_m"] = M.translation_error(P, G)
-        out["s_te_m"] = M.translation_error(P, G, with_scale=True)
-        out["rot_err_deg"] = M.rotation_error_deg(P, G, alignment=A)
-        out["rra_5"] = M.rra(P, G, 5.0)
-        out["rra_10"] = M.rra(P, G, 10.0)
-        out["cca_10"] = M.cca(P, G, 10.0)
-        out["s_cca_10"] = M.cca(P, G, 10.0, with_scale=True)
-        cp, cg = P[..., :3, 3].reshape(-1, 3), G[..., :3, 3].reshape(-1, 3)
-        spread = min(np.ptp(cp, axis=0).max(), np.ptp(cg, axis=0).max())
-        if spread > 1e-9:
-            out["scale_err_pct"] = M.scale_pct(M.align_cameras(P, G, with_scale=True).s)
-            meta["scale_source"] = "cameras"
-    elif len(pe):
-        A = M.umeyama(pe, pg, with_scale=False)
-        meta["alignment"] = "people"
-    if meta["scale_source"] is None and len(pe):
-        out["scale_err_pct"] = M.scale_error_pct(pe, pg)
-        meta["scale_source"] = "people"
+    A, scores, sources = _world_alignment(P, G, pe, pg, T)
+    out.update(scores)
+    meta.update(sources)
 
     # ---------------------------------------------------------------- gravity and floor
     if A is not None:
@@ -180,39 +243,7 @@ def evaluate(estimate: Estimate, truth: Estimate, person_map: dict[str, str] | N
         up = -truth.gravity
 
     # ---------------------------------------------------------------- people
-    pools: dict[str, list] = {k: [] for k in ("w", "wa", "se3", "pa", "acc", "skate", "pen")}
-    people = {}
-    for (e, t), m in zip(pairs, masks):
-        pj, gj = e.joints, t.joints
-        r = {
-            "w_mpjpe_mm": M.w_mpjpe(pj, gj, m, chunk=chunk, reduce=False),
-            "wa_mpjpe_mm": M.wa_mpjpe(pj, gj, m, chunk=chunk, reduce=False),
-            "pa_mpjpe_mm": M.pa_mpjpe(pj, gj, m, reduce=False),
-        }
-        aligned = A.apply(pj) if A is not None else None
-        r["w_mpjpe_se3_mm"] = M.mpjpe(aligned, gj, m, reduce=False) if A is not None else np.full(m.shape, NAN)
-        r["accel_mm"] = M.accel_error(aligned, gj, m, reduce=False) if A is not None else np.full(m.shape, NAN)
-        pen = np.zeros(0)
-        skate = np.zeros(0)
-        if t.contact is not None and A is not None:
-            skate = M.foot_skating(aligned, t.contact, m, up=up, reduce=False)
-            if truth.floor is not None:
-                pen = M.penetration_depths_mm(aligned, truth.floor, t.contact & m[:, None])
-        for key, pool in (("w_mpjpe_mm", "w"), ("wa_mpjpe_mm", "wa"), ("w_mpjpe_se3_mm", "se3"),
-                          ("pa_mpjpe_mm", "pa"), ("accel_mm", "acc")):
-            pools[pool].append(r[key])
-        pools["skate"].append(skate)
-        pools["pen"].append(pen)
-        p95, mean = _penetration([pen])
-        n_truth = int(t.present.sum())
-        people[t.person_id] = {
-            **{k: M._nanmean(v) for k, v in r.items()},
-            "penetration_p95_mm": p95, "penetration_mean_mm": mean,
-            "foot_skate_mm": M._nanmean(skate),
-            "n_frames": int(m.sum()), "coverage": (float(m.sum()) / n_truth) if n_truth else NAN,
-        }
-        people[t.person_id] = {k: people[t.person_id][k] for k in (*PERSON_METRICS, "n_frames", "coverage")}
-
+    pools, people = _people_metrics(pairs, masks, A, truth.floor, up, chunk)
     out["w_mpjpe_mm"] = _pooled(pools["w"])
     out["wa_mpjpe_mm"] = _pooled(pools["wa"])
     out["w_mpjpe_se3_mm"] = _pooled(pools["se3"])
