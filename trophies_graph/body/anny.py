@@ -234,14 +234,29 @@ class _AnnyCore:
     """
 
     def __init__(self, model):
-        import dataclasses
-
-        import anny
-        import scipy.sparse
         import torch
 
         self.torch = torch
         self.model = model
+        self._map_skeleton(model)
+        self.U = model.reference_bone_orientations.detach().cpu().numpy().astype(np.float64)  # (nb,3,3)
+        self.R = np.asarray(R_CANON_FROM_ANNY)
+        base, V, vbw, vbi = self._base_points(model)
+        pair_base, pair_bone, self.pair_w, A = self._pairs(base, V, vbw, vbi)
+        self.sub = self._sub_model(model, A, pair_bone, V)
+        self._entries(np.array(pair_base, dtype=np.int64), pair_bone)
+
+        # ---- canonical keypoint name -> [(base name, coefficient)]
+        self.keypoints: dict[str, list[tuple[str, float]]] = {n: [(n, 1.0)] for n in self.base_names}
+        for name in APPROXIMATE_KEYPOINTS:
+            self.keypoints[name] = [(b, float(c)) for b, c in APPROXIMATE_FACE[name].items()]
+        self._lru: OrderedDict[bytes, dict] = OrderedDict()
+
+    def _map_skeleton(self, model) -> None:
+        """Anny's rig (nb bones) → the SMPL-24 skeleton: ``bone_index`` (bone name → index),
+        ``bone_parents`` (nb,), ``joint_bone`` (24,) the bone of each joint, ``co_driven`` (joint →
+        bones rotating with it), ``bone_joint`` (nb,) the driving joint of every bone (its nearest
+        mapped or co-driven ancestor). The rig must hold the mapped bones in SMPL's tree."""
         labels = list(model.bone_labels)
         if list(model.phenotype_labels) != list(PHENOTYPES):
             raise InputError(f"anny model: expected phenotypes {list(PHENOTYPES)}, got {model.phenotype_labels}")
@@ -273,11 +288,17 @@ class _AnnyCore:
                 if self.bone_joint[bone_parent] != p:
                     raise InputError(f"anny model: bone of joint {SMPL24_JOINTS[j]} does not descend from "
                                      f"that of {SMPL24_JOINTS[p]}")
-        dt = model.dtype
-        self.U = model.reference_bone_orientations.detach().cpu().numpy().astype(np.float64)  # (nb,3,3)
-        self.R = np.asarray(R_CANON_FROM_ANNY)
 
-        # ---- the full model at β_ref in the canonical reference pose (selection of vertices)
+    def _base_points(self, model) -> tuple[dict[str, np.ndarray], int, np.ndarray, np.ndarray]:
+        """The base points as vertex regressor rows, from the full model at β_ref in the canonical
+        reference pose → ``(base, V, vbw, vbi)``: base name → (V,) weights over the V vertices (the
+        COCO regressor's rows, neck / mid-hip / foot-index combinations, head top and fingertip
+        vertices), and Anny's skinning weights / bone indices (V, k). Sets ``coco_labels``,
+        ``coco_regressor`` and ``base_names``."""
+        import anny  # already imported by _build_anny; the module stays free of it until then
+
+        torch = self.torch
+        dt = model.dtype
         with torch.no_grad():
             out = model(pose_parameters=torch.from_numpy(self._rest_pose(1)).to(dt),
                         phenotype_kwargs=torch.from_numpy(np.array(REFERENCE_BETAS)[None]).to(dt),
@@ -307,8 +328,14 @@ class _AnnyCore:
                 axis = heads[b] - heads[self.bone_parents[b]]
                 base[f"{side}_{finger}"] = self._one_hot(V, on[np.argmax((verts[on] - heads[b]) @ axis)])
         self.base_names = tuple(base)
+        return base, V, vbw, vbi
 
-        # ---- (base point, bone) pairs: weights and aggregated template / blend shapes
+    def _pairs(self, base: dict, V: int, vbw: np.ndarray, vbi: np.ndarray):
+        """(base point, bone) pairs → ``(pair_base, pair_bone, pair_w, A)``: N pairs' base point
+        (list) and bone (N,) int64, total weight ``W_pb = Σ_v r_pv w_vb`` (N,), and the sparse
+        (N, V) matrix ``r_pv w_vb / W_pb`` that averages vertices into pair points."""
+        import scipy.sparse  # a heavy import only Anny's build needs
+
         pair_base, pair_bone, pair_w, cols, vals = [], [], [], [], []
         for p, name in enumerate(self.base_names):
             r = base[name]
@@ -328,8 +355,18 @@ class _AnnyCore:
             vals.append(coef / W[inv])
         cols = np.concatenate(cols)
         A = scipy.sparse.csr_matrix((np.concatenate(vals), (cols[:, 0], cols[:, 1])), shape=(len(pair_base), V))
-        pair_bone = np.array(pair_bone, dtype=np.int64)
-        self.pair_w = np.array(pair_w)
+        return pair_base, np.array(pair_bone, dtype=np.int64), np.array(pair_w), A
+
+    def _sub_model(self, model, A, pair_bone: np.ndarray, V: int):
+        """The keypoint sub-model: Anny's own rig and shape code (``Anny.from_model_data``) whose N
+        vertices are the pair points (template and blend shapes averaged by A (N, V)), each skinned
+        to its one bone ``pair_bone`` (N,)."""
+        import dataclasses
+
+        import anny  # already imported by _build_anny; the module stays free of it until then
+
+        torch = self.torch
+        dt = model.dtype
         data = model.to_model_data()
         tv = data.template_vertices.cpu().numpy().astype(np.float64)
         bs = data.blendshapes.cpu().numpy().astype(np.float64)  # (C, V, 3)
@@ -348,14 +385,18 @@ class _AnnyCore:
             vertex_bone_indices=torch.from_numpy(pair_bone[:, None].copy()),
             base_mesh_vertex_indices=torch.arange(N, dtype=torch.int64),
         )
-        self.sub = anny.Anny.from_model_data(
+        return anny.Anny.from_model_data(
             sub_data, skinning_method="lbs", pose_parameterization="local-ref",
             bone_orientation=model.bone_orientation, root_identity_orientation=model.root_identity_orientation,
         )
 
-        # ---- entries (base point, joint): a weighted mean of pair points
+    def _entries(self, pair_base_arr: np.ndarray, pair_bone: np.ndarray) -> None:
+        """Entries (base point, joint), each a weighted mean of the pair points (N,) of bones that
+        joint drives: ``entry_base``, ``entry_joint`` (E,), ``S`` (E, N) the mean's weights,
+        ``entry_w`` (E,) each entry's share of its base point (summing to 1), ``base_entries`` (base
+        name → entry indices). Entries lighter than ``MIN_WEIGHT`` are dropped."""
+        N = len(pair_bone)
         pj = self.bone_joint[pair_bone]
-        pair_base_arr = np.array(pair_base, dtype=np.int64)
         entries = sorted({(int(pb), int(j)) for pb, j in zip(pair_base_arr, pj)})
         self.entry_base = np.array([e[0] for e in entries], dtype=np.int64)
         self.entry_joint = np.array([e[1] for e in entries], dtype=np.int64)
@@ -373,12 +414,6 @@ class _AnnyCore:
         totals = np.bincount(self.entry_base, weights=self.entry_w, minlength=len(self.base_names))
         self.entry_w /= totals[self.entry_base]
         self.base_entries = {name: np.flatnonzero(self.entry_base == p) for p, name in enumerate(self.base_names)}
-
-        # ---- canonical keypoint name -> [(base name, coefficient)]
-        self.keypoints: dict[str, list[tuple[str, float]]] = {n: [(n, 1.0)] for n in self.base_names}
-        for name in APPROXIMATE_KEYPOINTS:
-            self.keypoints[name] = [(b, float(c)) for b, c in APPROXIMATE_FACE[name].items()]
-        self._lru: OrderedDict[bytes, dict] = OrderedDict()
 
     @staticmethod
     def _one_hot(V: int, v: int) -> np.ndarray:
