@@ -339,6 +339,149 @@ def read_model_file(path) -> dict:
     raise InputError(f"SMPL model file {path}: unknown extension {path.suffix!r}; expected .npz or .pkl")
 
 
+# --------------------------------------------------------------------------- validation
+
+
+class _ModelArrays:
+    """The arrays of one model file, read key by key; errors name ``source`` and the key."""
+
+    def __init__(self, arrays: Mapping, source: str):
+        self.arrays, self.source = arrays, source
+
+    def error(self, key: str, msg: str) -> InputError:
+        return InputError(f"{self.source}: {key}: {msg}")
+
+    def raw(self, key: str):
+        """``arrays[key]`` with chumpy / sparse stand-ins resolved (:func:`_to_array`)."""
+        return _to_array(self.arrays[key], f"{self.source}: {key}")
+
+    def array(self, key: str, dtype=np.float64) -> np.ndarray:
+        """``arrays[key]`` as a contiguous ``dtype`` array."""
+        v = self.raw(key)
+        try:
+            return np.ascontiguousarray(v, dtype=dtype)
+        except (TypeError, ValueError) as exc:
+            raise self.error(key, f"cannot be read as a {np.dtype(dtype).name} array ({exc})") from None
+
+    def shaped(self, key: str, x: np.ndarray, shape) -> np.ndarray:
+        return check_array(x, f"{self.source}: {key}", shape)
+
+
+def _template_and_regressor(m: _ModelArrays):
+    """``v_template`` (V, 3) m and ``J_regressor`` (J, V) → ``(v0, Jreg, tables)``, ``tables`` the
+    kind tables of J joints (:func:`_kind_tables`: kind, SMPL-24 source joints, merge map)."""
+    v0 = m.shaped("v_template", m.array("v_template"), (None, 3))
+    V = len(v0)
+    Jreg = m.array("J_regressor")
+    if Jreg.ndim != 2 or Jreg.shape[1] != V:
+        raise m.error("J_regressor", f"expected shape J×{V} (v_template has {V} vertices), got "
+                      f"{'×'.join(map(str, Jreg.shape))}")
+    Jreg = m.shaped("J_regressor", Jreg, (None, V))
+    try:
+        tables = _kind_tables(len(Jreg))
+    except InputError as exc:
+        raise InputError(f"{m.source}: {exc}") from None
+    return v0, Jreg, tables
+
+
+def _shape_dirs(m: _ModelArrays, V: int, kind: str, n_betas) -> np.ndarray:
+    """``shapedirs`` (V, 3, S) → its first ``n_betas`` shape components (V, 3, n_betas), m per unit
+    β; SMPL-X's expression components (after its 300 or 10 shape ones) are never used."""
+    sd = m.array("shapedirs")
+    if sd.ndim != 3 or sd.shape[:2] != (V, 3):
+        raise m.error("shapedirs", f"expected shape {V}×3×S (v_template has {V} vertices), got "
+                      f"{'×'.join(map(str, sd.shape))}")
+    S = sd.shape[2]
+    # SMPL-X stores shape then expression components: 300 + 100, or 10 + 10 in older files.
+    n_shape = (300 if S >= 400 else min(S, 10)) if kind == "smplx" else S
+    if not isinstance(n_betas, (int, np.integer)) or isinstance(n_betas, bool) or n_betas < 1:
+        raise InputError(f"n_betas: expected a positive integer, got {n_betas!r}")
+    if n_betas > n_shape:
+        raise m.error("shapedirs", f"the file has {n_shape} shape components ({kind}, shapedirs "
+                      f"{V}×3×{S}); n_betas={n_betas} asks for more; use n_betas ≤ {n_shape}")
+    return m.shaped("shapedirs", sd[:, :, :n_betas], (V, 3, n_betas))
+
+
+def _skinning_weights(m: _ModelArrays, V: int, J: int) -> np.ndarray:
+    """``weights`` (V, J): per vertex ≥ 0 and summing to 1 (tolerance 1e-3)."""
+    W = m.array("weights")
+    if W.shape != (V, J):
+        raise m.error("weights", f"expected shape {V}×{J} (vertices × joints of J_regressor), got "
+                      f"{'×'.join(map(str, W.shape))}")
+    W = m.shaped("weights", W, (V, J))
+    badness = np.abs(W.sum(axis=1) - 1.0) + np.maximum(-W.min(axis=1), 0.0)
+    if W.min() < -1e-6 or badness.max() > 1e-3:
+        bad = int(np.argmax(badness))
+        raise m.error("weights", f"skinning weights must be ≥ 0 and sum to 1 per vertex (vertex {bad}: "
+                      f"sum {W[bad].sum():.6g}, min {W[bad].min():.6g})")
+    return W
+
+
+def _check_kintree(m: _ModelArrays, J: int, tables) -> None:
+    """``kintree_table`` (2, J) [parent; joint id]: a tree rooted at joint 0 that is SMPL-24's on
+    the body joints, with SMPL-H / SMPL-X's extra joints inside their merged joint's group."""
+    kt = np.asarray(m.raw("kintree_table"))
+    if kt.ndim != 2 or kt.shape != (2, J) or kt.dtype.kind not in "iuf":
+        raise m.error("kintree_table", f"expected a 2×{J} integer table (J_regressor has {J} joints), "
+                      f"got {kt.dtype} of shape {'×'.join(map(str, kt.shape))}")
+    kt = kt.astype(np.int64)
+    if not np.array_equal(kt[1], np.arange(J)):
+        raise m.error("kintree_table", "row 1 must list the joint ids 0..J−1 in order")
+    parents = kt[0].copy()
+    if 0 <= parents[0] < J:
+        raise m.error("kintree_table", f"joint 0 must be the root (no parent), got parent {parents[0]}")
+    parents[0] = -1
+    try:
+        check_parents(parents, [f"joint {j}" for j in range(J)])
+    except InputError as exc:
+        raise m.error("kintree_table", str(exc)) from None
+    kind, _, merge = tables
+    for j in range(1, J):
+        if j < _N_BODY or kind == "smpl":
+            ok = parents[j] == SMPL24_PARENTS[j]
+            want = f"parent {SMPL24_PARENTS[j]} (the SMPL-24 tree)"
+        else:
+            t = merge[j]
+            ok = merge[parents[j]] in (t, SMPL24_PARENTS[t])
+            want = f"a parent in the {SMPL24_JOINTS[t]} group or {SMPL24_JOINTS[SMPL24_PARENTS[t]]}"
+        if not ok:
+            raise m.error("kintree_table", f"joint {j} has parent {parents[j]}; a {kind} file needs {want}")
+    if kind != "smpl":
+        for t, s in ((22, tables[1][22]), (23, tables[1][23])):
+            if parents[s] != SMPL24_PARENTS[t]:
+                raise m.error("kintree_table", f"joint {s} (middle-finger base, used as "
+                              f"{SMPL24_JOINTS[t]}) must be a child of joint {SMPL24_PARENTS[t]}")
+
+
+def _mesh_fields(m: _ModelArrays, V: int, J: int, kind: str) -> dict:
+    """The optional fields → {``f`` (F, 3) int64 vertex indices, ``lmk`` (SMPL-X's 51 static
+    landmarks: (51, 3) vertex indices, (51, 3) barycentric weights)} when present; ``posedirs``
+    is only checked ((V, 3, 9·(J−1)) or (9·(J−1), 3·V))."""
+    out = {}
+    if "posedirs" in m.arrays:
+        pd = m.array("posedirs")
+        P = 9 * (J - 1)
+        if pd.shape not in ((V, 3, P), (P, 3 * V)):
+            raise m.error("posedirs", f"expected shape {V}×3×{P}, got {'×'.join(map(str, pd.shape))}")
+    if "f" in m.arrays:
+        f = np.asarray(m.raw("f"))
+        if (f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu"
+                or (f.size and (f.min() < 0 or f.max() >= V))):
+            raise m.error("f", f"expected F×3 integer vertex indices in [0, {V}), got {f.dtype} "
+                          f"of shape {'×'.join(map(str, f.shape))}")
+        out["f"] = f.astype(np.int64)
+        if kind == "smplx" and "lmk_faces_idx" in m.arrays and "lmk_bary_coords" in m.arrays:
+            li = np.asarray(m.raw("lmk_faces_idx")).reshape(-1)
+            lb = np.asarray(m.raw("lmk_bary_coords"), dtype=np.float64)
+            if (li.dtype.kind in "iu" and li.shape == (51,) and lb.shape == (51, 3)
+                    and li.min() >= 0 and li.max() < len(f) and np.isfinite(lb).all()):
+                out["lmk"] = (out["f"][li.astype(np.int64)], lb)
+            else:
+                raise m.error("lmk_faces_idx", f"expected 51 static landmarks (faces {li.shape}, "
+                              f"barycentric {lb.shape}) indexing the {len(f)} faces")
+    return out
+
+
 # --------------------------------------------------------------------------- the model
 
 
@@ -393,118 +536,24 @@ class SMPLBody(LinearBodyModel):
     # ----------------------------------------------------------------- validation
 
     def _validated(self, arrays: Mapping, n_betas) -> dict:
+        """The model arrays, checked → {``v_template`` (V, 3), ``J_regressor`` (J, V), ``shapedirs``
+        (V, 3, n_betas), ``weights`` (V, J), ``tables`` (kind tables), and ``f`` / ``lmk`` when the
+        file has them}; every error names the file (``self.source``) and the key."""
         src = self.source
-
-        def err(key, msg):
-            return InputError(f"{src}: {key}: {msg}")
-
         missing = [k for k in REQUIRED_KEYS if k not in arrays]
         if missing:
             raise InputError(
                 f"{src}: missing keys {missing}; a SMPL model file needs {', '.join(REQUIRED_KEYS)} "
                 f"(found: {', '.join(sorted(map(str, arrays))) or 'nothing'})"
             )
-
-        def arr(key, dtype=np.float64):
-            v = _to_array(arrays[key], f"{src}: {key}")
-            try:
-                return np.ascontiguousarray(v, dtype=dtype)
-            except (TypeError, ValueError) as exc:
-                raise err(key, f"cannot be read as a {np.dtype(dtype).name} array ({exc})") from None
-
-        def shaped(key, x, shape):
-            return check_array(x, f"{src}: {key}", shape)
-
-        v0 = shaped("v_template", arr("v_template"), (None, 3))
-        V = len(v0)
-        Jreg = arr("J_regressor")
-        if Jreg.ndim != 2 or Jreg.shape[1] != V:
-            raise err("J_regressor", f"expected shape J×{V} (v_template has {V} vertices), got "
-                      f"{'×'.join(map(str, Jreg.shape))}")
-        Jreg = shaped("J_regressor", Jreg, (None, V))
-        J = len(Jreg)
-        try:
-            tables = _kind_tables(J)
-        except InputError as exc:
-            raise InputError(f"{src}: {exc}") from None
-        kind = tables[0]
-        sd = arr("shapedirs")
-        if sd.ndim != 3 or sd.shape[:2] != (V, 3):
-            raise err("shapedirs", f"expected shape {V}×3×S (v_template has {V} vertices), got "
-                      f"{'×'.join(map(str, sd.shape))}")
-        S = sd.shape[2]
-        # SMPL-X stores shape then expression components: 300 + 100, or 10 + 10 in older files.
-        n_shape = (300 if S >= 400 else min(S, 10)) if kind == "smplx" else S
-        if not isinstance(n_betas, (int, np.integer)) or isinstance(n_betas, bool) or n_betas < 1:
-            raise InputError(f"n_betas: expected a positive integer, got {n_betas!r}")
-        if n_betas > n_shape:
-            raise err("shapedirs", f"the file has {n_shape} shape components ({kind}, shapedirs "
-                      f"{V}×3×{S}); n_betas={n_betas} asks for more; use n_betas ≤ {n_shape}")
-        sd = shaped("shapedirs", sd[:, :, :n_betas], (V, 3, n_betas))
-        W = arr("weights")
-        if W.shape != (V, J):
-            raise err("weights", f"expected shape {V}×{J} (vertices × joints of J_regressor), got "
-                      f"{'×'.join(map(str, W.shape))}")
-        W = shaped("weights", W, (V, J))
-        badness = np.abs(W.sum(axis=1) - 1.0) + np.maximum(-W.min(axis=1), 0.0)
-        if W.min() < -1e-6 or badness.max() > 1e-3:
-            bad = int(np.argmax(badness))
-            raise err("weights", f"skinning weights must be ≥ 0 and sum to 1 per vertex (vertex {bad}: "
-                      f"sum {W[bad].sum():.6g}, min {W[bad].min():.6g})")
-        kt = np.asarray(_to_array(arrays["kintree_table"], f"{src}: kintree_table"))
-        if kt.ndim != 2 or kt.shape != (2, J) or kt.dtype.kind not in "iuf":
-            raise err("kintree_table", f"expected a 2×{J} integer table (J_regressor has {J} joints), "
-                      f"got {kt.dtype} of shape {'×'.join(map(str, kt.shape))}")
-        kt = kt.astype(np.int64)
-        if not np.array_equal(kt[1], np.arange(J)):
-            raise err("kintree_table", "row 1 must list the joint ids 0..J−1 in order")
-        parents = kt[0].copy()
-        if 0 <= parents[0] < J:
-            raise err("kintree_table", f"joint 0 must be the root (no parent), got parent {parents[0]}")
-        parents[0] = -1
-        try:
-            check_parents(parents, [f"joint {j}" for j in range(J)])
-        except InputError as exc:
-            raise err("kintree_table", str(exc)) from None
-        _, _, merge = tables
-        for j in range(1, J):
-            if j < _N_BODY or kind == "smpl":
-                ok = parents[j] == SMPL24_PARENTS[j]
-                want = f"parent {SMPL24_PARENTS[j]} (the SMPL-24 tree)"
-            else:
-                t = merge[j]
-                ok = merge[parents[j]] in (t, SMPL24_PARENTS[t])
-                want = f"a parent in the {SMPL24_JOINTS[t]} group or {SMPL24_JOINTS[SMPL24_PARENTS[t]]}"
-            if not ok:
-                raise err("kintree_table", f"joint {j} has parent {parents[j]}; a {kind} file needs {want}")
-        if kind != "smpl":
-            for t, s in ((22, tables[1][22]), (23, tables[1][23])):
-                if parents[s] != SMPL24_PARENTS[t]:
-                    raise err("kintree_table", f"joint {s} (middle-finger base, used as "
-                              f"{SMPL24_JOINTS[t]}) must be a child of joint {SMPL24_PARENTS[t]}")
+        m = _ModelArrays(arrays, src)
+        v0, Jreg, tables = _template_and_regressor(m)
+        V, J, kind = len(v0), len(Jreg), tables[0]
+        sd = _shape_dirs(m, V, kind, n_betas)
+        W = _skinning_weights(m, V, J)
+        _check_kintree(m, J, tables)
         out = {"v_template": v0, "J_regressor": Jreg, "shapedirs": sd, "weights": W, "tables": tables}
-        if "posedirs" in arrays:
-            pd = arr("posedirs")
-            P = 9 * (J - 1)
-            if pd.shape not in ((V, 3, P), (P, 3 * V)):
-                raise err("posedirs", f"expected shape {V}×3×{P}, got {'×'.join(map(str, pd.shape))}")
-        if "f" in arrays:
-            f = np.asarray(_to_array(arrays["f"], f"{src}: f"))
-            if (f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu"
-                    or (f.size and (f.min() < 0 or f.max() >= V))):
-                raise err("f", f"expected F×3 integer vertex indices in [0, {V}), got {f.dtype} "
-                          f"of shape {'×'.join(map(str, f.shape))}")
-            out["f"] = f.astype(np.int64)
-            if kind == "smplx" and "lmk_faces_idx" in arrays and "lmk_bary_coords" in arrays:
-                li = np.asarray(_to_array(arrays["lmk_faces_idx"], f"{src}: lmk_faces_idx")).reshape(-1)
-                lb = np.asarray(_to_array(arrays["lmk_bary_coords"], f"{src}: lmk_bary_coords"),
-                                dtype=np.float64)
-                if (li.dtype.kind in "iu" and li.shape == (51,) and lb.shape == (51, 3)
-                        and li.min() >= 0 and li.max() < len(f) and np.isfinite(lb).all()):
-                    out["lmk"] = (out["f"][li.astype(np.int64)], lb)
-                else:
-                    raise err("lmk_faces_idx", f"expected 51 static landmarks (faces {li.shape}, "
-                              f"barycentric {lb.shape}) indexing the {len(f)} faces")
+        out.update(_mesh_fields(m, V, J, kind))
         return out
 
     # ----------------------------------------------------------------- keypoints
