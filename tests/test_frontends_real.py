@@ -15,7 +15,8 @@ import pytest
 from trophies_graph import cli
 from trophies_graph.frontends import FrontendError, read_gravity, read_keypoints, read_pointmaps, read_trajectory
 from trophies_graph.frontends.imu import read_imu_table
-from trophies_graph.frontends.keypoints import _flat_keypoints, pick_detection
+from trophies_graph.frontends.keypoint_files import _flat_keypoints
+from trophies_graph.frontends.keypoints import pick_detection
 from trophies_graph.io import read_openpose_folders
 
 DATA = Path(__file__).parent / "data" / "frontends"
