@@ -158,3 +158,15 @@ def test_stationary_contact_factor_contract_and_effect(scene, model, init):
         both = c[1:] & c[:-1]
         slide[contact] = np.linalg.norm(np.diff(J, axis=0), axis=-1)[both].mean()
     assert slide[True] < 0.7 * slide[False]
+
+
+def test_frozen_cameras_are_the_given_calibration(scene, model):
+    """cameras="frozen" keeps the session's calibration exactly (no refinement in the
+    initialisation); refining it is a separate option, under the source's stated σ."""
+    rig = np.stack([c.pose("rig").w_T_c for c in scene.session.cameras])
+    res = solve(scene.session, model, _quiet(cameras="frozen", camera_source="rig"))
+    assert np.abs(res.estimate.w_T_c - rig[None]).max() <= 1e-12
+    refined = initialize(scene.session, model, ProblemConfig(cameras="frozen", camera_source="rig",
+                                                             refine_cameras=True))
+    assert refined.cameras.refined and np.abs(refined.cameras.w_T_c - rig).max() > 1e-4
+    assert not initialize(scene.session, model, ProblemConfig(camera_source="rig", refine_cameras=False)).cameras.refined

@@ -34,8 +34,9 @@ class ProblemConfig:
     per_frame: bool = False            # frames independent: own shape, cameras frozen, no temporal
     cameras: str = "variable"          # "variable" | "frozen"
     camera_source: str | None = None    # session pose source; None: the session's own (init.cameras.resolve_source)
-    # static metric cameras made consistent with the people before the bodies are initialised
-    # (a small bundle adjustment under the source's prior); None: when there are ≥ 2 cameras
+    # static metric cameras made consistent with the people before the bodies are initialised (a
+    # small bundle adjustment under the source's stated σ); None: when the cameras are variables and
+    # there are ≥ 2 of them — "frozen" keeps the given calibration exactly
     refine_cameras: bool | None = None
     sigma_px: float = 2.0
     loss: str = "geman_mcclure"
@@ -96,7 +97,9 @@ class ProblemConfig:
 
     def refines_cameras(self, n_cameras: int) -> bool:
         """Whether the initialisation first makes static metric cameras consistent with the people."""
-        return n_cameras >= 2 if self.refine_cameras is None else bool(self.refine_cameras)
+        if self.refine_cameras is None:
+            return self.cameras == "variable" and n_cameras >= 2
+        return bool(self.refine_cameras) and n_cameras >= 2
 
 
 def _check_choice(name: str, value, choices) -> None:

@@ -65,7 +65,7 @@ def initialize(session: Session, model: BodyModel, config: ProblemConfig | None 
         return Initialization(CameraInit(world.w_T_c, None, None, source), world.people, world)
     measured, sigmas = metric_cameras(session.cameras, source, session.n_frames)
     refine = measured.ndim == 3 and config.refines_cameras(session.n_cameras)
-    people = initialize_people(session, model, measured, refine_cameras=refine)
+    people = initialize_people(session, model, measured, refine_cameras=refine, camera_sigmas=sigmas)
     w_T_c = np.asarray(people[0].w_T_c) if people else measured
     return Initialization(CameraInit(w_T_c, measured, sigmas, source, refine), people)
 

@@ -213,6 +213,7 @@ def initialize_people(session, model: BodyModel, w_T_c, intrinsics=None, *, thre
                       min_points: int = 6, max_residual: float = 0.08, refine_min_keypoints: int = 8,
                       max_interp_gap: int = 30, fill_weight: float = 0.3,
                       interp_sigma: tuple[float, float] = (0.02, 0.015), refine_cameras: bool = False,
+                      camera_sigmas: tuple[float, float] | None = None,
                       fit_options: dict | None = None) -> list[PersonInit]:
     """Initial w_T_root, θ, β of every person of ``session`` in the cameras ``w_T_c``.
 
@@ -240,8 +241,9 @@ def initialize_people(session, model: BodyModel, w_T_c, intrinsics=None, *, thre
        root-translation prior of 2 and a θ prior (body_init's ``theta_sigma``, else 0.5 rad).
 
     ``refine_cameras`` (static cameras): first make the cameras consistent with
-    :func:`refine_static_cameras` and initialise the bodies in those cameras (returned as
-    ``PersonInit.w_T_c``).
+    :func:`refine_static_cameras`, under a prior of the given cameras' stated ``camera_sigmas``
+    (rad, m; default the refinement's own), and initialise the bodies in those cameras (returned
+    as ``PersonInit.w_T_c``).
 
     Raises :class:`InputError` for bad shapes, and naming the person when it can be initialised in
     no frame at all (never triangulated — fewer than two cameras see it consistently — and no
@@ -261,7 +263,8 @@ def initialize_people(session, model: BodyModel, w_T_c, intrinsics=None, *, thre
     if refine_cameras:
         if cams.shape[1] != 1:
             raise InputError("refine_cameras: only static cameras (C×4×4) can be refined here")
-        refined_cams, cam_info = refine_static_cameras(session, cams[:, 0], intr, threshold_px=threshold_px)
+        sig = {} if camera_sigmas is None else {"sigma_rot": camera_sigmas[0], "sigma_trans": camera_sigmas[1]}
+        refined_cams, cam_info = refine_static_cameras(session, cams[:, 0], intr, threshold_px=threshold_px, **sig)
         cams = refined_cams[:, None]
     cams_out = cams[:, 0].copy() if cams.shape[1] == 1 else cams.transpose(1, 0, 2, 3).copy()
     kmap = model.keypoints(session.layout)
