@@ -28,8 +28,8 @@ def test_errors_are_reported_not_raised(tmp_path, capsys):
     assert main(["solve", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
     assert "error" in capsys.readouterr().err
     assert main(["synth", "--preset", "nope", "--out", str(tmp_path / "x")]) == 2
-    with pytest.raises(SystemExit):
-        main(["bench", "no-such-bench"])
+    assert "invalid choice: 'nope'" in capsys.readouterr().err
+    assert main(["bench", "no-such-bench"]) == 2
 
 
 def test_bench_synth_quick_writes_json(tmp_path):

@@ -10,7 +10,7 @@ from trophies_graph.detect.frontend import DETECTORS, REPROJ_MIN_CONFIDENCE, det
 from trophies_graph.errors import InputError
 from trophies_graph.io.video import FITS
 
-__all__ = ["add_parser", "parse_frames"]
+__all__ = ["add_arguments", "run", "parse_frames"]
 
 
 def parse_frames(text: str | None) -> slice | None:
@@ -27,7 +27,7 @@ def parse_frames(text: str | None) -> slice | None:
     return slice(*vals)
 
 
-def _cmd(args) -> None:
+def run(args) -> None:
     res = detect_videos(args.videos, args.detector, args.calibration, camera_names=args.names,
                         frames=parse_frames(args.frames), fit=args.fit, mask_stride=args.mask_stride,
                         min_confidence=args.min_confidence, progress=not args.no_progress)
@@ -40,9 +40,8 @@ def _cmd(args) -> None:
           f"(median {np.median(res.detect_ms):.1f})")
 
 
-def add_parser(sub) -> argparse.ArgumentParser:
-    """Add the ``detect`` subcommand to ``sub`` (an argparse subparsers object)."""
-    p = sub.add_parser("detect", help="run a 2D keypoint detector on synchronized videos, write a session")
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``detect`` command's options."""
     p.add_argument("videos", nargs="+", metavar="VIDEO", help="one video per camera, synchronized by frame")
     p.add_argument("--out", required=True, metavar="SESSION", help="session folder to write")
     p.add_argument("--calibration", metavar="TOML", help="Pose2Sim / anipose TOML or Qualisys .qca.txt")
@@ -54,5 +53,3 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--mask-stride", type=int, default=8, help="pixels per person-mask cell (default 8)")
     p.add_argument("--min-confidence", type=float, default=0.0, help="drop keypoints at or below this confidence")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd)
-    return p

@@ -269,3 +269,7 @@ def _add_records(args, base):
 def _keypoints_of(session):
     return Keypoints2D("session", session.layout, session.camera_names, session.people, session.uv, session.conf,
                        np.full(session.uv.shape[:3] + (4,), np.nan))
+
+
+def run(args) -> None:
+    print(run_import(args))

@@ -9,7 +9,7 @@ from trophies_graph.estimate import Estimate
 from trophies_graph.io.exports import FORMATS, write_exports
 from trophies_graph.session import Session
 
-__all__ = ["add_export_options", "add_parser", "print_result"]
+__all__ = ["add_export_options", "add_arguments", "run", "print_result"]
 
 
 def add_export_options(p: argparse.ArgumentParser, *, flag: str = "--export") -> None:
@@ -32,7 +32,7 @@ def print_result(result) -> None:
         print(f"note: {n}")
 
 
-def _cmd(args) -> None:
+def run(args) -> None:
     estimate = Estimate.load(args.estimate)
     session = None
     if args.session:
@@ -41,13 +41,10 @@ def _cmd(args) -> None:
                                videos=args.videos, frame=args.frame, units=args.units))
 
 
-def add_parser(sub) -> argparse.ArgumentParser:
-    """Add the ``export`` subcommand to ``sub`` (an argparse subparsers object)."""
-    p = sub.add_parser("export", help="write an estimate as TRC, C3D, SMPL, BVH, glTF, rerun or reprojection videos")
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``export`` command's options."""
     p.add_argument("estimate", metavar="ESTIMATE", help="estimate.npz (from solve)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the files")
     p.add_argument("--session", metavar="SESSION", help="the session it was solved from (markers, cameras, videos)")
     p.add_argument("--model", help="body model the estimate was made with (default: the one it names)")
     add_export_options(p, flag="--format")
-    p.set_defaults(func=_cmd)
-    return p

@@ -13,7 +13,7 @@ from trophies_graph.session import Session
 from trophies_graph.viz.headless import screenshot_when
 from trophies_graph.viz.viewer import serve
 
-__all__ = ["HIDE_NOTIFICATIONS_CSS", "add_parser", "canvas_drawn"]
+__all__ = ["HIDE_NOTIFICATIONS_CSS", "add_arguments", "run", "canvas_drawn"]
 
 #: Hides the viewer page's pop-up notifications (viser warns about software WebGL) in screenshots.
 HIDE_NOTIFICATIONS_CSS = ".mantine-Notifications-root { display: none !important; }"
@@ -28,7 +28,7 @@ def canvas_drawn(img: np.ndarray, color, *, min_pixels: int = 60, tol: int = 60)
     return int((np.abs(centre - np.asarray(color)).sum(axis=-1) <= tol).sum()) >= min_pixels
 
 
-def _cmd(args) -> None:
+def run(args) -> None:
     estimate = Estimate.load(args.estimate)
     session = None
     if args.session:
@@ -53,9 +53,8 @@ def _cmd(args) -> None:
         viewer.stop()
 
 
-def add_parser(sub) -> argparse.ArgumentParser:
-    """Add the ``view`` subcommand to ``sub`` (an argparse subparsers object)."""
-    p = sub.add_parser("view", help="4D viewer in the browser (viser): timeline, people, cameras, floor")
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``view`` command's options."""
     p.add_argument("estimate", metavar="ESTIMATE", help="estimate.npz (from solve)")
     p.add_argument("--session", metavar="SESSION", help="the session it was solved from (camera intrinsics)")
     p.add_argument("--model", help="body model the estimate was made with (default: the one it names)")
@@ -67,5 +66,3 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--screenshot", metavar="PNG", help="take one headless-Chromium screenshot, then exit")
     p.add_argument("--size", type=int, nargs=2, default=(1280, 720), metavar=("W", "H"), help="screenshot size")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the screenshot to draw")
-    p.set_defaults(func=_cmd)
-    return p

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from trophies_graph import synth
+from trophies_graph.argtypes import non_negative_int, positive_int
 from trophies_graph.config import ProblemConfig
 from trophies_graph.evaluate import evaluate
 from trophies_graph.init import initial_estimate
@@ -51,3 +52,13 @@ def main(out="out/demo", seed: int = 0, frames: int = 300) -> dict:
     png = trajectories_and_errors(estimates, scene.truth, out / "demo.png", f"static4 seed {seed}")
     print(f"wrote {out / 'estimate.npz'}, {out / 'metrics.json'}, {png}  ({time.perf_counter() - t0:.1f} s)")
     return metrics
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--out", default="out/demo", metavar="DIR")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--frames", type=positive_int, default=300)
+
+
+def run(args) -> None:
+    main(args.out, seed=args.seed, frames=args.frames)

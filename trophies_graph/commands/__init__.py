@@ -1,0 +1,3 @@
+"""The command-line commands that belong to no lower room: ``solve``, ``synth``, ``eval``,
+``demo`` and ``bench`` (one module each, with ``add_arguments(parser)`` and
+``run(args)``; :mod:`trophies_graph.cli` loads only the one asked for)."""
