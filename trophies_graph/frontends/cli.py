@@ -104,6 +104,14 @@ def _names(args, cameras) -> list[str]:
     return [Path(p).stem.removesuffix("_json") for p in args.paths]
 
 
+def _session_camera(cam: str, base) -> str:
+    """``cam`` when the session ``base`` has such a camera, else InputError naming the fix."""
+    if cam not in base.camera_names:
+        raise InputError(f"import: file name {cam!r} names no camera of the session ({list(base.camera_names)}); name "
+                         "each file after its camera or pass --camera NAME per file")
+    return cam
+
+
 def _read_json(path: str, what: str):
     try:
         return json.loads(Path(path).read_text())
@@ -232,6 +240,7 @@ def _add_records(args, base):
     cams = list(base.cameras)
     if kind == "droid":
         for cam, path in zip(names, args.paths):
+            cam = _session_camera(cam, base)
             tr = read_trajectory(path, camera=cam, quat_order=args.quat_order, times=base.times, n_frames=base.n_frames,
                                  time_offset=_time_offset(args.time_offset), allow_pickle=args.allow_pickle)
             i = base.camera_names.index(cam)
@@ -239,6 +248,7 @@ def _add_records(args, base):
             cams[i] = dataclasses.replace(cams[i], poses=poses, static=cams[i].static and not tr.poses.per_frame)
     elif kind in ("zoedepth", "depth_anything"):
         for cam, path in zip(names, args.paths):
+            cam = _session_camera(cam, base)
             out = load_file(path, kind)
             maps, frames = (out["depth"], out["frames"]) if isinstance(out, dict) else (out, np.arange(len(out)))
             rec = read_depth(maps, camera=cam, frames=frames, frontend=kind,
@@ -247,6 +257,7 @@ def _add_records(args, base):
     elif kind in ("sam2", "grounded_sam2"):
         masks = {m.camera: m for m in base.masks}
         for cam, path in zip(names, args.paths):
+            cam = _session_camera(cam, base)
             seg = read_masks(path, camera=cam, frontend=kind, ids=_ids(args),
                              original_size=(intr[cam].width, intr[cam].height))
             masks[cam] = seg.to_person_masks(base.people)

@@ -17,6 +17,7 @@ Image maps (``fit``), from a video of w × h px to the calibrated image of W × 
 
 from __future__ import annotations
 
+import os
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,10 @@ import numpy as np
 
 from trophies_graph.errors import InputError
 from trophies_graph.io.calibration import check_image_size
+
+# FFmpeg's own messages (e.g. "moov atom not found") go straight to stderr; the reader reports
+# every failure itself, naming the file, so FFmpeg stays quiet unless the user asks otherwise.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 __all__ = ["FITS", "SyncedVideos", "VideoInfo", "image_map", "open_videos", "frame_selection"]
 
