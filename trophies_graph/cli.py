@@ -49,6 +49,7 @@ BENCHMARKS = {
     "ablation": "trophies_graph.bench.ablation",
     "frontends-real": "trophies_graph.bench.frontends_real",
     "export": "trophies_graph.bench.export",
+    "batch-many": "trophies_graph.bench.batch_many",
 }
 
 
@@ -123,6 +124,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (--help lists the options)\n")
 
 
+def _cmd_batch(args) -> None:
+    from trophies_graph.pipeline.batch import format_table, run_batch
+
+    run = run_batch(args.root, jobs=args.jobs, scheduler=args.scheduler, dask_local=args.dask_local,
+                    overwrite=args.overwrite, timeout=args.timeout, progress=not args.no_progress)
+    print(format_table(run.report))
+    print(f"wrote {run.path}")
+    if run.report["totals"]["failed"]:
+        raise SystemExit(1)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="trophies-graph", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show a traceback instead of the one-line error")
@@ -158,6 +170,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pose source the cameras start from (default: the session's own; needed when it has several)")
     add_export_options(p)  # --export FORMAT... beside the estimate
     p.set_defaults(func=_cmd_solve)
+
+    p = sub.add_parser("batch", help="solve every take under ROOT (skips what is done; local pool or Dask)",
+                       description="Solve every take under ROOT: session folders (manifest.json) and, once "
+                       "`trophies-graph run` exists, folders of videos + calibration. Config.toml at ROOT and in "
+                       "any folder below ([solve] keys = the solve options; the nearest file wins key by key). "
+                       "Done takes (same inputs and configuration) are skipped, failed ones retried; the report "
+                       "goes to ROOT/batch_report.json. Exit code 1 when a take failed.")
+    p.add_argument("root", metavar="ROOT")
+    engine = p.add_mutually_exclusive_group()
+    engine.add_argument("--jobs", type=int, metavar="N", help="local process pool of N workers (default: one per core)")
+    engine.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, tcp://HOST:PORT (extra 'cluster')")
+    engine.add_argument("--dask-local", type=int, metavar="N", help="start a Dask LocalCluster of N workers (extra 'cluster')")
+    p.add_argument("--overwrite", action="store_true", help="re-run every take, done or not")
+    p.add_argument("--timeout", type=float, metavar="S", help="stop a take after S seconds (recorded as failed)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_batch)
 
     p = sub.add_parser("synth", help="generate a synthetic session with ground truth")
     p.add_argument("--preset", required=True)

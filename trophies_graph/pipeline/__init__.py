@@ -1,0 +1,28 @@
+"""Many recordings: batch runs over a folder of takes, locally or on a Dask cluster.
+
+``trophies-graph batch ROOT`` (or :func:`trophies_graph.pipeline.batch.run_batch`) finds every
+take under ROOT, resolves its configuration, skips what is already done, solves the rest on an
+engine and writes ``ROOT/batch_report.json``.
+
+Modules, one job each:
+
+- :mod:`.config` — ``Config.toml`` files: ROOT's, then every folder's down to the take, the
+  nearest file winning key by key (Pose2Sim's convention); sections ``[solve]`` (the options of
+  ``trophies-graph solve``) and ``[run]`` (those of ``trophies-graph run``, once it exists).
+- :mod:`.takes` — what a take is (a session folder, or videos + a calibration file), where its
+  outputs go, and the fingerprint of its inputs and effective configuration.
+- :mod:`.task` — the worker side: one take in, outputs written atomically, a small result dict
+  out. A task is a plain dict of paths and options, never a gtsam object.
+- :mod:`.engines` — where tasks run: a local spawn process pool (one thread per worker) or Dask
+  distributed (optional extra ``cluster``); both retry takes whose worker died.
+- :mod:`.batch` — discovery → plan (skip / run) → engine → report and printed table.
+
+Video takes go through ``trophies_graph.pipeline.run.run_take(videos, calibration, out_dir,
+options) -> dict`` when that module exists (its ``OPTIONS`` mapping, name → default or
+:class:`~trophies_graph.pipeline.config.Option`, defines the ``[run]`` keys); until then they are
+listed as skipped, the reason naming the missing command.
+"""
+
+from trophies_graph.pipeline.batch import format_table, run_batch
+
+__all__ = ["format_table", "run_batch"]

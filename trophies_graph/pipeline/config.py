@@ -1,0 +1,199 @@
+"""``Config.toml`` of a batch: which options each take is solved with.
+
+A take's **effective configuration** starts from the defaults of every option, then applies the
+``Config.toml`` of ROOT, of each folder below it on the way down, and of the take folder itself:
+the nearest file wins, key by key (Pose2Sim's convention). A file holds sections::
+
+    [solve]                 # the options of `trophies-graph solve`
+    model = "builtin"       # builtin, anny, or a SMPL/SMPL-X file (relative to this Config.toml)
+    cameras = "variable"    # variable | frozen
+    per_frame = false
+    optimizer = "lm"        # lm | dogleg
+    sigma_px = 2.0          # keypoint noise (px)
+
+    [run]                   # the options of `trophies-graph run` (when that command exists)
+
+An unknown section or key, a wrong type or a value outside the choices is an
+:class:`~trophies_graph.errors.InputError` naming the file, the section and the key.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser, from PyPI
+    import tomli as tomllib
+
+from trophies_graph.errors import InputError
+
+CONFIG_NAME = "Config.toml"
+#: body models known by name (anything else is a model file)
+MODEL_NAMES = ("builtin", "anny")
+#: the module that runs a video take (``run_take``, ``OPTIONS``), once it exists
+RUN_MODULE = "trophies_graph.pipeline.run"
+
+_TYPE_NAMES = {str: "a string", bool: "true or false", float: "a number", int: "an integer"}
+
+
+@dataclass(frozen=True)
+class Option:
+    """One configuration key: its type (str, bool, float, int), default and allowed values."""
+
+    name: str
+    type: type
+    default: object
+    choices: tuple | None = None
+    help: str = ""
+
+    def check(self, value, where: str):
+        """``value`` as this option's type; :class:`InputError` naming ``where`` if it is not one."""
+        t = self.type
+        ok = (isinstance(value, bool) if t is bool
+              else isinstance(value, (int, float)) and not isinstance(value, bool) if t is float
+              else isinstance(value, int) and not isinstance(value, bool) if t is int
+              else isinstance(value, t))
+        if not ok:
+            raise InputError(f"{where}: expected {_TYPE_NAMES.get(t, t.__name__)}, got {value!r} "
+                             f"({type(value).__name__})")
+        value = float(value) if t is float else value
+        if self.choices is not None and value not in self.choices:
+            raise InputError(f"{where}: {value!r} is not one of {', '.join(map(repr, self.choices))}")
+        return value
+
+
+#: the options of ``trophies-graph solve`` (same names as its flags, ``-`` → ``_``; a test checks them)
+SOLVE_OPTIONS: dict[str, Option] = {o.name: o for o in (
+    Option("model", str, "builtin", help="builtin, anny, or a SMPL/SMPL-X file (relative to its Config.toml)"),
+    Option("cameras", str, "variable", ("variable", "frozen"), "cameras as variables or frozen at the rig"),
+    Option("per_frame", bool, False, help="frames independent (baseline)"),
+    Option("optimizer", str, "lm", ("lm", "dogleg")),
+    Option("sigma_px", float, 2.0, help="keypoint noise (px)"),
+)}
+
+
+def run_available() -> bool:
+    """True when this installation has the video pipeline (``trophies-graph run``)."""
+    try:
+        return importlib.util.find_spec(RUN_MODULE) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def run_options() -> dict[str, Option] | None:
+    """The ``[run]`` options from the run module's ``OPTIONS`` (name → default or Option), or
+    None when there is no run module."""
+    if not run_available():
+        return None
+    declared = getattr(importlib.import_module(RUN_MODULE), "OPTIONS", {})
+    out = {}
+    for name, spec in declared.items():
+        out[name] = spec if isinstance(spec, Option) else Option(name, type(spec), spec)
+    return out
+
+
+def sections() -> dict[str, dict[str, Option] | None]:
+    """Section name → its options (None: the section's command is not installed)."""
+    return {"solve": SOLVE_OPTIONS, "run": run_options()}
+
+
+def defaults() -> dict[str, dict]:
+    """Every option of every available section at its default."""
+    return {s: {k: o.default for k, o in opts.items()} for s, opts in sections().items() if opts is not None}
+
+
+def _model_value(value: str, base: Path, where: str) -> str:
+    """A model name stays a name; a model file becomes an absolute path (relative to ``base``)."""
+    if value in MODEL_NAMES:
+        return value
+    path = (base / value).expanduser().resolve()
+    if not path.is_file():
+        raise InputError(f"{where}: model file {value!r} not found (looked at {path}); "
+                         f"use {' or '.join(MODEL_NAMES)} or a SMPL/SMPL-X .pkl/.npz file")
+    return str(path)
+
+
+def read_config(path) -> dict[str, dict]:
+    """One ``Config.toml``: {section: {key: checked value}}; model files resolved to absolute paths."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc})") from None
+    known = sections()
+    out: dict[str, dict] = {}
+    for section, table in raw.items():
+        if section not in known:
+            hint = next((f"; [{s}] has a key {section!r}" for s, o in known.items() if o and section in o), "")
+            raise InputError(f"{path}: unknown section or key {section!r}; sections: "
+                             f"{', '.join(f'[{s}]' for s in known)}{hint}")
+        if not isinstance(table, dict):
+            raise InputError(f"{path}: {section!r} must be a section ([{section}]), got {table!r}")
+        options = known[section]
+        if options is None:
+            raise InputError(f"{path}: section [{section}] configures `trophies-graph {section}`, which this "
+                             f"installation does not have ({RUN_MODULE} is missing)")
+        checked = {}
+        for key, value in table.items():
+            where = f"{path}: [{section}] {key}"
+            if key not in options:
+                raise InputError(f"{where}: unknown key; [{section}] keys: {', '.join(options)}")
+            value = options[key].check(value, where)
+            if key == "model":
+                value = _model_value(value, path.parent, where)
+            checked[key] = value
+        out[section] = checked
+    return out
+
+
+class ConfigResolver:
+    """Effective configuration of takes under ``root`` (each ``Config.toml`` read once)."""
+
+    def __init__(self, root):
+        self.root = Path(root)
+        self._files: dict[Path, dict | None] = {}
+
+    def _file(self, folder: Path) -> dict | None:
+        if folder not in self._files:
+            p = folder / CONFIG_NAME
+            self._files[folder] = read_config(p) if p.is_file() else None
+        return self._files[folder]
+
+    def chain(self, take_folder) -> list[Path]:
+        """ROOT, every folder below it down to ``take_folder`` (which must lie under ROOT)."""
+        take_folder = Path(take_folder)
+        rel = take_folder.relative_to(self.root)
+        folders = [self.root]
+        for part in rel.parts:
+            folders.append(folders[-1] / part)
+        return folders
+
+    def resolve(self, take_folder) -> tuple[dict[str, dict], dict[str, str]]:
+        """(effective {section: {key: value}}, {"section.key": the Config.toml that set it})."""
+        cfg = defaults()
+        source: dict[str, str] = {}
+        for folder in self.chain(take_folder):
+            data = self._file(folder)
+            for section, table in (data or {}).items():
+                cfg[section].update(table)
+                source.update({f"{section}.{k}": str(folder / CONFIG_NAME) for k in table})
+        return cfg, source
+
+
+def solver_settings(options: dict):
+    """(model name or file, :class:`SolverConfig`) of ``[solve]`` options, as ``trophies-graph
+    solve`` builds them (no progress lines)."""
+    from trophies_graph.graph.builder import ProblemConfig
+    from trophies_graph.solvers.batch import SolverConfig
+
+    o = {**{k: v.default for k, v in SOLVE_OPTIONS.items()}, **options}
+    cfg = SolverConfig(ProblemConfig(per_frame=o["per_frame"], cameras=o["cameras"], sigma_px=o["sigma_px"]),
+                       optimizer=o["optimizer"], progress=False)
+    return o["model"], cfg

@@ -1,0 +1,255 @@
+"""The worker side of a batch: one take in, its outputs written atomically, a small dict out.
+
+A task is a plain dict (JSON types only: paths as strings, options, the fingerprint the planner
+computed), so any engine can ship it; :func:`run_task` never raises for a bad take, it returns
+``status: "failed"`` with the error. Order of writes in ``OUT`` (the take's output folder):
+
+1. ``.attempts/RUN.PID.NS.json`` — this attempt started here (pid, host, Dask worker); the count
+   of a run's markers is the attempt number, so a retry after a lost worker is seen.
+2. ``take.json`` (the record of an earlier run) is deleted: until step 4 nothing vouches for the
+   folder, so a run killed midway is re-run, never skipped.
+3. ``estimate.npz``, ``residuals.json`` (as ``trophies-graph solve``), ``metrics.json`` (as
+   ``trophies-graph eval --json``, when the take has ground truth) — each atomically.
+4. ``take.json`` — fingerprint, effective configuration, inputs, outputs with their SHA-256, and
+   the result — atomically, last.
+
+Python's stdout / stderr during the take go to ``OUT/log.txt``. Threads: :data:`THREAD_ENV` is
+what engines put in a worker's environment (one thread per worker; results do not depend on
+it, but throughput does); :func:`limit_threads` does the same at run time for numba and torch.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import resource
+import socket
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+from trophies_graph.errors import TrophiesGraphError
+
+#: environment of a worker process: one thread per worker for every numeric library
+THREAD_ENV = {
+    "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+    "NUMBA_NUM_THREADS": "1", "VECLIB_MAXIMUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1",
+}
+ATTEMPTS_DIR = ".attempts"
+RECORD_FORMAT = "trophies_graph.batch_take"
+RECORD_VERSION = 1
+
+
+def write_json(path, data) -> Path:
+    """``data`` as JSON at ``path``, atomically (temp file beside it, fsync, rename); NaN → null."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(jsonable(data), f, indent=2, allow_nan=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def jsonable(x):
+    """Plain JSON types: dict keys as strings, numpy scalars and arrays unwrapped, NaN/inf → None."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if hasattr(x, "tolist") and not isinstance(x, (str, bytes)):
+        return jsonable(x.tolist())
+    if isinstance(x, bool) or x is None or isinstance(x, (str, int)):
+        return x
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    return str(x)
+
+
+def limit_threads() -> None:
+    """One thread for numba and torch in this process (BLAS follows :data:`THREAD_ENV`)."""
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except Exception:  # noqa: BLE001 - a numba without a threading layer has nothing to limit
+        pass
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def preload() -> None:
+    """Import what a take needs (so a worker's first take is timed like the others)."""
+    import trophies_graph.body  # noqa: F401
+    import trophies_graph.evaluate  # noqa: F401
+    import trophies_graph.session  # noqa: F401
+    import trophies_graph.solvers.batch  # noqa: F401
+
+    limit_threads()
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set size so far (MB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _dask_worker() -> str | None:
+    mod = sys.modules.get("distributed")
+    if mod is None:
+        return None
+    try:
+        return mod.get_worker().address
+    except Exception:  # noqa: BLE001 - not inside a Dask worker
+        return None
+
+
+def mark_attempt(out: Path, run_id: str) -> int:
+    """Leave this attempt's marker in ``out/.attempts``; return the attempt number of ``run_id``."""
+    d = out / ATTEMPTS_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    info = {"pid": os.getpid(), "host": socket.gethostname(), "worker": _dask_worker(), "start": time.time()}
+    name = f"{run_id}.{os.getpid()}.{time.time_ns()}.json"
+    write_json(d / name, info)
+    return sum(1 for p in d.iterdir() if p.name.startswith(run_id + "."))
+
+
+def attempt_markers(out, run_id: str) -> list[dict]:
+    """The markers of ``run_id`` in ``out/.attempts`` (oldest first)."""
+    d = Path(out) / ATTEMPTS_DIR
+    found = []
+    if d.is_dir():
+        for p in sorted(d.iterdir()):
+            if p.name.startswith(run_id + "."):
+                try:
+                    found.append(json.loads(p.read_text()))
+                except (OSError, ValueError):
+                    continue
+    return sorted(found, key=lambda m: m.get("start", 0.0))
+
+
+def clear_markers(out) -> None:
+    """Remove ``out/.attempts`` (after the planner has read it)."""
+    d = Path(out) / ATTEMPTS_DIR
+    if d.is_dir():
+        for p in d.iterdir():
+            p.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
+_MODELS: dict = {}
+
+
+def _model(name: str):
+    """The body model ``name`` (one instance per worker process: Anny loads once)."""
+    from trophies_graph.body import load_model
+
+    if name not in _MODELS:
+        _MODELS[name] = load_model(name)
+    return _MODELS[name]
+
+
+def _digest_outputs(out: Path, names) -> dict:
+    from trophies_graph.pipeline.takes import file_digest
+
+    return {n: {k: v for k, v in file_digest(out / n).items() if k != "mtime_ns"} for n in names}
+
+
+def _solve_session(task: dict, out: Path) -> dict:
+    """Load, solve, write; the result fields of the report."""
+    from trophies_graph.estimate import Estimate
+    from trophies_graph.evaluate import METRIC_INFO, evaluate
+    from trophies_graph.pipeline.config import solver_settings
+    from trophies_graph.session import Session
+    from trophies_graph.solvers.batch import solve
+
+    session = Session.load(task["session"])
+    model_name, cfg = solver_settings(task["config"]["solve"])
+    t0 = time.perf_counter()
+    res = solve(session, model=_model(model_name), config=cfg)
+    solve_s = time.perf_counter() - t0
+    res.estimate.save(out / "estimate.npz")
+    write_json(out / "residuals.json", res.residuals)
+    written = ["estimate.npz", "residuals.json"]
+    metrics = None
+    if task.get("truth"):
+        full = evaluate(res.estimate, Estimate.load(task["truth"]))
+        write_json(out / "metrics.json", full)
+        written.append("metrics.json")
+        metrics = jsonable({k: full[k] for k in METRIC_INFO})
+    return {"people": session.n_people, "frames": session.n_frames,
+            "reproj_median_px": jsonable(res.residuals.get("median_px")), "metrics": metrics,
+            "solve_s": solve_s, "iterations": res.iterations, "outputs": written}
+
+
+def _run_video(task: dict, out: Path) -> dict:
+    """A video take through ``trophies_graph.pipeline.run.run_take`` (its report dict)."""
+    import importlib
+
+    from trophies_graph.pipeline.config import RUN_MODULE
+
+    run_take = importlib.import_module(RUN_MODULE).run_take
+    report = run_take([Path(v) for v in task["videos"]], Path(task["calibration"]), out,
+                      {**task["config"].get("run", {}), **{"solve": task["config"].get("solve", {})}})
+    report = report or {}
+    written = sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
+                     if p.is_file() and not p.name.startswith(".") and p.name not in ("take.json", "log.txt")
+                     and ATTEMPTS_DIR not in p.parts)
+    return {"people": report.get("people"), "frames": report.get("frames"),
+            "reproj_median_px": jsonable(report.get("reproj_median_px")),
+            "metrics": jsonable(report.get("metrics")), "solve_s": None, "outputs": written}
+
+
+def run_task(task: dict) -> dict:
+    """Run one take (``task`` from :func:`trophies_graph.pipeline.batch.plan`); the result dict:
+    ``index, status ("ok" | "failed"), error, wall_s, people, frames, reproj_median_px,
+    metrics, attempt, pid, host, peak_rss_mb, t_start, t_end`` (times from ``time.time()``)."""
+    t_start = time.time()
+    t0 = time.perf_counter()
+    out = Path(task["out"])
+    result = {"index": task["index"], "status": "failed", "error": None, "people": None, "frames": None,
+              "reproj_median_px": None, "metrics": None, "pid": os.getpid(), "host": socket.gethostname(),
+              "attempt": 1}
+    try:
+        limit_threads()
+        out.mkdir(parents=True, exist_ok=True)
+        result["attempt"] = mark_attempt(out, task["run_id"])
+        (out / "take.json").unlink(missing_ok=True)
+        with open(out / "log.txt", "w") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+            try:
+                fields = (_solve_session if task["kind"] == "session" else _run_video)(task, out)
+            except TrophiesGraphError as exc:
+                result["error"] = str(exc)
+            except Exception as exc:  # noqa: BLE001 - a solver failure is this take's, not the batch's
+                traceback.print_exc()
+                result["error"] = f"{type(exc).__name__}: {exc} (traceback in {out / 'log.txt'})"
+        if result["error"] is None:
+            outputs = fields.pop("outputs")
+            result.update(fields, status="ok")
+            result["wall_s"] = time.perf_counter() - t0
+            write_json(out / "take.json", {
+                "format": RECORD_FORMAT, "version": RECORD_VERSION, "status": "ok",
+                "path": task["path"], "kind": task["kind"], "fingerprint": task["fingerprint"],
+                "config": task["config"], "config_sources": task.get("config_sources", {}),
+                "inputs": task["inputs"], "outputs": _digest_outputs(out, outputs),
+                "result": {k: result[k] for k in ("people", "frames", "reproj_median_px", "metrics", "wall_s")},
+                "written": time.time(),
+            })
+    except OSError as exc:  # the output folder itself cannot be written
+        result["error"] = f"{out}: cannot write the take's outputs ({exc})"
+    result["wall_s"] = time.perf_counter() - t0
+    result["t_start"], result["t_end"] = t_start, time.time()
+    result["peak_rss_mb"] = peak_rss_mb()
+    return result
