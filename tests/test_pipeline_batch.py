@@ -400,12 +400,20 @@ def test_a_scheduler_that_does_not_answer(takes_src, tmp_path):
     pytest.importorskip("distributed")
     root = tmp_path / "root"
     shutil.copytree(takes_src / "take0", root / "take0")
-    t0 = time.monotonic()
-    with pytest.raises(InputError) as err:
-        run_batch(root, scheduler=f"tcp://127.0.0.1:{_free_port()}", progress=False)
-    assert time.monotonic() - t0 < 10.0
-    assert "no Dask scheduler answered" in str(err.value) and "nothing was started" in str(err.value)
-    assert not (root / "take0" / "solve").exists()
+    silent = socket.socket()  # accepts connections, never says a word
+    silent.bind(("127.0.0.1", 0))
+    silent.listen()
+    try:
+        for address in (f"tcp://127.0.0.1:{_free_port()}", f"tcp://127.0.0.1:{silent.getsockname()[1]}"):
+            t0 = time.monotonic()
+            with pytest.raises(InputError) as err:
+                run_batch(root, scheduler=address, progress=False)
+            assert time.monotonic() - t0 < 10.0, address
+            assert address in str(err.value) and "no Dask scheduler answered" in str(err.value)
+            assert "nothing was started" in str(err.value)
+    finally:
+        silent.close()
+    assert not (root / "take0" / "solve").exists() and not (root / REPORT_NAME).exists()
     with pytest.raises(InputError, match="tcp://HOST:PORT"):
         make_engine(scheduler="localhost")
 

@@ -127,8 +127,13 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_batch(args) -> None:
     from trophies_graph.pipeline.batch import format_table, run_batch
 
-    run = run_batch(args.root, jobs=args.jobs, scheduler=args.scheduler, dask_local=args.dask_local,
-                    overwrite=args.overwrite, timeout=args.timeout, progress=not args.no_progress)
+    try:
+        run = run_batch(args.root, jobs=args.jobs, scheduler=args.scheduler, dask_local=args.dask_local,
+                        overwrite=args.overwrite, timeout=args.timeout, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"trophies-graph batch: interrupted; finished takes are kept (see {args.root}/batch_report.json)",
+              file=sys.stderr)
+        raise SystemExit(130) from None
     print(format_table(run.report))
     print(f"wrote {run.path}")
     if run.report["totals"]["failed"]:

@@ -247,10 +247,11 @@ def run_batch(root, *, jobs: int | None = None, scheduler: str | None = None, da
 
             try:
                 engine.run(tasks, on_result, timeout=timeout)
-            except KeyboardInterrupt:
+            except BaseException as exc:  # Ctrl-C, a lost scheduler: the report keeps what finished
+                why = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"the batch stopped: {exc}"
                 for t in tasks:
                     if entries[t["index"]] is None:
-                        entries[t["index"]] = _entry(takes[t["index"]], "failed", "interrupted (Ctrl-C)")
+                        entries[t["index"]] = _entry(takes[t["index"]], "failed", why)
                 _write(root, entries, results, engine, time.perf_counter() - t0)
                 raise
             finally:

@@ -26,6 +26,7 @@ import signal
 import socket
 import time
 from collections import Counter, deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from multiprocessing.connection import wait
 from typing import Callable
@@ -157,6 +158,7 @@ class LocalPool:
         deaths: Counter = Counter()
         startup_failures = 0
         slots = self._slots
+        self.startup_s = 0.0 if any(s.ready for s in slots) else None
         while len(slots) < min(self.workers, len(tasks)):
             slots.append(self._start())
         busy = lambda: any(s.index is not None for s in slots)  # noqa: E731
@@ -314,7 +316,13 @@ class DaskEngine:
                 raise InputError(f"--scheduler {self.scheduler}: no Dask scheduler answered within "
                                  f"{self.connect_timeout:g} s ({type(exc).__name__}: {exc}); nothing was started") from None
         else:
-            with worker_environment():
+            import dask
+
+            # no statistical profiler / GIL monitor in the workers: nobody looks at a dashboard
+            # here, and they take CPU time from every take
+            quiet = {"distributed.worker.profile.enabled": False,
+                     "distributed.admin.system-monitor.gil.enabled": False}
+            with worker_environment(), dask.config.set(quiet):
                 self.cluster = distributed.LocalCluster(
                     n_workers=self.local_workers, threads_per_worker=1, processes=True,
                     dashboard_address=None, silence_logs=logging.ERROR, env=dict(T.THREAD_ENV))
@@ -325,17 +333,44 @@ class DaskEngine:
         self.startup_s = time.monotonic() - t0
 
     def _probe(self) -> None:
-        """A TCP connection to the scheduler's port: nothing listening is a clear error at once
-        (Dask's own connect would retry until its timeout)."""
+        """Ask the scheduler who it is, within ``connect_timeout``: a port where nothing listens,
+        or something that listens but does not answer (``Client`` itself would wait for ever),
+        or a server that is not a Dask scheduler, is a clear error before anything starts."""
+        import asyncio
+
+        from distributed.core import rpc
+
+        async def identity():
+            r = rpc(self.scheduler)
+            try:
+                return await r.identity()
+            finally:
+                await r.close_rpc()
+
+        async def bounded():
+            return await asyncio.wait_for(identity(), self.connect_timeout)
+
+        def fail(why: str):
+            raise InputError(f"--scheduler {self.scheduler}: no Dask scheduler answered ({why}); "
+                             "nothing was started")
+
         scheme, _, rest = self.scheduler.partition("://")
         host, _, port = rest.rpartition(":")
-        if scheme not in ("tcp", "tls") or not port.isdigit():
-            return  # another protocol (inproc, ucx, ws): Dask's connect decides
-        try:
-            socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout=self.connect_timeout).close()
-        except OSError as exc:
-            raise InputError(f"--scheduler {self.scheduler}: no Dask scheduler answered ({exc}); "
-                             "nothing was started") from None
+        if scheme in ("tcp", "tls") and port.isdigit():  # nothing listening: say so at once
+            try:
+                socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)),
+                                         timeout=self.connect_timeout).close()
+            except OSError as exc:
+                fail(f"{type(exc).__name__}: {exc}")
+        try:  # in a thread of its own: the caller may be inside an event loop (a notebook)
+            with ThreadPoolExecutor(1) as pool:
+                info = pool.submit(asyncio.run, bounded()).result()
+        except (asyncio.TimeoutError, TimeoutError):
+            fail(f"no reply within {self.connect_timeout:g} s")
+        except (OSError, ValueError, TypeError) as exc:
+            fail(f"{type(exc).__name__}: {exc}")
+        if not isinstance(info, dict) or info.get("type") != "Scheduler":
+            fail(f"the server there is not a Dask scheduler: {str(info)[:80]}")
 
     def run_once_per_host(self, fn) -> None:
         """``fn()`` on one worker of each host (e.g. build a per-machine cache before the takes)."""
@@ -357,6 +392,9 @@ class DaskEngine:
         reported: set[int] = set()
         try:
             while len(reported) < len(tasks):
+                if self.client.status not in ("running", "connecting"):
+                    raise EngineError(f"lost the Dask scheduler at {self.describe()['scheduler']} "
+                                      f"(client {self.client.status})")
                 for f in ac.next_batch(block=False) if ac.has_ready() else []:
                     t = futures[f]
                     if t["index"] in reported:

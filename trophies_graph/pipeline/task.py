@@ -215,9 +215,10 @@ def _run_video(task: dict, out: Path) -> dict:
 def run_task(task: dict) -> dict:
     """Run one take (``task`` from :func:`trophies_graph.pipeline.batch.plan`); the result dict:
     ``index, status ("ok" | "failed"), error, wall_s, people, frames, reproj_median_px,
-    metrics, attempt, pid, host, peak_rss_mb, t_start, t_end`` (times from ``time.time()``)."""
+    metrics, attempt, pid, host, peak_rss_mb, cpu_s, t_start, t_end`` (``cpu_s``: this process's
+    CPU time on the take; ``t_*`` from ``time.time()``)."""
     t_start = time.time()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = Path(task["out"])
     result = {"index": task["index"], "status": "failed", "error": None, "people": None, "frames": None,
               "reproj_median_px": None, "metrics": None, "pid": os.getpid(), "host": socket.gethostname(),
@@ -250,6 +251,7 @@ def run_task(task: dict) -> dict:
     except OSError as exc:  # the output folder itself cannot be written
         result["error"] = f"{out}: cannot write the take's outputs ({exc})"
     result["wall_s"] = time.perf_counter() - t0
+    result["cpu_s"] = time.process_time() - c0
     result["t_start"], result["t_end"] = t_start, time.time()
     result["peak_rss_mb"] = peak_rss_mb()
     return result
