@@ -146,7 +146,7 @@ def anny_cache_ready() -> bool:
 def prepare_anny(engine, tasks: list[dict], log=print) -> None:
     """If a task uses the Anny model, build its cache once before the workers need it (a first
     build costs about a minute and 1.8 GB; N workers building at once would cost N times that)."""
-    if not any(t["config"].get("solve", {}).get("model") == "anny" for t in tasks):
+    if not any(sec.get("model") == "anny" for t in tasks for sec in t["config"].values()):
         return
     if isinstance(engine, DaskEngine) and engine.scheduler is not None:
         engine.run_once_per_host(_build_anny_cache)

@@ -327,9 +327,7 @@ class DaskEngine:
                     n_workers=self.local_workers, threads_per_worker=1, processes=True,
                     dashboard_address=None, silence_logs=logging.ERROR, env=dict(T.THREAD_ENV))
             self.client = distributed.Client(self.cluster)
-        if not self.client.scheduler_info()["workers"]:
-            self.client.wait_for_workers(1, timeout=60)
-        self.client.run(T.preload)
+        self.client.run(T.preload)  # workers that join later import on their first take
         self.startup_s = time.monotonic() - t0
 
     def _probe(self) -> None:

@@ -19,7 +19,7 @@ never descends into a session folder or a take's output, ``videos/`` or ``calibr
 
 The **fingerprint** of a take is the SHA-256 of its kind, the SHA-256 of every input file
 (session files except ``Config.toml``, the truth, videos, calibration, a model file) and its
-effective configuration; a file whose size and modification time match the previous record
+effective configuration (``[solve]`` for a session take, ``[run]`` for a video take); a file whose size and modification time match the previous record
 reuses the recorded digest instead of being read again.
 """
 
@@ -207,7 +207,7 @@ def file_digest(path: Path, previous: dict | None = None) -> dict:
 
 def relevant_config(take: Take, config: dict) -> dict:
     """The sections of the effective configuration that change this take's result."""
-    names = ("solve",) if take.kind == "session" else ("run", "solve")
+    names = ("solve",) if take.kind == "session" else ("run",)
     return {s: config[s] for s in names if s in config}
 
 
@@ -218,9 +218,11 @@ def fingerprint(take: Take, config: dict, previous_inputs: dict | None = None) -
     named by the configuration is an input too."""
     previous_inputs = previous_inputs or {}
     files = take.input_files()
-    model = config.get("solve", {}).get("model")
-    if model and Path(model).is_absolute():
-        files.append(Path(model))
+    relevant = relevant_config(take, config)
+    for section in relevant.values():
+        model = section.get("model")
+        if isinstance(model, str) and Path(model).is_absolute():
+            files.append(Path(model))
     inputs = {}
     for p in files:
         try:
@@ -230,7 +232,7 @@ def fingerprint(take: Take, config: dict, previous_inputs: dict | None = None) -
         inputs[name] = file_digest(p, previous_inputs.get(name))
     blob = json.dumps({"version": FINGERPRINT_VERSION, "kind": take.kind,
                        "inputs": {k: v["sha256"] for k, v in inputs.items()},
-                       "config": relevant_config(take, config)}, sort_keys=True)
+                       "config": relevant}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest(), inputs
 
 

@@ -195,14 +195,17 @@ def _solve_session(task: dict, out: Path) -> dict:
 
 
 def _run_video(task: dict, out: Path) -> dict:
-    """A video take through ``trophies_graph.pipeline.run.run_take`` (its report dict)."""
+    """A video take through ``trophies_graph.pipeline.run.run_take(videos, calibration, out,
+    options)`` with the take's effective ``[run]`` options; its report dict gives ``people``,
+    ``frames``, ``reproj_median_px`` and ``metrics`` when it has them, and every file it wrote
+    under ``out`` is an output the record vouches for."""
     import importlib
 
     from trophies_graph.pipeline.config import RUN_MODULE
 
     run_take = importlib.import_module(RUN_MODULE).run_take
     report = run_take([Path(v) for v in task["videos"]], Path(task["calibration"]), out,
-                      {**task["config"].get("run", {}), **{"solve": task["config"].get("solve", {})}})
+                      dict(task["config"].get("run", {})))
     report = report or {}
     written = sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
                      if p.is_file() and not p.name.startswith(".") and p.name not in ("take.json", "log.txt")
