@@ -239,6 +239,15 @@ def test_discovery_layouts(tmp_path):
     assert [p.name for p in s.input_files()] == ["manifest.json", "truth.npz"]
 
 
+def test_plan_config_chain_reaches_the_session_folder(tmp_path):
+    _fake_session(tmp_path / "d" / "session")
+    (tmp_path / "Config.toml").write_text('[solve]\noptimizer = "dogleg"\n')
+    (tmp_path / "d" / "session" / "Config.toml").write_text("[solve]\nsigma_px = 5.0\n")
+    _, entries, (task,) = plan(tmp_path)
+    assert task["config"]["solve"]["sigma_px"] == 5.0 and task["config"]["solve"]["optimizer"] == "dogleg"
+    assert "session/Config.toml" not in task["inputs"] and "session/manifest.json" in task["inputs"]
+
+
 def test_video_takes_are_skipped_naming_the_missing_command(tmp_path):
     (tmp_path / "trial").mkdir()
     (tmp_path / "trial" / "cam01.mp4").write_bytes(b"v")

@@ -74,7 +74,7 @@ def plan(root, overwrite: bool = False, run_id: str | None = None):
     errors, configs = [], []
     for t in takes:
         try:
-            configs.append(resolver.resolve(t.folder))
+            configs.append(resolver.resolve(t.session if t.kind == "session" else t.folder))
         except InputError as exc:
             if str(exc) not in errors:
                 errors.append(str(exc))

@@ -1,8 +1,9 @@
 """``Config.toml`` of a batch: which options each take is solved with.
 
 A take's **effective configuration** starts from the defaults of every option, then applies the
-``Config.toml`` of ROOT, of each folder below it on the way down, and of the take folder itself:
-the nearest file wins, key by key (Pose2Sim's convention). A file holds sections::
+``Config.toml`` of ROOT, of each folder below it on the way down, and of the take folder itself
+(down to its session folder): the nearest file wins, key by key (Pose2Sim's convention). A file
+holds sections::
 
     [solve]                 # the options of `trophies-graph solve`
     model = "builtin"       # builtin, anny, or a SMPL/SMPL-X file (relative to this Config.toml)

@@ -214,7 +214,10 @@ class LocalPool:
                         elif not s.ready:
                             startup_failures += 1
                             if startup_failures >= 3:
-                                raise EngineError(f"batch workers keep dying while starting ({how})")
+                                raise EngineError(
+                                    f"batch workers keep dying while starting ({how}); a Python script that "
+                                    "calls run_batch needs the `if __name__ == \"__main__\":` guard "
+                                    "(workers are spawned and import the script)")
                         if pending or busy():
                             slots.append(self._start())
                 if timeout is not None:
