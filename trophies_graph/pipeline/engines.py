@@ -397,11 +397,12 @@ class DaskEngine:
                     raise EngineError(f"lost the Dask scheduler at {self.describe()['scheduler']} "
                                       f"(client {self.client.status})")
                 for f in ac.next_batch(block=False) if ac.has_ready() else []:
-                    t = futures[f]
-                    if t["index"] in reported:
-                        continue
-                    reported.add(t["index"])
-                    on_result(self._result(f, t))
+                    t = futures.pop(f, None)
+                    by_key.pop(f.key, None)
+                    if t is not None and t["index"] not in reported:
+                        reported.add(t["index"])
+                        on_result(self._result(f, t))
+                    f.release()  # a result held on a worker that dies later is not computed again
                 if timeout is not None:
                     self._check_timeouts(by_key, futures, reported, timeout, on_result)
                 if not ac.has_ready():
