@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from trophies_graph import cli
-from trophies_graph.errors import InputError
+from trophies_graph.errors import InputError, MissingExtraError
 from trophies_graph.pipeline import config as C
 from trophies_graph.pipeline import takes as TK
 from trophies_graph.pipeline.batch import ENTRY_KEYS, NO_RUN, REPORT_NAME, make_engine, plan, run_batch
@@ -124,11 +124,13 @@ def test_config_keys_are_the_solve_options():
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
     solve = sub.choices["solve"]
-    options = {a.dest: a for a in solve._actions if a.option_strings and a.dest not in ("help", "out")}
+    # --out and --overwrite have no key (a take owns its output folder); --export FORMAT... is `export`
+    options = {("export" if a.dest == "formats" else a.dest): a for a in solve._actions
+               if a.option_strings and a.dest not in ("help", "out", "overwrite")}
     assert set(options) == set(C.SOLVE_OPTIONS)
     for name, action in options.items():
         opt = C.SOLVE_OPTIONS[name]
-        assert action.default == opt.default, name
+        assert action.default == opt.default or (action.default is None and opt.default == []), name
         if action.choices is not None:
             assert tuple(action.choices) == opt.choices, name
 
@@ -139,8 +141,9 @@ def test_config_nearest_file_wins_key_by_key(tmp_path):
     (tmp_path / "a" / "Config.toml").write_text("[solve]\nsigma_px = 4.5\n")
     (tmp_path / "a" / "t" / "Config.toml").write_text("[solve]\nper_frame = true\n")
     cfg, sources = C.ConfigResolver(tmp_path).resolve(tmp_path / "a" / "t")
-    assert cfg["solve"] == {"model": "builtin", "cameras": "variable", "per_frame": True,
-                            "optimizer": "dogleg", "sigma_px": 4.5}
+    assert cfg["solve"] == {"model": "builtin", "cameras": "variable", "per_frame": True, "optimizer": "dogleg",
+                            "sigma_px": 4.5, "camera_source": None, "export": [], "videos": [], "frame": None,
+                            "units": "m"}
     assert sources["solve.sigma_px"] == str(tmp_path / "a" / "Config.toml")
     assert sources["solve.optimizer"] == str(tmp_path / "Config.toml")
     assert "solve.model" not in sources
@@ -155,6 +158,10 @@ def test_config_nearest_file_wins_key_by_key(tmp_path):
     ("[solve]\nsigma = 2.0\n", ["[solve] sigma", "unknown key", "sigma_px"]),
     ("[solve]\nsigma_px = \"2\"\n", ["[solve] sigma_px", "expected a number", "'2'"]),
     ("[solve]\nper_frame = 1\n", ["[solve] per_frame", "true or false"]),
+    ("[solve]\nsigma_px = -1.0\n", ["[solve] sigma_px", "> 0"]),
+    ("[solve]\nexport = [\"trc\", \"obj\"]\n", ["[solve] export", "'obj'", "'bvh'"]),
+    ("[solve]\nexport = \"trc\"\n", ["[solve] export", "a list of strings"]),
+    ("[solve]\nvideos = [\"cam9.mp4\"]\n", ["[solve] videos", "cam9.mp4", "not found"]),
     ("[solve]\ncameras = \"moving\"\n", ["[solve] cameras", "'moving'", "'frozen'"]),
     ("[solver]\nsigma_px = 2.0\n", ["unknown section or key 'solver'", "[solve]"]),
     ("sigma_px = 2.0\n", ["'sigma_px'", "[solve] has a key 'sigma_px'"]),
@@ -338,13 +345,15 @@ def test_rerun_skips_done_retries_failed_and_reruns_changed_takes(serial, takes_
 
     # a key changed in a take's Config.toml, and an estimate cut short (as by a kill mid-write):
     # those two re-run, the other is skipped
-    (root / "take2" / "Config.toml").write_text("[solve]\nsigma_px = 3.0\n")
+    (root / "take2" / "Config.toml").write_text('[solve]\nsigma_px = 3.0\nexport = ["trc"]\n')
     est = root / "take0" / "solve" / "estimate.npz"
     est.write_bytes(est.read_bytes()[:1000])
     run = run_batch(root, engine=pool1, progress=False)
     assert {e["path"]: e["status"] for e in run.report["takes"]} == {"take0": "ok", "take1": "skipped", "take2": "ok"}
     rec = json.loads((root / "take2" / "solve" / "take.json").read_text())
-    assert rec["config"]["solve"]["sigma_px"] == 3.0
+    assert rec["config"]["solve"]["sigma_px"] == 3.0 and rec["config"]["solve"]["export"] == ["trc"]
+    trc = [n for n in rec["outputs"] if n.endswith(".trc")]  # the export is an output the record vouches for
+    assert len(trc) == 1 and (root / "take2" / "solve" / trc[0]).read_text().startswith("PathFileType")
     assert rec["config_sources"]["solve.sigma_px"] == str(root / "take2" / "Config.toml")
 
     # a comment in a Config.toml does not change the effective configuration: still skipped
@@ -430,9 +439,9 @@ def test_a_scheduler_that_does_not_answer(takes_src, tmp_path):
 def test_dask_missing_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # `import distributed` now fails
     for kw in ({"dask_local": 2}, {"scheduler": "tcp://127.0.0.1:8786"}):
-        with pytest.raises(InputError) as err:
+        with pytest.raises(MissingExtraError) as err:
             make_engine(**kw)
-        assert "trophies-graph[cluster]" in str(err.value) and "'cluster'" in str(err.value)
+        assert "pip install 'trophies-graph[cluster]'" in str(err.value) and "'distributed'" in str(err.value)
 
 
 def test_engine_choice_errors():

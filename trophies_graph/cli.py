@@ -33,6 +33,7 @@ from trophies_graph.frontends import cli as frontends_cli  # trophies-graph impo
 from trophies_graph.io.command import add_export_options, print_result
 from trophies_graph.io.command import add_parser as add_export_parser  # trophies-graph export
 from trophies_graph.io.exports import check_exports, write_exports
+from trophies_graph.pipeline.batch import format_table, run_batch
 from trophies_graph.session import Session
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.storage import write_text
@@ -125,8 +126,6 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _cmd_batch(args) -> None:
-    from trophies_graph.pipeline.batch import format_table, run_batch
-
     try:
         run = run_batch(args.root, jobs=args.jobs, scheduler=args.scheduler, dask_local=args.dask_local,
                         overwrite=args.overwrite, timeout=args.timeout, progress=not args.no_progress)
@@ -184,11 +183,11 @@ def build_parser() -> argparse.ArgumentParser:
                        "goes to ROOT/batch_report.json. Exit code 1 when a take failed.")
     p.add_argument("root", metavar="ROOT")
     engine = p.add_mutually_exclusive_group()
-    engine.add_argument("--jobs", type=int, metavar="N", help="local process pool of N workers (default: one per core)")
+    engine.add_argument("--jobs", type=positive_int, metavar="N", help="local process pool of N workers (default: one per core)")
     engine.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, tcp://HOST:PORT (extra 'cluster')")
-    engine.add_argument("--dask-local", type=int, metavar="N", help="start a Dask LocalCluster of N workers (extra 'cluster')")
+    engine.add_argument("--dask-local", type=positive_int, metavar="N", help="start a Dask LocalCluster of N workers (extra 'cluster')")
     p.add_argument("--overwrite", action="store_true", help="re-run every take, done or not")
-    p.add_argument("--timeout", type=float, metavar="S", help="stop a take after S seconds (recorded as failed)")
+    p.add_argument("--timeout", type=positive_float, metavar="S", help="stop a take after S seconds (recorded as failed)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_batch)
 

@@ -41,6 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
+from trophies_graph import synth
+from trophies_graph.pipeline.batch import run_batch
+
 TARGETS = {"pool2": 1.8, "dask2": 1.7}
 
 
@@ -97,9 +100,6 @@ def _engine_row(name, run, wall, workers, serial_wall) -> dict:
 
 
 def run(quick: bool = False) -> dict:
-    from trophies_graph import synth
-    from trophies_graph.pipeline.batch import run_batch
-
     n, frames = (6, 30) if quick else (20, 100)
     names = [f"take{s:02d}" for s in range(n)]
     load0 = os.getloadavg()

@@ -34,6 +34,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from trophies_graph.body.anny import AnnyBody, anny_cache_dir  # imports neither torch nor anny
 from trophies_graph.errors import InputError
 from trophies_graph.pipeline import takes as TK
 from trophies_graph.pipeline.config import RUN_MODULE, ConfigResolver, run_available
@@ -130,15 +131,11 @@ def make_engine(jobs: int | None = None, scheduler: str | None = None, dask_loca
 
 def _build_anny_cache() -> None:
     """Build (or load) the Anny body model in this process, filling its cache."""
-    from trophies_graph.body.anny import AnnyBody
-
     AnnyBody().load()
 
 
 def anny_cache_ready() -> bool:
     """True when Anny's compact cache file exists (a worker then loads Anny in about 0.5 s)."""
-    from trophies_graph.body.anny import anny_cache_dir
-
     d = anny_cache_dir()
     return d.is_dir() and any(p.name.startswith("build_compact_model_data_") for p in d.rglob("*.safetensors"))
 

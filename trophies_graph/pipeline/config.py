@@ -11,17 +11,26 @@ holds sections::
     per_frame = false
     optimizer = "lm"        # lm | dogleg
     sigma_px = 2.0          # keypoint noise (px)
+    camera_source = "rig"   # pose source the cameras start from (default: the session's own)
+    export = ["trc"]        # export formats written beside the estimate (solve --export)
+    videos = ["cam01.mp4"]  # one per camera, for the video / rerun exports (relative to this file)
+    frame = 50              # frame of the gltf-scene export (default: the middle)
+    units = "m"             # TRC units: m | mm
 
     [run]                   # the options of `trophies-graph run` (when that command exists)
 
-An unknown section or key, a wrong type or a value outside the choices is an
-:class:`~trophies_graph.errors.InputError` naming the file, the section and the key.
+``solve --out`` and ``--overwrite`` have no key: a take's outputs (exports included) live in its
+own output folder, which every run of the take replaces. An unknown section or key, a wrong
+type or a value outside the choices is an :class:`~trophies_graph.errors.InputError` naming the
+file, the section and the key.
 """
 
 from __future__ import annotations
 
+import copy
 import importlib
 import importlib.util
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,7 +39,10 @@ try:
 except ModuleNotFoundError:  # Python 3.10: the same parser, from PyPI
     import tomli as tomllib
 
+from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
+from trophies_graph.io.exports import FORMATS
+from trophies_graph.solvers.batch import SolverConfig
 
 CONFIG_NAME = "Config.toml"
 #: body models known by name (anything else is a model file)
@@ -38,43 +50,70 @@ MODEL_NAMES = ("builtin", "anny")
 #: the module that runs a video take (``run_take``, ``OPTIONS``), once it exists
 RUN_MODULE = "trophies_graph.pipeline.run"
 
-_TYPE_NAMES = {str: "a string", bool: "true or false", float: "a number", int: "an integer"}
+_TYPE_NAMES = {str: "a string", bool: "true or false", float: "a number", int: "an integer",
+               list: "a list of strings"}
+
+
+def _is(value, t) -> bool:
+    if t is bool:
+        return isinstance(value, bool)
+    if t is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if t is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if t is list:
+        return isinstance(value, list) and all(isinstance(v, str) for v in value)
+    return isinstance(value, t)
 
 
 @dataclass(frozen=True)
 class Option:
-    """One configuration key: its type (str, bool, float, int), default and allowed values."""
+    """One configuration key: its type (str, bool, float, int, or list of str), default, allowed
+    values (of each item, for a list), whether a number must be > 0 and whether strings are paths
+    (resolved relative to the Config.toml that sets them)."""
 
     name: str
     type: type
     default: object
     choices: tuple | None = None
     help: str = ""
+    positive: bool = False
+    paths: bool = False
 
     def check(self, value, where: str):
         """``value`` as this option's type; :class:`InputError` naming ``where`` if it is not one."""
-        t = self.type
-        ok = (isinstance(value, bool) if t is bool
-              else isinstance(value, (int, float)) and not isinstance(value, bool) if t is float
-              else isinstance(value, int) and not isinstance(value, bool) if t is int
-              else isinstance(value, t))
-        if not ok:
-            raise InputError(f"{where}: expected {_TYPE_NAMES.get(t, t.__name__)}, got {value!r} "
+        if not _is(value, self.type):
+            raise InputError(f"{where}: expected {_TYPE_NAMES.get(self.type, self.type.__name__)}, got {value!r} "
                              f"({type(value).__name__})")
-        value = float(value) if t is float else value
-        if self.choices is not None and value not in self.choices:
-            raise InputError(f"{where}: {value!r} is not one of {', '.join(map(repr, self.choices))}")
-        return value
+        value = float(value) if self.type is float else value
+        if self.positive and value <= 0:
+            raise InputError(f"{where}: expected a number > 0, got {value!r}")
+        items = value if self.type is list else [value]
+        bad = [v for v in items if self.choices is not None and v not in self.choices]
+        if bad:
+            raise InputError(f"{where}: {bad[0]!r} is not one of {', '.join(map(repr, self.choices))}")
+        return list(value) if self.type is list else value
 
 
-#: the options of ``trophies-graph solve`` (same names as its flags, ``-`` → ``_``; a test checks them)
+#: the options of ``trophies-graph solve`` (named as its flags, ``-`` → ``_``; a test checks them)
 SOLVE_OPTIONS: dict[str, Option] = {o.name: o for o in (
     Option("model", str, "builtin", help="builtin, anny, or a SMPL/SMPL-X file (relative to its Config.toml)"),
     Option("cameras", str, "variable", ("variable", "frozen"), "cameras as variables or frozen at the rig"),
     Option("per_frame", bool, False, help="frames independent (baseline)"),
     Option("optimizer", str, "lm", ("lm", "dogleg")),
-    Option("sigma_px", float, 2.0, help="keypoint noise (px)"),
+    Option("sigma_px", float, 2.0, help="keypoint noise (px)", positive=True),
+    Option("camera_source", str, None, help="pose source the cameras start from (default: the session's own)"),
+    Option("export", list, [], tuple(FORMATS), "export formats written beside the estimate"),
+    Option("videos", list, [], help="one video per session camera (video / rerun exports)", paths=True),
+    Option("frame", int, None, help="frame of the gltf-scene export (default: the middle)"),
+    Option("units", str, "m", ("m", "mm"), "TRC units"),
 )}
+
+
+def path_options(section: str) -> tuple[str, ...]:
+    """The keys of ``section`` whose values are files (a model file is one too)."""
+    opts = sections().get(section) or {}
+    return tuple(k for k, o in opts.items() if o.paths or k == "model")
 
 
 def run_available() -> bool:
@@ -104,7 +143,7 @@ def sections() -> dict[str, dict[str, Option] | None]:
 
 def defaults() -> dict[str, dict]:
     """Every option of every available section at its default."""
-    return {s: {k: o.default for k, o in opts.items()} for s, opts in sections().items() if opts is not None}
+    return {s: {k: copy.copy(o.default) for k, o in opts.items()} for s, opts in sections().items() if opts is not None}
 
 
 def _model_value(value: str, base: Path, where: str) -> str:
@@ -115,6 +154,13 @@ def _model_value(value: str, base: Path, where: str) -> str:
     if not path.is_file():
         raise InputError(f"{where}: model file {value!r} not found (looked at {path}); "
                          f"use {' or '.join(MODEL_NAMES)} or a SMPL/SMPL-X .pkl/.npz file")
+    return str(path)
+
+
+def _file_value(value: str, base: Path, where: str) -> str:
+    path = (base / value).expanduser().resolve()
+    if not path.is_file():
+        raise InputError(f"{where}: file {value!r} not found (looked at {path})")
     return str(path)
 
 
@@ -149,6 +195,8 @@ def read_config(path) -> dict[str, dict]:
             value = options[key].check(value, where)
             if key == "model":
                 value = _model_value(value, path.parent, where)
+            elif options[key].paths:
+                value = [_file_value(v, path.parent, where) for v in value]
             checked[key] = value
         out[section] = checked
     return out
@@ -191,10 +239,7 @@ class ConfigResolver:
 def solver_settings(options: dict):
     """(model name or file, :class:`SolverConfig`) of ``[solve]`` options, as ``trophies-graph
     solve`` builds them (no progress lines)."""
-    from trophies_graph.graph.builder import ProblemConfig
-    from trophies_graph.solvers.batch import SolverConfig
-
     o = {**{k: v.default for k, v in SOLVE_OPTIONS.items()}, **options}
-    cfg = SolverConfig(ProblemConfig(per_frame=o["per_frame"], cameras=o["cameras"], sigma_px=o["sigma_px"]),
-                       optimizer=o["optimizer"], progress=False)
+    cfg = SolverConfig(ProblemConfig(per_frame=o["per_frame"], cameras=o["cameras"], sigma_px=o["sigma_px"],
+                                     camera_source=o["camera_source"]), optimizer=o["optimizer"], progress=False)
     return o["model"], cfg

@@ -31,14 +31,13 @@ from dataclasses import dataclass
 from multiprocessing.connection import wait
 from typing import Callable
 
-from trophies_graph.errors import InputError, TrophiesGraphError
+from trophies_graph.errors import InputError, TrophiesGraphError, import_optional
 from trophies_graph.pipeline import task as T
 
 #: restarts of a take whose worker died before it is recorded as failed (as Dask's default)
 MAX_RETRIES = 3
 #: how long a worker may take to start (import the solver) before the pool gives up
 STARTUP_TIMEOUT_S = 300.0
-CLUSTER_EXTRA = "pip install 'trophies-graph[cluster]'"
 
 OnResult = Callable[[dict], None]
 
@@ -252,12 +251,7 @@ def _failed(task: dict, error: str, retries: int, wall: float | None = None) -> 
 
 # ====================================================================== Dask
 def _distributed():
-    try:
-        import distributed
-    except ImportError as exc:
-        raise InputError(f"--scheduler / --dask-local need Dask distributed, the optional extra 'cluster' "
-                         f"({CLUSTER_EXTRA}): {exc}") from None
-    return distributed
+    return import_optional("distributed", "cluster", "--scheduler / --dask-local (Dask distributed)")
 
 
 def _kill_process(pid: int) -> None:

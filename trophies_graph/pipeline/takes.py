@@ -18,7 +18,8 @@ Discovery follows symbolic links (a loop is entered once), skips hidden folders 
 never descends into a session folder or a take's output, ``videos/`` or ``calibration/`` folder.
 
 The **fingerprint** of a take is the SHA-256 of its kind, the SHA-256 of every input file
-(session files except ``Config.toml``, the truth, videos, calibration, a model file) and its
+(session files except ``Config.toml``, the truth, videos, calibration, a model file, the videos
+of the exports) and its
 effective configuration (``[solve]`` for a session take, ``[run]`` for a video take); a file whose size and modification time match the previous record
 reuses the recorded digest instead of being read again.
 """
@@ -32,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from trophies_graph.errors import InputError
-from trophies_graph.pipeline.config import CONFIG_NAME
+from trophies_graph.pipeline.config import CONFIG_NAME, path_options
 
 SESSION_MANIFEST = "manifest.json"
 TRUTH_NAME = "truth.npz"
@@ -219,10 +220,11 @@ def fingerprint(take: Take, config: dict, previous_inputs: dict | None = None) -
     previous_inputs = previous_inputs or {}
     files = take.input_files()
     relevant = relevant_config(take, config)
-    for section in relevant.values():
-        model = section.get("model")
-        if isinstance(model, str) and Path(model).is_absolute():
-            files.append(Path(model))
+    for name, section in relevant.items():  # model files, videos for the exports: inputs too
+        for key in path_options(name):
+            for value in section.get(key) if isinstance(section.get(key), list) else [section.get(key)]:
+                if isinstance(value, str) and Path(value).is_absolute():
+                    files.append(Path(value))
     inputs = {}
     for p in files:
         try:

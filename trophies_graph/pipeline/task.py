@@ -21,18 +21,27 @@ it, but throughput does); :func:`limit_threads` does the same at run time for nu
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import math
 import os
 import resource
 import socket
 import sys
-import tempfile
 import time
 import traceback
 from pathlib import Path
 
+from trophies_graph.body import load_model
 from trophies_graph.errors import TrophiesGraphError
+from trophies_graph.estimate import Estimate
+from trophies_graph.evaluate import METRIC_INFO, evaluate
+from trophies_graph.io.exports import check_exports, write_exports
+from trophies_graph.pipeline.config import RUN_MODULE, solver_settings
+from trophies_graph.pipeline.takes import RECORD_NAME, file_digest
+from trophies_graph.session import Session
+from trophies_graph.solvers.batch import solve
+from trophies_graph.storage import write_text
 
 #: environment of a worker process: one thread per worker for every numeric library
 THREAD_ENV = {
@@ -45,21 +54,8 @@ RECORD_VERSION = 1
 
 
 def write_json(path, data) -> Path:
-    """``data`` as JSON at ``path``, atomically (temp file beside it, fsync, rename); NaN → null."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(jsonable(data), f, indent=2, allow_nan=False)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """``data`` as JSON at ``path``, atomically (``storage.write_text``); NaN → null."""
+    return write_text(path, json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")
 
 
 def jsonable(x):
@@ -91,12 +87,7 @@ def limit_threads() -> None:
 
 
 def preload() -> None:
-    """Import what a take needs (so a worker's first take is timed like the others)."""
-    import trophies_graph.body  # noqa: F401
-    import trophies_graph.evaluate  # noqa: F401
-    import trophies_graph.session  # noqa: F401
-    import trophies_graph.solvers.batch  # noqa: F401
-
+    """Get a worker ready: this module's imports (the solver) are done; one thread."""
     limit_threads()
 
 
@@ -154,35 +145,36 @@ _MODELS: dict = {}
 
 def _model(name: str):
     """The body model ``name`` (one instance per worker process: Anny loads once)."""
-    from trophies_graph.body import load_model
-
     if name not in _MODELS:
         _MODELS[name] = load_model(name)
     return _MODELS[name]
 
 
 def _digest_outputs(out: Path, names) -> dict:
-    from trophies_graph.pipeline.takes import file_digest
-
     return {n: {k: v for k, v in file_digest(out / n).items() if k != "mtime_ns"} for n in names}
 
 
 def _solve_session(task: dict, out: Path) -> dict:
-    """Load, solve, write; the result fields of the report."""
-    from trophies_graph.estimate import Estimate
-    from trophies_graph.evaluate import METRIC_INFO, evaluate
-    from trophies_graph.pipeline.config import solver_settings
-    from trophies_graph.session import Session
-    from trophies_graph.solvers.batch import solve
-
+    """Load, solve, write (as ``trophies-graph solve`` with its ``--export`` options, then
+    ``eval --json`` against the truth); the result fields of the report."""
+    opts = task["config"]["solve"]
     session = Session.load(task["session"])
-    model_name, cfg = solver_settings(task["config"]["solve"])
+    model_name, cfg = solver_settings(opts)
+    exports = dict(formats=opts.get("export") or [], videos=opts.get("videos") or None)
+    if exports["formats"] or exports["videos"]:  # refuse before solving what the exports would refuse after
+        check_exports(exports["formats"], out, session.people, session.camera_names, overwrite=True,
+                      videos=exports["videos"])
     t0 = time.perf_counter()
-    res = solve(session, model=_model(model_name), config=cfg)
+    model = _model(model_name)
+    res = solve(session, model=model, config=cfg)
     solve_s = time.perf_counter() - t0
-    res.estimate.save(out / "estimate.npz")
     write_json(out / "residuals.json", res.residuals)
-    written = ["estimate.npz", "residuals.json"]
+    res.estimate.save(out / "estimate.npz")
+    written = ["residuals.json", "estimate.npz"]
+    if exports["formats"]:
+        done = write_exports(res.estimate, session, exports["formats"], out, model=model, overwrite=True,
+                             videos=exports["videos"], frame=opts.get("frame"), units=opts.get("units", "m"))
+        written += [p.relative_to(out).as_posix() for p in done.all_files()]
     metrics = None
     if task.get("truth"):
         full = evaluate(res.estimate, Estimate.load(task["truth"]))
@@ -199,16 +191,12 @@ def _run_video(task: dict, out: Path) -> dict:
     options)`` with the take's effective ``[run]`` options; its report dict gives ``people``,
     ``frames``, ``reproj_median_px`` and ``metrics`` when it has them, and every file it wrote
     under ``out`` is an output the record vouches for."""
-    import importlib
-
-    from trophies_graph.pipeline.config import RUN_MODULE
-
     run_take = importlib.import_module(RUN_MODULE).run_take
     report = run_take([Path(v) for v in task["videos"]], Path(task["calibration"]), out,
                       dict(task["config"].get("run", {})))
     report = report or {}
     written = sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
-                     if p.is_file() and not p.name.startswith(".") and p.name not in ("take.json", "log.txt")
+                     if p.is_file() and not p.name.startswith(".") and p.name not in (RECORD_NAME, "log.txt")
                      and ATTEMPTS_DIR not in p.parts)
     return {"people": report.get("people"), "frames": report.get("frames"),
             "reproj_median_px": jsonable(report.get("reproj_median_px")),
@@ -230,7 +218,7 @@ def run_task(task: dict) -> dict:
         limit_threads()
         out.mkdir(parents=True, exist_ok=True)
         result["attempt"] = mark_attempt(out, task["run_id"])
-        (out / "take.json").unlink(missing_ok=True)
+        (out / RECORD_NAME).unlink(missing_ok=True)
         with open(out / "log.txt", "w") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
             try:
                 fields = (_solve_session if task["kind"] == "session" else _run_video)(task, out)
@@ -243,7 +231,7 @@ def run_task(task: dict) -> dict:
             outputs = fields.pop("outputs")
             result.update(fields, status="ok")
             result["wall_s"] = time.perf_counter() - t0
-            write_json(out / "take.json", {
+            write_json(out / RECORD_NAME, {
                 "format": RECORD_FORMAT, "version": RECORD_VERSION, "status": "ok",
                 "path": task["path"], "kind": task["kind"], "fingerprint": task["fingerprint"],
                 "config": task["config"], "config_sources": task.get("config_sources", {}),
