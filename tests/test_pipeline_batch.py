@@ -121,7 +121,7 @@ def _assert_killed_run(run, killed, root, serial_estimates):
 # ====================================================================== configuration
 def test_config_keys_are_the_solve_options():
     """Every `trophies-graph solve` option is a [solve] key, with the same default and choices."""
-    parser = cli.build_parser()
+    parser = cli.build_parser("solve")
     sub = next(a for a in parser._actions if a.dest == "command")
     solve = sub.choices["solve"]
     # --out and --overwrite have no key (a take owns its output folder); --export FORMAT... is `export`

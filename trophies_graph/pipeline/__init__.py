@@ -1,10 +1,7 @@
-"""Many recordings: batch runs over a folder of takes, locally or on a Dask cluster.
+"""Pipelines over whole takes: videos → detection → solve → figures (:mod:`.video`), and batch
+runs over a folder of many takes, locally or on a Dask cluster (:mod:`.batch`).
 
-``trophies-graph batch ROOT`` (or :func:`trophies_graph.pipeline.batch.run_batch`) finds every
-take under ROOT, resolves its configuration, skips what is already done, solves the rest on an
-engine and writes ``ROOT/batch_report.json``.
-
-Modules, one job each:
+The batch's modules, one job each:
 
 - :mod:`.config` — ``Config.toml`` files: ROOT's, then every folder's down to the take, the
   nearest file winning key by key (Pose2Sim's convention); sections ``[solve]`` (the options of
@@ -22,7 +19,3 @@ options) -> dict`` when that module exists (its ``OPTIONS`` mapping, name → de
 :class:`~trophies_graph.pipeline.config.Option`, defines the ``[run]`` keys); until then they are
 listed as skipped, the reason naming the missing command.
 """
-
-from trophies_graph.pipeline.batch import format_table, run_batch
-
-__all__ = ["format_table", "run_batch"]
