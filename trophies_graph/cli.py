@@ -36,6 +36,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("trophies_graph.io.command",
                "write an estimate as TRC, C3D, SMPL, BVH, glTF, rerun or reprojection videos"),
     "view": ("trophies_graph.viz.command", "4D viewer in the browser (viser): timeline, people, cameras, floor"),
+    "batch": ("trophies_graph.commands.batch",
+              "solve every take under ROOT (skips what is done; local process pool or Dask)"),
     "bench": ("trophies_graph.commands.bench", "run a benchmark; prints a table, --json writes the figures"),
 }
 

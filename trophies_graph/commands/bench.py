@@ -23,6 +23,7 @@ BENCHMARKS = {
     "ablation": "trophies_graph.bench.ablation",
     "frontends-real": "trophies_graph.bench.frontends_real",
     "export": "trophies_graph.bench.export",
+    "batch-many": "trophies_graph.bench.batch_many",
 }
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
