@@ -72,9 +72,42 @@ def skeleton(kind: str) -> tuple[list[str], list[int], np.ndarray]:
     return names, parents, np.array(pos)
 
 
+#: Anatomical places of the keypoint vertices (left side; right mirrors x): joint and offset (m),
+#: deliberately not the built-in body's numbers.
+_KEYPOINT_PLACES = {
+    "nose": ("head", (0.0, 0.03, 0.11)), "left_eye": ("head", (0.034, 0.065, 0.085)),
+    "left_ear": ("head", (0.078, 0.04, 0.0)), "left_big_toe": ("left_foot", (-0.015, -0.03, 0.085)),
+    "left_small_toe": ("left_foot", (0.035, -0.03, 0.045)), "left_heel": ("left_ankle", (0.005, -0.075, -0.055)),
+    "left_thumb": ("left_wrist", (0.05, -0.02, 0.055)), "left_index": ("left_hand", (0.07, 0.0, 0.02)),
+    "left_pinky": ("left_hand", (0.05, 0.0, -0.04)),
+}
+
+
+def _keypoint_vertices(kind: str) -> dict[int, tuple[str, np.ndarray]]:
+    """Vertex id → (joint name, offset) of every keypoint vertex of ``kind``'s topology."""
+    from trophies_graph.body.smpl import SMPL_VERTEX_IDS, SMPLX_VERTEX_IDS
+
+    ids = SMPLX_VERTEX_IDS if kind == "smplx" else SMPL_VERTEX_IDS
+    out = {}
+    for name, (joint, off) in _KEYPOINT_PLACES.items():
+        for side, sx in (("left", 1.0), ("right", -1.0)):
+            n = name.replace("left", side)
+            j = joint.replace("left", side)
+            if n in ids:
+                out[ids[n]] = (j, np.array(off) * (sx, 1.0, 1.0))
+    return out
+
+
 def make_model(kind: str = "smpl", seed: int = 0, *, n_shape: int = 10, posedirs: str = "random",
-               n_expression: int = 10) -> dict:
-    """Arrays of a random model file of ``kind`` ('smpl', 'smplh', 'smplx')."""
+               n_expression: int = 10, anatomical_keypoints: bool = False) -> dict:
+    """Arrays of a random model file of ``kind`` ('smpl', 'smplh', 'smplx').
+
+    ``anatomical_keypoints``: the vertices that the body models read as keypoints (nose, eyes,
+    ears, toes, heels, finger tips: ``trophies_graph.body.smpl`` vertex ids) sit at anatomical
+    places near their joint (``_KEYPOINT_PLACES``), skinned to it and its parent like the other
+    vertices and left out of the joint regressor, so the file's people are believable bodies of a
+    model that is not the built-in one. Default False: every vertex is random (the file layout
+    tests)."""
     rng = np.random.default_rng(seed)
     names, parents, J = skeleton(kind)
     nJ = len(J)
@@ -86,6 +119,10 @@ def make_model(kind: str = "smpl", seed: int = 0, *, n_shape: int = 10, posedirs
     home[:nJ] = np.arange(nJ)  # every joint owns vertices
     spread = np.where(size[home] < 1.0, 0.012, 0.045)[:, None]
     v = J[home] + rng.normal(size=(V, 3)) * spread
+    placed = _keypoint_vertices(kind) if anatomical_keypoints else {}
+    for vid, (joint, off) in placed.items():
+        home[vid] = names.index(joint)
+        v[vid] = J[home[vid]] + off
     # sparse skinning: home joint, its parent, sometimes a third joint
     W = np.zeros((V, nJ))
     W[np.arange(V), home] = rng.uniform(0.5, 1.0, V)
@@ -93,11 +130,17 @@ def make_model(kind: str = "smpl", seed: int = 0, *, n_shape: int = 10, posedirs
     W[np.arange(V), par] += rng.uniform(0.05, 0.5, V)
     third = rng.random(V) < 0.3
     W[np.flatnonzero(third), rng.integers(0, nJ, third.sum())] += rng.uniform(0.05, 0.2, third.sum())
+    for vid in placed:  # a keypoint vertex follows its joint and that joint's parent only
+        keep = W[vid, [home[vid], par[vid]]]
+        W[vid] = 0.0
+        W[vid, [home[vid], par[vid]]] = keep
     W /= W.sum(axis=1, keepdims=True)
     # J_regressor: 8–16 vertices of each joint's blob, positive, rows summing to 1
     Jreg = np.zeros((nJ, V))
     for j in range(nJ):
         own = np.flatnonzero(home == j)
+        if placed:
+            own = own[~np.isin(own, list(placed))]
         pick = rng.choice(own, size=min(len(own), int(rng.integers(8, 17))), replace=False)
         w = rng.uniform(0.2, 1.0, len(pick))
         Jreg[j, pick] = w / w.sum()

@@ -24,6 +24,7 @@ BENCHMARKS = {
     "online": "trophies_graph.bench.online",
     "real-pose2sim": "trophies_graph.bench.real_pose2sim",
     "ablation": "trophies_graph.bench.ablation",
+    "model-error": "trophies_graph.bench.model_error",
 }
 
 
@@ -55,11 +56,12 @@ def _cmd_bench(args) -> None:
 def _cmd_synth(args) -> None:
     from trophies_graph import synth
 
-    scene = synth.generate(args.preset, seed=args.seed, frames=args.frames)
+    scene = synth.generate(args.preset, seed=args.seed, frames=args.frames, model=args.model)
     out = Path(args.out)
     scene.save(out)
     print(f"wrote {args.preset} (seed {args.seed}, {scene.session.n_frames} frames, "
-          f"{scene.session.n_cameras} cameras, {scene.session.n_people} people) to {out}")
+          f"{scene.session.n_cameras} cameras, {scene.session.n_people} people of body model "
+          f"{scene.truth.people[0].model}) to {out}")
     if args.png:
         from trophies_graph.viz.plots import scene_figure
 
@@ -132,6 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=None, help="override the preset's frame count")
+    p.add_argument("--model", default="builtin",
+                   help="body model that generates the people: builtin, anny, or a SMPL/SMPL-X file")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--png", metavar="PATH", help="also draw the scene (cameras, people, floor)")
     p.set_defaults(func=_cmd_synth)

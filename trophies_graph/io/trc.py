@@ -24,7 +24,8 @@ import numpy as np
 
 from trophies_graph.errors import InputError, check_array
 
-__all__ = ["TRCData", "read_trc", "write_trc", "TRC_FROM_WORLD", "WORLD_FROM_TRC"]
+__all__ = ["TRCData", "read_trc", "write_trc", "TRC_FROM_WORLD", "WORLD_FROM_TRC", "POSE2SIM_MARKERS",
+           "canonical_marker_name"]
 
 #: Column permutation: TRC (X, Y, Z) = world[..., TRC_FROM_WORLD] for a y-up TRC.
 TRC_FROM_WORLD = (1, 2, 0)
@@ -32,6 +33,23 @@ TRC_FROM_WORLD = (1, 2, 0)
 WORLD_FROM_TRC = (2, 0, 1)
 
 _UNITS = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
+
+#: Pose2Sim / OpenPose BODY_25(B) marker names that are not ``L``/``R`` + a CamelCase body part,
+#: and their canonical keypoint names (:mod:`trophies_graph.body.layouts`).
+POSE2SIM_MARKERS: dict[str, str] = {"Nose": "nose", "Neck": "neck", "Head": "head_top", "MidHip": "mid_hip"}
+
+
+def canonical_marker_name(name: str) -> str:
+    """Canonical keypoint name of a Pose2Sim marker: ``LBigToe`` → ``left_big_toe``, ``RHeel`` →
+    ``right_heel``, ``Head`` → ``head_top`` (BODY_25B's head top), ``Neck`` → ``neck``; a name
+    that follows neither rule is returned in snake case (``Foo`` → ``foo``)."""
+    if name in POSE2SIM_MARKERS:
+        return POSE2SIM_MARKERS[name]
+    side = ""
+    if len(name) > 1 and name[0] in "LR" and name[1].isupper():
+        side, name = ("left_" if name[0] == "L" else "right_"), name[1:]
+    snake = "".join(("_" + c.lower()) if c.isupper() and i else c.lower() for i, c in enumerate(name))
+    return side + snake
 
 
 @dataclass
@@ -48,6 +66,22 @@ class TRCData:
     frames: np.ndarray
     times: np.ndarray
     source: str | None = None
+
+    def in_layout(self, layout: str) -> np.ndarray:
+        """(T, K, 3) the markers in the order of keypoint ``layout`` (canonical names through
+        :func:`canonical_marker_name`); NaN for layout keypoints the file lacks. InputError when
+        no marker belongs to the layout."""
+        from trophies_graph.body.layouts import layout_names
+
+        names = layout_names(layout)
+        col = {canonical_marker_name(n): i for i, n in enumerate(self.names)}
+        out = np.full((len(self.points), len(names), 3), np.nan)
+        hit = [k for k, n in enumerate(names) if n in col]
+        if not hit:
+            raise InputError(f"{self.source or 'TRC'}: no marker of layout {layout!r}; markers: {list(self.names)}")
+        for k in hit:
+            out[:, k] = self.points[:, col[names[k]]]
+        return out
 
     def index(self, names: Sequence[str]) -> np.ndarray:
         """Column index of each of ``names`` (InputError listing what the file has)."""

@@ -164,6 +164,8 @@ def build_session(truth, extras, m) -> Session:
     theta_sigma = np.full((C, T, H), np.nan)
     betas_sigma = np.full((C, T, H), np.nan)
     seen = extras["visible"].sum(axis=-1) >= 6  # (C, T, H)
+    # a SMPL-family regressor's θ: the T-pose convention (the truth θ for the built-in body)
+    theta_ref = m.get("theta_reference") or [p.theta for p in truth.people]
     for i in range(C):
         c_T_w = np.linalg.inv(w_T_c[:, i])
         for h, p in enumerate(truth.people):
@@ -175,7 +177,7 @@ def build_session(truth, extras, m) -> Session:
             z = gt[:, 2, 3]
             dt = np.column_stack([rng.normal(0, 0.02, n), rng.normal(0, 0.02, n), rng.normal(0, 0.10, n) * z])
             c_T_root[i, ok, h] = _compose_error(gt, _rotation_error(rng, (n,), 0.0, 8.0), dt)
-            theta[i, ok, h] = p.theta[ok] + rng.normal(0.0, 0.08, (n, 69))
+            theta[i, ok, h] = theta_ref[h][ok] + rng.normal(0.0, 0.08, (n, 69))
             betas[i, ok, h] = p.betas + rng.normal(0.0, 0.5, (n, B))
             rot_sigma[i, ok, h] = 5.0 * _DEG
             trans_sigma[i, ok, h] = np.column_stack([np.full(n, 0.02), np.full(n, 0.02), 0.10 * z])
