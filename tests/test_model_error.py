@@ -156,3 +156,12 @@ def test_anny_takes_draw_phenotypes_inside_their_bounds():
     seen = bi.present[:, :, 0]
     dev = np.abs(bi.theta[:, :, 0][seen] - np.broadcast_to(th_ref, bi.theta[:, :, 0].shape)[seen])
     assert np.median(dev) < 0.1
+
+
+def test_command_line_names_a_bad_model_and_a_bad_case(tmp_path, capsys):
+    from trophies_graph.cli import main
+
+    assert main(["synth", "--preset", "static4", "--frames", "4", "--model", "nope", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown body model 'nope'" in capsys.readouterr().err
+    assert main(["bench", "model-error", "--row", "no-such-case"]) == 2
+    assert "unknown case(s) ['no-such-case']" in capsys.readouterr().err

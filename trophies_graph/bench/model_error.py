@@ -32,7 +32,8 @@ Methods, on the same pixels:
   :func:`~trophies_graph.graph.init.initialize_people` in the given cameras
   (``refine_cameras=False``), then :func:`~trophies_graph.solvers.batch.solve` with
   ``people_init`` and ``ProblemConfig(cameras="frozen", sigma_px=σ)`` (the true noise), the
-  other options at their defaults; its keypoints are the body's keypoints of the layout.
+  other options at their defaults; its keypoints are the body's keypoints of the layout (or
+  the estimate's own, when its person track carries ``keypoints``).
   ``rejected``: the fraction of detections the robust loss rejects (weight < 0.5,
   ``BatchResult.residuals``), with its per-keypoint split;
 - ``ours_cli``: what ``trophies-graph solve SESSION --cameras frozen --sigma-px σ --model B``
@@ -279,9 +280,15 @@ def anipose_triangulate(take: Take, uv) -> np.ndarray:
 
 
 def _keypoints(model, people, layout) -> np.ndarray:
+    """(T, K, 3) the first person's keypoints of ``layout``: the estimate's own keypoints when its
+    track carries them (a ``keypoints`` (T, K, 3) field, e.g. from estimated keypoint offsets or
+    displacements), else the body's forward kinematics."""
     from trophies_graph.body.kinematics import forward_kinematics
 
     p = people[0]
+    own = getattr(p, "keypoints", None)
+    if own is not None:
+        return np.asarray(own, dtype=float)
     return forward_kinematics(model, p.w_T_root, p.theta, p.betas, layout=layout).points
 
 
