@@ -41,9 +41,9 @@ Methods, on the same pixels:
   frozen); σ = 2 px only;
 - ``floor``: inverse kinematics of the estimator's body straight to the noise-free truth
   keypoints (:func:`~trophies_graph.graph.init.fit_body`, every frame, one shape, its robust
-  schedule with more iterations; a few tenths of a mm above 0 for the model's own people): the model's
-  own error, the floor of any estimate that is a body of this model (seed-independent for
-  ``pose2sim``).
+  schedule with more iterations; about 1 mm for the model's own people, from fit_body's pose
+  priors): the model's own error, the floor of any estimate that is a body of this model
+  (seed-independent for ``pose2sim``).
 
 Error: mean Euclidean distance (mm) between estimate and truth over the scored keypoints: truth
 present and at least two cameras detecting the keypoint in that frame (so every method places
