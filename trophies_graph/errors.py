@@ -39,6 +39,8 @@ class SessionFieldError(InputError):
 
     def within(self, prefix: str) -> "SessionFieldError":
         return SessionFieldError(f"{prefix}.{self.field}" if prefix else self.field, self.detail, self.file)
+
+
 class MissingExtraError(TrophiesGraphError, ImportError):
     """An optional package is not installed; the message names the pip extra that brings it."""
 

@@ -50,6 +50,8 @@ def save_npz(path, arrays: dict[str, np.ndarray], compress: bool = False) -> Pat
 
 #: Largest expansion a deflated entry may claim (a zip bomb claims far more).
 _MAX_DEFLATE_RATIO = 2000
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Write a file through a temporary name: yields a fresh path beside ``path`` with the same

@@ -9,6 +9,7 @@ import sys
 from trophies_graph.argtypes import positive_float, positive_int
 from trophies_graph.pipeline.batch import format_table, run_batch
 
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.description = (
         "Solve every take under ROOT: session folders (manifest.json) and, once `trophies-graph run` exists, "

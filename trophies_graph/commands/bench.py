@@ -23,8 +23,10 @@ BENCHMARKS = {
     "ablation": "trophies_graph.bench.ablation",
     "frontends-real": "trophies_graph.bench.frontends_real",
     "export": "trophies_graph.bench.export",
+    "model-error": "trophies_graph.bench.model_error",
     "batch-many": "trophies_graph.bench.batch_many",
 }
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("name", choices=[*BENCHMARKS, "all"])

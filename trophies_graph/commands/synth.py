@@ -16,13 +16,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=positive_int, default=None, help="override the preset's frame count")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--png", metavar="PATH", help="also draw the scene (cameras, people, floor)")
+    p.add_argument("--model", default="builtin",
+                   help="body model that generates the people: builtin, anny, or a SMPL/SMPL-X file")
 
 
 def run(args) -> None:
-    scene = synth.generate(args.preset, seed=args.seed, frames=args.frames)
+    scene = synth.generate(args.preset, seed=args.seed, frames=args.frames, model=args.model)
     out = Path(args.out)
     scene.save(out)
     print(f"wrote {args.preset} (seed {args.seed}, {scene.session.n_frames} frames, "
-          f"{scene.session.n_cameras} cameras, {scene.session.n_people} people) to {out}")
+          f"{scene.session.n_cameras} cameras, {scene.session.n_people} people of body model "
+          f"{scene.truth.people[0].model}) to {out}")
     if args.png:
         print(f"wrote {scene_figure(scene, args.png)}")
