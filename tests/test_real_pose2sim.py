@@ -9,9 +9,6 @@ import numpy as np
 import pytest
 
 from trophies_graph.bench import real_pose2sim as rp
-from trophies_graph.body.builtin import BuiltinBody
-from trophies_graph.body.kinematics import forward_kinematics
-from trophies_graph.body.model import upright_rotation
 from trophies_graph.camera import project
 from trophies_graph.errors import InputError
 
@@ -77,46 +74,6 @@ def test_accel_definition_hand_case():
     assert rp.accel_mm(quad) == pytest.approx(4.0, abs=1e-9)
     with pytest.raises(InputError, match="at least 3 frames"):
         rp.accel_mm(lin[:2])
-
-
-# ====================================================================== keypoint placement
-def _random_bodies(model, T, rng):
-    roots = np.tile(np.eye(4), (T, 1, 1))
-    roots[:, :3, :3] = upright_rotation(0.7)
-    roots[:, :3, 3] = [0.2, -0.1, 0.95]
-    theta = rng.normal(0, 0.25, (T, 69))
-    return roots, theta, rng.normal(0, 0.5, model.n_betas)
-
-
-def test_every_body25b_keypoint_is_placed_and_offsets_move_them_in_the_joint_frame():
-    base = BuiltinBody()
-    names = base.keypoints("body25b").names
-    assert len(names) == 25 and "neck" in names and "head_top" in names
-    body = rp.KeypointOffsetBody(base, "body25b")
-    km = body.keypoints("body25b")
-    assert len(km.kp) == 25  # one rigid attachment per keypoint
-    neck = names.index("neck")
-    assert body.joint_names[km.joint[neck]] == "spine3"  # the shoulders' midpoint, re-attached
-    rng = np.random.default_rng(1)
-    roots, theta, betas = _random_bodies(base, 5, rng)
-    p0 = forward_kinematics(base, roots, theta, betas, layout="body25b").points
-    p1 = forward_kinematics(body, roots, theta, betas, layout="body25b").points
-    rigid = [k for k in range(25) if k != neck]
-    np.testing.assert_allclose(p1[:, rigid], p0[:, rigid], atol=1e-12)
-    rest = np.zeros((1, 69))
-    np.testing.assert_allclose(forward_kinematics(body, roots[:1], rest, betas, layout="body25b").points[:, neck],
-                               forward_kinematics(base, roots[:1], rest, betas, layout="body25b").points[:, neck],
-                               atol=1e-12)
-    delta = rng.normal(0, 0.03, (25, 3))
-    moved = rp.KeypointOffsetBody(base, "body25b", delta)
-    p2 = forward_kinematics(moved, roots, theta, betas, layout="body25b").points
-    R = forward_kinematics(moved, roots, theta, betas).rotations[:, km.joint]    # (T, 25, 3, 3)
-    np.testing.assert_allclose(p2 - p1, np.einsum("tkij,kj->tki", R, delta), atol=1e-12)
-    # the offsets are recovered from keypoints of that body, fitted with the plain one
-    est = rp.estimate_keypoint_offsets(body, roots, theta, betas, p2, min_frames=3)
-    np.testing.assert_allclose(est, delta, atol=1e-9)
-    with pytest.raises(InputError, match="keypoint offsets delta"):
-        rp.KeypointOffsetBody(base, "body25b", np.zeros((24, 3)))
 
 
 # ====================================================================== ours and aniposelib, same inputs

@@ -44,7 +44,19 @@ class ProblemConfig:
     smooth_root_rot: float = 0.005
     smooth_root_trans: float = 0.005   # m/frame²; much tighter and the prior pulls the scale down
     smooth_theta: np.ndarray = field(default_factory=theta_smoothing_sigmas)
-    shape_sigma: float = 1.0
+    shape_sigma: float = 1.0          # scales the body model's own shape prior σ (BodyModel.shape_prior)
+    # the body model's error (init.model_error, docs/model_error.md): one constant offset per
+    # keypoint and person (m, offset-joint frame, prior σ offset_sigma), per-frame keypoint
+    # displacements δ (AR(1): σ model_sigma m, correlation time displacement_tau s) and, with
+    # offsets but without δ, a noise model: each detection's σ² = σ_px² + (f·model_sigma/z)².
+    # None: where the measurements ask for them — offsets when they explain ≥ model_error_gain of
+    # the initial fit's squared residual; displacements with the offsets
+    keypoint_offsets: bool | None = None
+    displacements: bool | None = None
+    offset_sigma: float = 0.02
+    model_sigma: float = 0.012
+    displacement_tau: float = 0.33
+    model_error_gain: float = 0.2
     root_prior_rot: float = 0.5
     root_prior_trans: float = 0.5
     joint_limits: bool = True
@@ -83,6 +95,8 @@ class ProblemConfig:
             if f.type == "float":
                 positive = f.name != "contact_threshold"
                 _check_number(f.name, v, positive)
+        if not 0.0 < self.model_error_gain < 1.0:
+            raise InputError(f"config model_error_gain: a fraction in (0, 1), got {self.model_error_gain!r}")
         if not 0.0 <= self.contact_threshold <= 1.0:
             raise InputError(f"config contact_threshold: a probability in [0, 1], got {self.contact_threshold!r}")
         for name, shapes in (("smooth_theta", ((), (N_THETA,))), ("theta_sigmas", ((N_THETA,),))):

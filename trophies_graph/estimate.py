@@ -10,7 +10,11 @@ Frames and shapes (T frames, C cameras, J joints, B shape parameters):
 - each :class:`PersonTrack`: ``w_T_root`` (T, 4, 4) canonical root frame → world (see
   ``trophies_graph.body.model``), ``theta`` (T, 69) local joint rotations, ``betas`` (B,),
   ``joints`` (T, J, 3) posed world joints (derived, kept so metrics need no body model),
-  ``present`` (T,) bool: frames where the person is estimated / exists; other frames are ignored.
+  ``present`` (T,) bool: frames where the person is estimated / exists; other frames are ignored;
+  optional ``keypoints`` (T, K, 3) the estimate's own keypoints of the session layout (world,
+  m) when they are not the body model's (estimated keypoint offsets, displacements) and
+  ``keypoint_offsets`` (K, 3) the constant offsets (m, each keypoint's offset-joint frame:
+  :mod:`trophies_graph.body.estimation`).
 - ``floor`` (4,): plane ``n·x + d = 0`` with unit normal n pointing up, or None.
 - ``gravity`` (3,): unit gravity direction in the world (default −z).
 """
@@ -39,6 +43,8 @@ class PersonTrack:
     joints: np.ndarray
     present: np.ndarray
     contact: np.ndarray | None = None  # (T, J) bool: joint in contact with the floor (ground truth)
+    keypoints: np.ndarray | None = None          # (T, K, 3) the estimate's keypoints of the layout
+    keypoint_offsets: np.ndarray | None = None   # (K, 3) constant keypoint offsets
 
     def __post_init__(self):
         T = len(self.w_T_root)
@@ -51,6 +57,12 @@ class PersonTrack:
             self.contact = check_array(
                 self.contact, f"person {self.person_id} contact", (T, self.joints.shape[1]), dtype=bool
             )
+        if self.keypoints is not None:
+            self.keypoints = check_array(self.keypoints, f"person {self.person_id} keypoints", (T, None, 3))
+        if self.keypoint_offsets is not None:
+            K = None if self.keypoints is None else self.keypoints.shape[1]
+            self.keypoint_offsets = check_array(self.keypoint_offsets, f"person {self.person_id} keypoint_offsets",
+                                                (K, 3))
 
 
 @dataclass
@@ -100,7 +112,8 @@ class Estimate:
         people_meta = []
         for i, p in enumerate(self.people):
             people_meta.append({"person_id": p.person_id, "model": p.model})
-            for name in ("w_T_root", "theta", "betas", "joints", "present", "contact"):
+            for name in ("w_T_root", "theta", "betas", "joints", "present", "contact", "keypoints",
+                         "keypoint_offsets"):
                 value = getattr(p, name)
                 if value is not None:
                     arrays[f"person{i}/{name}"] = value
@@ -128,7 +141,8 @@ class Estimate:
             people.append(PersonTrack(
                 pid, _field(pm, "model", str, path, f"people[{i}]"), get(f"person{i}/w_T_root"),
                 get(f"person{i}/theta"), get(f"person{i}/betas"), get(f"person{i}/joints"),
-                get(f"person{i}/present"), data.get(f"person{i}/contact"),
+                get(f"person{i}/present"), data.get(f"person{i}/contact"), data.get(f"person{i}/keypoints"),
+                data.get(f"person{i}/keypoint_offsets"),
             ))
         names = _field(meta, "camera_names", list, path)
         if not all(isinstance(n, str) for n in names):

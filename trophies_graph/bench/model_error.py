@@ -64,9 +64,21 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from trophies_graph import synth
+from trophies_graph.bench.real_pose2sim import anipose_camera_group, anipose_optim
+from trophies_graph.body import load_model
+from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.layouts import layout_names, mirror_index
 from trophies_graph.camera import undistort_pixels
+from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.init.bodyfit import fit_body
+from trophies_graph.io.calibration import read_calibration
+from trophies_graph.io.trc import read_trc
+from trophies_graph.metrics import rotation_angle_deg
+from trophies_graph.session import CameraInfo, CameraPoses, Session
+from trophies_graph.solvers.batch import SolverConfig, solve
+from trophies_graph.synth.render import project_visible
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "tests" / "data" / "pose2sim_demo"
@@ -144,8 +156,6 @@ class Take:
 
 def pose2sim_take(frames: int | None = None, markers=MARKERS, calibration=CALIBRATION) -> Take:
     """The balancing trial's markers (first ``frames``) in layout ``body25b`` and ``Calib_scene``."""
-    from trophies_graph.io.calibration import read_calibration
-    from trophies_graph.io.trc import read_trc
 
     for f in (markers, calibration):
         if not Path(f).is_file():
@@ -161,7 +171,6 @@ def pose2sim_take(frames: int | None = None, markers=MARKERS, calibration=CALIBR
 
 def synthetic_take(truth_model, seed: int, frames: int) -> Take:
     """A ``static4`` take whose person ``truth_model`` generated (noise-free: the truth only)."""
-    from trophies_graph import synth
 
     sc = synth.generate("static4", seed=seed, frames=frames, model=truth_model,
                         outlier_rate=0.0, miss_rate=0.0)
@@ -173,7 +182,6 @@ def synthetic_take(truth_model, seed: int, frames: int) -> Take:
 def project_take(take: Take) -> tuple[np.ndarray, np.ndarray]:
     """Noise-free pixels (C, T, K, 2) of the truth keypoints and ``visible`` (C, T, K): in front
     of the camera (depth > 0.1 m) and inside the image; NaN elsewhere."""
-    from trophies_graph.synth.render import project_visible
 
     P = check_array(take.points, "truth points (T×K×3)", (None, None, 3), finite=False)
     T, K = P.shape[:2]
@@ -218,7 +226,6 @@ def render_pixels(rng, uv_clean, visible, sigma_px: float, miss_rate: float, out
 def make_session(take: Take, uv, conf):
     """A Session of one person (``uv`` (C, T, K, 2), ``conf`` (C, T, K)), the cameras as the
     pose source ``calibration`` with the stated σ ``CAMERA_SIGMA``; no per-view bodies, no contact."""
-    from trophies_graph.session import CameraInfo, CameraPoses, Session
 
     cams = tuple(CameraInfo(n, k, static=True, poses=(CameraPoses("calibration", T, *CAMERA_SIGMA),))
                  for n, k, T in zip(take.names, take.intrinsics, take.w_T_c))
@@ -270,7 +277,6 @@ def dlt_triangulate(uv, intrinsics, w_T_c) -> np.ndarray:
 def anipose_triangulate(take: Take, uv) -> np.ndarray:
     """(T, K, 3) aniposelib ``triangulate_optim`` (defaults) of ``uv`` (C, T, K, 2); keypoints no
     camera ever sees are left NaN (aniposelib needs every column observed somewhere)."""
-    from trophies_graph.bench.real_pose2sim import anipose_camera_group, anipose_optim
 
     cg = anipose_camera_group(take.calibration)
     used = np.isfinite(uv[..., 0]).any(axis=(0, 1))
@@ -283,7 +289,6 @@ def _keypoints(model, people, layout) -> np.ndarray:
     """(T, K, 3) the first person's keypoints of ``layout``: the estimate's own keypoints when its
     track carries them (a ``keypoints`` (T, K, 3) field, e.g. from estimated keypoint offsets or
     displacements), else the body's forward kinematics."""
-    from trophies_graph.body.kinematics import forward_kinematics
 
     p = people[0]
     own = getattr(p, "keypoints", None)
@@ -292,28 +297,21 @@ def _keypoints(model, people, layout) -> np.ndarray:
     return forward_kinematics(model, p.w_T_root, p.theta, p.betas, layout=layout).points
 
 
-def solve_ours(session, model, w_T_c, sigma_px: float) -> dict:
-    """Ours with the rig frozen at the calibration ``w_T_c`` (see the module docstring):
-    ``points`` (T, K, 3), ``rejected``, ``rejected_per_keypoint``, ``iterations``, ``wall_s``."""
-    from trophies_graph.graph.builder import ProblemConfig
-    from trophies_graph.graph.init import initialize_people
-    from trophies_graph.solvers.batch import SolverConfig, solve
+def solve_ours(session, model, w_T_c, sigma_px: float, **problem) -> dict:
+    """Ours with the rig frozen at the calibration ``w_T_c`` (see the module docstring; further
+    :class:`~trophies_graph.config.ProblemConfig` fields in ``problem``): ``points`` (T, K, 3),
+    ``rejected``, ``rejected_per_keypoint``, ``iterations``, ``wall_s``."""
 
     t0 = time.perf_counter()
-    intr = [c.intrinsics for c in session.cameras]
-    inits = initialize_people(session, model, w_T_c, intr, refine_cameras=False)
-    people = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
-    cfg = SolverConfig(ProblemConfig(cameras="frozen", camera_source="calibration", sigma_px=float(sigma_px)),
-                       progress=False)
-    res = solve(session, model, cfg, people_init=people)
+    cfg = SolverConfig(ProblemConfig(cameras="frozen", camera_source="calibration", sigma_px=float(sigma_px),
+                                     **problem), progress=False)
+    res = solve(session, model, cfg)
     return _ours_result(res, model, session, t0, w_T_c)
 
 
 def solve_cli(session, model, sigma_px: float) -> dict:
     """What ``trophies-graph solve --cameras frozen --sigma-px σ`` does: ``solve`` initialising
     itself (static cameras refined there, then frozen)."""
-    from trophies_graph.graph.builder import ProblemConfig
-    from trophies_graph.solvers.batch import SolverConfig, solve
 
     t0 = time.perf_counter()
     cfg = SolverConfig(ProblemConfig(cameras="frozen", camera_source="calibration", sigma_px=float(sigma_px)),
@@ -323,7 +321,6 @@ def solve_cli(session, model, sigma_px: float) -> dict:
 
 
 def _ours_result(res, model, session, t0, w_T_c_given) -> dict:
-    from trophies_graph.metrics import rotation_angle_deg
 
     est = res.estimate
     cams = est.w_T_c[0]
@@ -341,8 +338,6 @@ def _ours_result(res, model, session, t0, w_T_c_given) -> dict:
 
 def model_floor(model, take: Take) -> np.ndarray:
     """(T, K, 3) the estimator body's keypoints fitted straight to the truth (one shape)."""
-    from trophies_graph.body.kinematics import forward_kinematics
-    from trophies_graph.graph.init import fit_body
 
     fit = fit_body(model, take.points, take.layout, iterations=(10, 10, 20))
     ok = fit.valid
@@ -383,7 +378,6 @@ def per_keypoint_mm(points, take: Take, mask) -> dict:
 # ============================================================================ models
 def load_estimator(name: str, workdir: Path):
     """The body model ``name``: 'builtin', 'anny' or 'smpl' (a SMPL-format fixture file)."""
-    from trophies_graph.body import load_model
 
     if name == "smpl":
         return load_model(str(smpl_fixture_file(workdir)))

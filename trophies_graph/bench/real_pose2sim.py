@@ -20,17 +20,12 @@ Shared inputs, computed once and given to both sides:
 - **accel**: median over frames t = 1 … T−2 and keypoints of ‖X(t+1) − 2X(t) + X(t−1)‖ of the 3D
   keypoints (mm/frame²; keypoints finite in all three frames).
 
-Ours (:func:`solve_ours`): one body (built-in model, one shape over time) per person — the
-BODY_25B keypoints of the body model, not free points. Every BODY_25B keypoint has a place on
-the built-in body, but by anatomical convention (e.g. ``neck`` = midpoint of the shoulders, where
-BODY_25B's neck sits ≈ 5 cm higher), so the person gets constant keypoint offsets in the joint
-frames: initialisation with the calibration as given
-(:func:`~trophies_graph.init.people.initialize_people`, the cameras not refined), then per
-keypoint the median over frames of its triangulated position relative to the fitted body
-(:func:`estimate_keypoint_offsets`, :class:`KeypointOffsetBody`; midpoint keypoints re-attached
-to their joints' common ancestor), then the batch solve (:func:`trophies_graph.solvers.batch.solve`)
-with the offset body, starting from the initial fit, with the options of :class:`OursConfig`
-(σ 3 px, Geman–McClure, relative tolerance 1 %). ``ours_*``: cameras frozen at the calibration;
+Ours (:func:`solve_ours`): one body (built-in model, one shape over time) per person, its keypoint
+offsets and per-frame displacements where the initial fit asks for them (the model-error terms
+of :mod:`trophies_graph.init.model_error`: on this trial BODY_25B's conventions sit 1–5 cm off
+the built-in body's, e.g. its neck ≈ 5 cm above the shoulders' midpoint), the batch solve
+(:func:`trophies_graph.solvers.batch.solve`) with the options of :class:`OursConfig` (σ 3 px,
+Geman–McClure, relative tolerance 1 %). ``ours_*``: cameras frozen at the calibration;
 ``ours_ba_*``: cameras are variables under a prior at the calibration (σ 0.02 rad, 0.05 m: the
 scene and Qualisys calibrations disagree by 1–3°, 5–14 cm).
 
@@ -54,7 +49,6 @@ a module or its optional dependency is missing.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -69,15 +63,12 @@ import numpy as np
 
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
-from trophies_graph.body.model import BodyModel, LinearBodyModel
+from trophies_graph.body.model import BodyModel
 from trophies_graph.camera import project, w_T_c_to_opencv
 from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError, TrophiesGraphError, check_array
 from trophies_graph.geometry import rotation_angle_deg
-from trophies_graph.init import CameraInit, Initialization, initialize_people
 from trophies_graph.init.association import associate
-from trophies_graph.init.bodyfit import fit_body
-from trophies_graph.init.cameras import metric_cameras
 from trophies_graph.init.selfcal import compare_to_calibration, self_calibrate
 from trophies_graph.io import read_pose2sim_trial, to_session
 from trophies_graph.pipeline.video import run_video_pipeline
@@ -174,139 +165,51 @@ def accel_mm(points) -> float:
     return float(1000.0 * np.median(a))
 
 
-# ============================================================================ keypoint placement
-class KeypointOffsetBody(LinearBodyModel):
-    """A linear body model whose keypoints of ``layout`` are moved by per-keypoint offsets.
-
-    ``delta`` (K, 3) m, in the frame of the keypoint's joint (canonical orientation at rest:
-    +y up, +z forward, +x left). Keypoints the base model places as a weighted sum over several
-    joints (the built-in ``neck`` and ``mid_hip`` are midpoints of the shoulders / hips) are
-    re-attached rigidly to those joints' nearest common ancestor (``neck`` → ``spine3``), so an
-    offset does not swing with one arm. Joints, shape basis and every other keypoint are the
-    base model's. ``delta`` = 0 gives the base model's keypoints at rest.
-    """
-
-    def __init__(self, base: LinearBodyModel, layout: str, delta=None):
-        if not isinstance(base, LinearBodyModel) or type(base).keypoint_offsets is not BodyModel.keypoint_offsets:
-            raise InputError(f"KeypointOffsetBody: base model {getattr(base, 'name', base)!r} must be a "
-                             "LinearBodyModel with offsets linear in β (e.g. the built-in body)")
-        names = base.keypoints(layout).names
-        K = len(names)
-        delta = np.zeros((K, 3)) if delta is None else check_array(delta, f"keypoint offsets delta ({K}×3 m)", (K, 3))
-        self.base, self.layout, self.delta = base, layout, delta
-        self.name = f"{base.name}+offsets"
-        self.joint_names, self.parents, self.n_betas = base.joint_names, base.parents, base.n_betas
-        self.beta_names = getattr(base, "beta_names", ())
-        self.joints0, self.joint_dirs = base.joints0, base.joint_dirs
-        table = base.attachments()
-        idx = {n: i for i, n in enumerate(base.joint_names)}
-        for k, n in enumerate(names):
-            entries = table[n]
-            if len(entries) > 1:  # a blend: one rigid attachment at the common ancestor
-                j = self._common_ancestor([idx[e[0]] for e in entries])
-                p0 = sum(w * (base.joints0[idx[jn]] + o) for jn, w, o, _ in entries) - base.joints0[j]
-                d = sum(w * (base.joint_dirs[idx[jn]] + od) for jn, w, _, od in entries) - base.joint_dirs[j]
-                entries = [(base.joint_names[j], 1.0, p0, d)]
-            table[n] = [(jn, w, np.asarray(o, float) + delta[k], np.asarray(od, float)) for jn, w, o, od in entries]
-        self._table = table
-
-    def _common_ancestor(self, joints) -> int:
-        chains = []
-        for j in joints:
-            c = []
-            while j >= 0:
-                c.append(int(j))
-                j = int(self.parents[j])
-            chains.append(c)
-        common = set(chains[0]).intersection(*chains[1:])
-        return next(j for j in chains[0] if j in common)
-
-    def attachments(self):
-        return {k: [(j, w, o.copy(), d.copy()) for j, w, o, d in v] for k, v in self._table.items()}
-
-
-def estimate_keypoint_offsets(model: KeypointOffsetBody, w_T_root, theta, betas, points, *,
-                              min_frames: int = 10, max_offset: float = 0.10) -> np.ndarray:
-    """(K, 3) offsets (m, joint frame) to add to ``model.delta``: per keypoint the median over
-    frames of Rᵀ(X − p), X its triangulated position (``points`` (T, K, 3), NaN = none), p and R
-    the model keypoint and its joint's world rotation for the body (``w_T_root`` (T,4,4),
-    ``theta`` (T,69), ``betas``). Keypoints with fewer than ``min_frames`` points get 0; an
-    offset is shortened to ``max_offset`` m."""
-    kin = forward_kinematics(model, w_T_root, theta, betas, layout=model.layout)
-    rot = forward_kinematics(model, w_T_root, theta, betas).rotations       # (T, J, 3, 3)
-    km = model.keypoints(model.layout)
-    X = check_array(points, f"points (T×{km.n_keypoints}×3)", (len(kin.points), km.n_keypoints, 3), finite=False)
-    out = np.zeros((km.n_keypoints, 3))
-    for k in range(km.n_keypoints):
-        j = km.joint[km.kp == k]
-        ok = np.isfinite(X[:, k]).all(-1) & np.isfinite(kin.points[:, k]).all(-1)
-        if len(j) != 1 or ok.sum() < min_frames:
-            continue
-        local = np.einsum("tji,tj->ti", rot[ok, j[0]], X[ok, k] - kin.points[ok, k])
-        d = np.median(local, axis=0)
-        n = np.linalg.norm(d)
-        out[k] = d if n <= max_offset else d * (max_offset / n)
-    return out
-
-
 # ============================================================================ ours
 @dataclass
 class OursConfig:
-    """Options of our solve on real data (pixels, rad, m)."""
+    """Options of our solve on real data (pixels, rad, m); ``keypoint_offsets`` and
+    ``displacements`` as :class:`~trophies_graph.config.ProblemConfig` (None: decided on the
+    initial fit, :mod:`trophies_graph.init.model_error`)."""
 
     sigma_px: float = 3.0
     loss: str = "geman_mcclure"
     relative_tol: float = 0.01
     max_iterations: int = 30
-    keypoint_offsets: bool = True
-    refit: dict | None = None        # fit_body options of a refit with the offsets (None: LM starts from the init)
-    init: dict = field(default_factory=dict)      # initialize_people options
+    keypoint_offsets: bool | None = None
+    displacements: bool | None = None
     problem: dict = field(default_factory=dict)   # further ProblemConfig fields
 
 
 @dataclass
 class OursResult:
-    points: np.ndarray        # (T, K, 3) the body's keypoints of the session layout, world m
+    points: np.ndarray        # (T, K, 3) the estimate's keypoints of the session layout, world m
     w_T_c: np.ndarray         # (C, 4, 4) the cameras of the estimate
     estimate: object
     model: BodyModel
     iterations: int
-    delta: np.ndarray         # (K, 3) keypoint offsets used
+    delta: np.ndarray         # (K, 3) keypoint offsets estimated (zeros without)
 
 
 def solve_ours(session, calibration, cameras: str = "frozen", config: OursConfig | None = None,
-               model: LinearBodyModel | None = None) -> OursResult:
+               model: BodyModel | None = None) -> OursResult:
     """Our body estimate of the session's first person with ``calibration``'s cameras given
-    (``cameras="frozen"``) or refined under the session's stated camera prior (``"variable"``)."""
+    (``cameras="frozen"``) or refined in the graph under the session's stated camera prior
+    (``"variable"``; not refined in the initialisation): :func:`trophies_graph.solvers.batch.solve`
+    with the options of ``config``."""
     cfg = config or OursConfig()
     base = model or BuiltinBody()
-    layout = session.layout
-    intr = [c.intrinsics for c in session.cameras]
-    body = KeypointOffsetBody(base, layout)
-    inits = initialize_people(session, body, calibration.w_T_c, intr, **cfg.init)
-    people = []
-    delta = np.zeros((session.n_keypoints, 3))
-    for h, r in enumerate(inits):
-        roots, theta, betas = r.w_T_root, r.theta, r.betas
-        if cfg.keypoint_offsets and h == 0:
-            delta = estimate_keypoint_offsets(body, roots, theta, betas, r.points)
-            body = KeypointOffsetBody(base, layout, delta)
-            if cfg.refit is not None:
-                fit = fit_body(body, r.points, layout, r.point_weights, betas=betas, **cfg.refit)
-                good = fit.valid & (r.source == "triangulated")
-                roots = np.where(good[:, None, None], fit.w_T_root, roots)
-                theta = np.where(good[:, None], fit.theta, theta)
-                betas = fit.betas
-        people.append(dataclasses.replace(r, w_T_root=roots, theta=theta, betas=betas))
     source = session.cameras[0].pose_sources[0]
-    measured, sigmas = metric_cameras(session.cameras, source)
-    init = Initialization(CameraInit(measured, measured, sigmas, source), people)
-    problem = ProblemConfig(cameras=cameras, camera_source=source, sigma_px=cfg.sigma_px, loss=cfg.loss, **cfg.problem)
-    res = solve(session, body, SolverConfig(problem, max_iterations=cfg.max_iterations,
-                                            relative_tol=cfg.relative_tol, progress=False), init=init)
+    problem = ProblemConfig(cameras=cameras, camera_source=source, refine_cameras=False, sigma_px=cfg.sigma_px,
+                            loss=cfg.loss, keypoint_offsets=cfg.keypoint_offsets, displacements=cfg.displacements,
+                            **cfg.problem)
+    res = solve(session, base, SolverConfig(problem, max_iterations=cfg.max_iterations,
+                                            relative_tol=cfg.relative_tol, progress=False))
     p = res.estimate.people[0]
-    pts = forward_kinematics(body, p.w_T_root, p.theta, p.betas, layout=layout).points
-    return OursResult(pts, res.estimate.w_T_c[0], res.estimate, body, res.iterations, delta)
+    pts = p.keypoints if p.keypoints is not None else forward_kinematics(
+        base, p.w_T_root, p.theta, p.betas, layout=session.layout).points
+    delta = p.keypoint_offsets if p.keypoint_offsets is not None else np.zeros((session.n_keypoints, 3))
+    return OursResult(pts, res.estimate.w_T_c[0], res.estimate, base, res.iterations, delta)
 
 
 # ============================================================================ aniposelib

@@ -86,6 +86,7 @@ import numpy as np
 
 from trophies_graph.body.layouts import JOINTS_LAYOUT, layout_names
 from trophies_graph.body.model import SMPL24_JOINTS, SMPL24_PARENTS, BodyModel, KeypointMap
+from trophies_graph.body.rest_pose import arm_rest_alignment, to_model_theta
 from trophies_graph.body.smpl import APPROXIMATE_FACE
 from trophies_graph.errors import InputError, check_array
 from trophies_graph.geometry import check_poses, exp_so3, log_so3
@@ -535,6 +536,22 @@ class AnnyBody(BodyModel):
             raise InputError(f"anny shape parameters betas: betas[{i}] ({PHENOTYPES[i]}) = {b[i]:g} is outside "
                              f"[{lo:g}, {hi:g}]")
         return b
+
+    def shape_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every phenotype in ``BETA_RANGE`` = [0, 1]."""
+        return np.full(self.n_betas, BETA_RANGE[0]), np.full(self.n_betas, BETA_RANGE[1])
+
+    def shape_prior(self, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Centred on ``REFERENCE_BETAS`` (0.5: the middle of every phenotype's range), σ
+        0.25·``scale`` (the range is 4 σ wide); an estimator bounds β itself
+        (:class:`~trophies_graph.body.estimation.EstimationBody`)."""
+        return np.array(REFERENCE_BETAS), np.full(self.n_betas, 0.25 * float(scale))
+
+    def theta_from_regressor(self, theta_ref, betas=None) -> np.ndarray:
+        """A T-pose regressor's θ (…, 69) → Anny's (A-pose rest): the arm joints conjugated by
+        :func:`~trophies_graph.body.rest_pose.arm_rest_alignment` at ``betas`` (default the reference)."""
+        b = np.array(REFERENCE_BETAS) if betas is None else self.check_betas(betas)
+        return to_model_theta(theta_ref, arm_rest_alignment(self, b))
 
     def rest_joints(self, betas) -> tuple[np.ndarray, np.ndarray]:
         """Rest joints J(β) (24×3, canonical frame, root at origin, metres) and ∂J/∂β (24×3×6)."""

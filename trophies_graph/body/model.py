@@ -108,6 +108,22 @@ class BodyModel(ABC):
         b = self.check_betas(betas)
         return kmap.offset0 + kmap.offset_dirs @ b, kmap.offset_dirs
 
+    def shape_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Valid range (lo (B,), hi (B,)) of every β entry; ±inf where unbounded (the default)."""
+        return np.full(self.n_betas, -np.inf), np.full(self.n_betas, np.inf)
+
+    def shape_prior(self, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """The estimator's prior on β: mean (B,) and σ (B,), the model's own σ times ``scale``.
+        Default N(0, scale²) per entry (a unit β is about one population standard deviation)."""
+        return np.zeros(self.n_betas), np.full(self.n_betas, float(scale))
+
+    def theta_from_regressor(self, theta_ref, betas=None) -> np.ndarray:
+        """θ (…, 69) of this model for a body regressor's θ (…, 69) in the T-pose convention of
+        SMPL-family regressors (NaN entries stay NaN). The identity for models resting in that
+        T-pose (the default); a model resting otherwise (Anny's A-pose) conjugates the arm joints
+        (:mod:`trophies_graph.body.rest_pose`) at shape ``betas`` (default: its prior mean)."""
+        return np.array(theta_ref, dtype=np.float64)
+
     @property
     def n_joints(self) -> int:
         return len(self.joint_names)

@@ -30,12 +30,13 @@ import numpy as np
 
 from factors.reprojection import ReprojectionBlock
 from trophies_graph import keys as K
-from trophies_graph.body.kinematics import active_theta
+from trophies_graph.body.kinematics import active_theta, forward_kinematics
 from trophies_graph.body.model import N_THETA, BodyModel
 from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.graph import groups
 from trophies_graph.graph.contact import BodySize, source_units, stationary_contact_blocks
+from trophies_graph.graph.displaced import DisplacedProjector
 from trophies_graph.graph.projector import PersonProjector
 from trophies_graph.graph.world import add_world, camera_key_fn
 from trophies_graph.init.result import Initialization
@@ -49,7 +50,7 @@ class Problem:
     frames: np.ndarray                 # (T,) frame indices of the session in the graph
     people: list[int]                  # person indices h
     blocks: dict[tuple[int, int], ReprojectionBlock]  # (h, t) → keypoint block
-    projectors: dict[int, PersonProjector]
+    projectors: dict[int, PersonProjector | DisplacedProjector]
     w_T_c_fixed: np.ndarray            # (C,4,4) or (T,C,4,4) cameras used when frozen (the initial ones)
     active: np.ndarray                 # indices of the 69 θ entries that are variables
     world: dict | None = None          # alignment-stage keys (graph.world.add_world) or None
@@ -89,7 +90,7 @@ def _add_person(graph, values, session, model, h, person, config, frames, shape_
     for t in (frames if config.per_frame else frames[:1]):
         b = betas[t] if betas.ndim == 2 else (betas if config.per_frame or betas.ndim == 1 else betas.mean(0))
         values.insert(shape_key(h, t), b)
-        for f in groups.shape_priors(shape_key(h, t), B, config, (reg_shape or {}).get(h)):
+        for f in groups.shape_priors(shape_key(h, t), model, config, (reg_shape or {}).get(h)):
             graph.add(f)
     for t in frames:
         root = np.asarray(person.w_T_root[t])
@@ -113,20 +114,84 @@ def _add_person(graph, values, session, model, h, person, config, frames, shape_
             graph.add(block.factor(units["world"] or units["body"].units(block.keys[-1])))
 
 
-def _add_keypoints(graph, session, model, h, config, frames, shape_key, active, variable_cams, w_T_c0, blocks):
-    """Person h's projector and one keypoint block per frame with a detection."""
+def _px_per_m(session, model, person, w_T_c0) -> np.ndarray:
+    """(C, T, K) f/z: pixels per metre at the depth of each initial keypoint in each camera."""
+    betas = np.asarray(person.betas, dtype=np.float64)
+    P = forward_kinematics(model, person.w_T_root, person.theta, betas if betas.ndim == 1 else betas.mean(0),
+                           layout=session.layout).points                           # (T, K, 3)
+    cams = np.asarray(w_T_c0)
+    cams = np.broadcast_to(cams, (P.shape[0],) + cams.shape) if cams.ndim == 3 else cams   # (T, C, 4, 4)
+    out = np.empty((session.n_cameras,) + P.shape[:2])
+    for i, cam in enumerate(session.cameras):
+        f = 0.5 * (cam.intrinsics.fx + cam.intrinsics.fy)
+        R, c = cams[:, i, :3, :3], cams[:, i, :3, 3]                               # (T, 3, 3), (T, 3)
+        z = np.einsum("tj,tkj->tk", R[:, :, 2], P) - np.einsum("tj,tj->t", R[:, :, 2], c)[:, None]
+        out[i] = f / np.maximum(z, 0.1)
+    return out
+
+
+#: Initial displacements longer than this (m) start at 0 (a triangulation outlier, not the body's error).
+MAX_INITIAL_DISPLACEMENT = 0.1
+
+
+def _initial_displacements(session, model, person) -> np.ndarray:
+    """(T, K, 3) δ to start from: the triangulated keypoints minus the initial body's (0 where
+    there is no triangulated point or the difference exceeds ``MAX_INITIAL_DISPLACEMENT``), so
+    the keypoint blocks start at the triangulation's residuals, not at the body's misfit."""
+    P = forward_kinematics(model, person.w_T_root, person.theta, person.betas, layout=session.layout).points
+    d = np.asarray(person.points) - P
+    ok = np.isfinite(d).all(-1) & (np.linalg.norm(np.nan_to_num(d), axis=-1) <= MAX_INITIAL_DISPLACEMENT)
+    return np.where(ok[..., None], d, 0.0)
+
+
+def _add_displacements(graph, values, session, model, h, person, frames, moved, plan) -> None:
+    """Person h's displacement variables δ(h, t) of the keypoints ``moved`` (3M; from
+    :func:`_initial_displacements`) and their AR(1) prior over ``frames``."""
+    times = session.times if session.times is not None else np.arange(session.n_frames, dtype=float)
+    start = _initial_displacements(session, model, person)[:, moved]
+    dim = start.shape[1] * 3
+    prev = None
+    for t in frames:
+        values.insert(K.displacement(h, int(t)), start[t].reshape(-1))
+        rho = 0.0 if prev is None else float(np.exp(-abs(times[t] - times[prev]) / plan.tau))
+        graph.add(groups.displacement_prior(h, int(t), None if prev is None else int(prev), dim, plan.sigma_m, rho))
+        prev = t
+
+
+def _add_keypoints(graph, values, session, model, h, person, config, frames, shape_key, active, variable_cams,
+                   w_T_c0, blocks, plan):
+    """Person h's projector and one keypoint block per frame with a detection (displaced
+    keypoints and their variables with ``plan.displacements``; noise-model weights with
+    ``plan.noise_model``)."""
     C, B, A = session.n_cameras, model.n_betas, len(active)
     cam_key = camera_key_fn(session)
-    proj = PersonProjector(
-        model, session.layout, [cam.intrinsics for cam in session.cameras], frames, active,
-        root_key=lambda t, h=h: K.root(h, t), theta_key=lambda t, h=h: K.theta(h, t),
-        shape_key=lambda t, h=h: shape_key(h, t),
-        camera_keys=(lambda t: [cam_key(i, t) for i in range(C)]) if variable_cams else None,
-        fixed_w_T_c=None if variable_cams else np.asarray(w_T_c0), per_frame_shape=config.per_frame)
-    uv, conf = session.uv[:, :, h], session.conf[:, :, h]  # (C, T, K, 2), (C, T, K)
+    intr = [cam.intrinsics for cam in session.cameras]
+    cam_keys = (lambda t: [cam_key(i, t) for i in range(C)]) if variable_cams else None
+    fixed = None if variable_cams else np.asarray(w_T_c0)
+    displaced = plan is not None and plan.displacements and not config.per_frame
+    if displaced:  # δ for the keypoints some detection shows
+        moved = np.flatnonzero((np.isfinite(session.uv[:, :, h, :, 0]) & (session.conf[:, :, h] > 0)).any(axis=(0, 1)))
+        proj = DisplacedProjector(model, session.layout, intr, frames, active, root_key=lambda t, h=h: K.root(h, t),
+                                  theta_key=lambda t, h=h: K.theta(h, t), shape_key=lambda t, h=h: shape_key(h, t),
+                                  displacement_key=lambda t, h=h: K.displacement(h, t), camera_keys=cam_keys,
+                                  fixed_w_T_c=fixed, moved=moved)
+        _add_displacements(graph, values, session, model, h, person, frames, moved, plan)
+    else:
+        proj = PersonProjector(
+            model, session.layout, intr, frames, active,
+            root_key=lambda t, h=h: K.root(h, t), theta_key=lambda t, h=h: K.theta(h, t),
+            shape_key=lambda t, h=h: shape_key(h, t), camera_keys=cam_keys, fixed_w_T_c=fixed,
+            per_frame_shape=config.per_frame)
+    uv, conf = session.uv[:, :, h], np.asarray(session.conf[:, :, h])  # (C, T, K, 2), (C, T, K)
+    if plan is not None and plan.noise_model:
+        conf = groups.noise_model_weights(conf, _px_per_m(session, model, person, w_T_c0), config.sigma_px,
+                                          plan.sigma_m)
     for t in frames:
         keys = [K.root(h, t), K.theta(h, t), shape_key(h, t)]
         dims = [6, A, B]
+        if displaced:
+            keys.append(K.displacement(h, t))
+            dims.append(proj.dim)
         if variable_cams:
             keys += [cam_key(i, t) for i in range(C)]
             dims += [6] * C
@@ -170,7 +235,7 @@ def build_problem(session, model: BodyModel, init: Initialization, config: Probl
     active = active_theta(model, session.layout)
     _add_cameras(graph, values, session, init, config, frames)
     shape_key = (lambda h, t: K.shape(h, t)) if config.per_frame else (lambda h, t: K.shape(h))
-    reg_theta = groups.regressed_theta(session) if config.body_prior else None
+    reg_theta = groups.regressed_theta(session, model) if config.body_prior else None
     reg_shape = groups.regressed_shape(session, model) if config.body_prior and not config.per_frame else None
     # metric "less motion" residuals in units of the world's scale (graph.contact docstring)
     units = {"body": BodySize(model), "world": None}
@@ -178,11 +243,12 @@ def build_problem(session, model: BodyModel, init: Initialization, config: Probl
         fid = world.cameras_frame
         units["world"] = source_units(K.sim3(list(world.alignments).index(fid)), world.alignments[fid].s)
     blocks, projectors = {}, {}
+    plan = init.model_error
     for h, person in enumerate(init.people):
         _add_person(graph, values, session, model, h, person, config, frames, shape_key, active, reg_theta,
                     reg_shape, units)
-        projectors[h] = _add_keypoints(graph, session, model, h, config, frames, shape_key, active, variable_cams,
-                                       w_T_c0, blocks)
+        projectors[h] = _add_keypoints(graph, values, session, model, h, person, config, frames, shape_key, active,
+                                       variable_cams, w_T_c0, blocks, plan)
     world_keys = None
     if world is not None and not config.per_frame:
         world_keys = add_world(graph, values, session, model, world, config, frames, shape_key, active,

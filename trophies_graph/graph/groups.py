@@ -14,13 +14,19 @@ pixels; smoothness σ per frame².
   regressor (mean over views, stated σ / √views: what keeps a person seen by one or two close
   views from bending limbs along the rays);
 - :func:`joint_limits` — hinge limits against knee and elbow hyperextension;
-- :func:`shape_priors` — β ~ N(0, σ_β² I) and β ~ N(β_reg, σ_reg²) from the regressor when it
-  speaks of this body model (the body's size: a metric scale cue);
+- :func:`shape_priors` — β ~ N(β̄, σ_β²) (the body's shape prior, :meth:`BodyModel.shape_prior`:
+  for an :class:`~trophies_graph.body.estimation.EstimationBody` the unbounded shape coordinates
+  and the keypoint offsets) and β ~ N(β_reg, σ_reg²) from the regressor when it speaks of this
+  body model (the body's size: a metric scale cue);
 - :func:`root_smoothness`, :func:`theta_smoothness` — constant velocity over (t−1, t, t+1): the
   root's second difference (translation in the world's units when given), θ's native linear one;
 - :func:`keypoint_block` — one :class:`factors.reprojection.ReprojectionBlock` per (person,
   frame) over all cameras, weights = detector confidence, pixel σ ``sigma_px``, robust loss per
-  keypoint; None when nothing is detected.
+  keypoint; None when nothing is detected. With the noise model (:func:`noise_model_weights`) a
+  detection's σ also holds the body model's 3D error at its depth;
+- :func:`displacement_prior` — the keypoint displacements δ(h, t) (3K, world, m) of the
+  model-error terms (:mod:`trophies_graph.graph.displaced`): a stationary AR(1) per coordinate,
+  δ_0 ~ N(0, σ_m²), δ_t − ρ_t δ_{t−1} ~ N(0, (1 − ρ_t²) σ_m²), ρ_t = exp(−Δt/τ).
 """
 
 from __future__ import annotations
@@ -32,21 +38,27 @@ from factors.limits import hinge
 from factors.reprojection import ReprojectionBlock
 from factors.smoothness import pose_second_difference, vector_second_difference
 from trophies_graph import keys as K
+from trophies_graph.body.estimation import EstimationBody
 from trophies_graph.body.model import N_THETA
 from trophies_graph.body.priors import HINGE_SIGMA, reduced_hinge_spec
 from trophies_graph.config import ProblemConfig
 
+#: σ of the entries a prior leaves free (a regressor's shape prior on an estimation body's offsets).
+FREE_SIGMA = 1e6
 
-def regressed_theta(session):
+
+def regressed_theta(session, model=None):
     """(mean θ (H,T,69), σ (H,T) rad; 0 = no estimate) of the session's per-view body
     regressor (``session.body_init``): the mean over the views that have one, σ = the stated
-    per-view σ / √views (independent views), or None without body_init."""
+    per-view σ / √views (independent views), or None without body_init. The regressor's θ
+    (T-pose convention) in ``model``'s convention (:meth:`BodyModel.theta_from_regressor`)."""
     bi = session.body_init
     if bi is None:
         return None
     ok = bi.present  # (C, T, H)
     n = ok.sum(0)
-    th = np.where(ok[..., None], bi.theta, 0.0).sum(0) / np.maximum(n, 1)[..., None]
+    theta = bi.theta if model is None else model.theta_from_regressor(bi.theta)
+    th = np.where(ok[..., None], theta, 0.0).sum(0) / np.maximum(n, 1)[..., None]
     var = np.where(ok, bi.theta_sigma, 0.0) ** 2
     sig = np.sqrt(var.sum(0) / np.maximum(n, 1) ** 2)
     return np.transpose(th, (1, 0, 2)), np.where(n > 0, sig, 0.0).T
@@ -57,7 +69,8 @@ def regressed_shape(session, model) -> dict | None:
     over every view and frame, σ = the stated per-view σ / √(views per frame) — views are
     independent, frames of one person are not (a regressor's shape error persists over time)."""
     bi = session.body_init
-    if bi is None or bi.model != model.name or bi.betas.shape[-1] != model.n_betas:
+    n_model = model.n_model_betas if isinstance(model, EstimationBody) else model.n_betas
+    if bi is None or bi.model != model.name or bi.betas.shape[-1] != n_model:
         return None
     out = {}
     for h in range(bi.betas.shape[2]):
@@ -95,13 +108,19 @@ def joint_limits(h: int, t: int, active: np.ndarray, config: ProblemConfig):
     return hinge(K.theta(h, t), len(active), h_index, h_sign, h_bound, HINGE_SIGMA)
 
 
-def shape_priors(key: int, n_betas: int, config: ProblemConfig, regressed=None) -> list:
-    """β ~ N(0, σ_β² I) on the shape ``key``; with ``regressed`` = (mean (B,), σ) also β ~ N(β_reg, σ²)."""
-    out = [gtsam.PriorFactorVector(key, np.zeros(n_betas), gtsam.noiseModel.Isotropic.Sigma(n_betas,
-                                                                                             config.shape_sigma))]
+def shape_priors(key: int, model, config: ProblemConfig, regressed=None) -> list:
+    """β ~ N(β̄, σ_β²) on the shape ``key`` (``model.shape_prior(config.shape_sigma)``); with
+    ``regressed`` = (mean, σ) of the model's own β also that prior (on an estimation body's
+    unbounded coordinates, linearised at the mean; its offsets left free)."""
+    mean, sigma = (np.asarray(a, dtype=np.float64) for a in model.shape_prior(config.shape_sigma))
+    out = [gtsam.PriorFactorVector(key, mean, gtsam.noiseModel.Diagonal.Sigmas(sigma))]
     if regressed is not None:
-        mean, sig = regressed
-        out.append(gtsam.PriorFactorVector(key, mean, gtsam.noiseModel.Isotropic.Sigma(n_betas, sig)))
+        m, sig = np.asarray(regressed[0], dtype=np.float64), np.broadcast_to(float(regressed[1]), len(regressed[0]))
+        if isinstance(model, EstimationBody):
+            u, su = model.model_prior_in_u(m, sig)
+            m, sig = np.zeros(model.n_betas), np.full(model.n_betas, FREE_SIGMA)
+            m[:model.n_model_betas], sig[:model.n_model_betas] = u, su
+        out.append(gtsam.PriorFactorVector(key, m, gtsam.noiseModel.Diagonal.Sigmas(sig)))
     return out
 
 
@@ -118,6 +137,29 @@ def theta_smoothness(h: int, t: int, active: np.ndarray, config: ProblemConfig):
     return vector_second_difference(K.theta(h, t - 1), K.theta(h, t), K.theta(h, t + 1), sigma, len(active))
 
 
+def noise_model_weights(conf: np.ndarray, px_per_m: np.ndarray, sigma_px: float, sigma_m: float) -> np.ndarray:
+    """Detection weights with the body model's error in each detection's σ: σ² = σ_px² +
+    (f·σ_m/z)², so w' = w · σ_px² / σ² (``conf`` and ``px_per_m`` = f/z at the detection's depth,
+    same shape; σ_m m)."""
+    s2 = sigma_px ** 2
+    return np.asarray(conf) * (s2 / (s2 + (np.asarray(px_per_m) * sigma_m) ** 2))
+
+
+def displacement_prior(h: int, t: int, t_prev: int | None, dim: int, sigma_m: float, rho: float):
+    """AR(1) prior of person h's keypoint displacements δ(h, t) (``dim`` = 3K): δ ~ N(0, σ_m²)
+    at the first frame (``t_prev`` None), else (δ_t − ρ δ_{t_prev}) / (σ_m √(1 − ρ²)) (linear)."""
+    if t_prev is None:
+        return gtsam.PriorFactorVector(K.displacement(h, t), np.zeros(dim), gtsam.noiseModel.Isotropic.Sigma(dim, sigma_m))
+    s = sigma_m * np.sqrt(max(1.0 - rho * rho, 1e-12))
+    k0, k1 = K.displacement(h, t_prev), K.displacement(h, t)
+    jf = gtsam.JacobianFactor(k0, (-rho / s) * np.eye(dim), k1, np.eye(dim) / s, np.zeros(dim),
+                              gtsam.noiseModel.Unit.Create(dim))
+    lin = gtsam.Values()
+    for k in (k0, k1):
+        lin.insert(k, np.zeros(dim))
+    return gtsam.LinearContainerFactor(jf, lin)
+
+
 def keypoint_block(h: int, t: int, keys, dims, projector, z: np.ndarray, w: np.ndarray, config: ProblemConfig,
                    loss: str | None = None) -> ReprojectionBlock | None:
     """Person h's keypoints of frame t over all cameras (``z`` (C,K,2) px, NaN = missing; ``w``
@@ -129,5 +171,6 @@ def keypoint_block(h: int, t: int, keys, dims, projector, z: np.ndarray, w: np.n
                              name=f"keypoints person {h} frame {t}")
 
 
-__all__ = ["joint_limits", "keypoint_block", "regressed_shape", "regressed_theta", "root_prior", "root_smoothness",
-           "shape_priors", "theta_priors", "theta_smoothness"]
+__all__ = ["FREE_SIGMA", "displacement_prior", "joint_limits", "keypoint_block", "noise_model_weights",
+           "regressed_shape", "regressed_theta", "root_prior", "root_smoothness", "shape_priors", "theta_priors",
+           "theta_smoothness"]

@@ -28,6 +28,7 @@ from trophies_graph.body.model import BodyModel
 from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.init.cameras import is_up_to_scale, metric_cameras, resolve_source
+from trophies_graph.init.model_error import ModelErrorPlan, plain_body, plan_model_error
 from trophies_graph.init.people import initialize_people, usable_people
 from trophies_graph.init.result import SOURCES, CameraInit, Initialization, PersonInit
 from trophies_graph.init.world import World, initialize_world
@@ -55,19 +56,27 @@ def initialize(session: Session, model: BodyModel, config: ProblemConfig | None 
         raise InputError("; ".join(f"person {pid!r}: {why}" for pid, why in refused.items())
                          + (" — nobody in the take can be reconstructed" if len(refused) == session.n_people else
                             " — leave them out (session.subset(people=...)); solve does so itself"))
+    plain = plain_body(model)  # the people are first fitted without keypoint offsets (init.model_error)
     if cameras is not None:
-        people = initialize_people(session, model, cameras)
-        return Initialization(CameraInit(np.asarray(cameras, dtype=np.float64), None, None, "given"), people)
+        people = initialize_people(session, plain, cameras)
+        body, people, plan = plan_model_error(session, model, plain, people, config)
+        return Initialization(CameraInit(np.asarray(cameras, dtype=np.float64), None, None, "given"), people,
+                              body=body, model_error=plan)
     source = resolve_source(session.cameras, config.camera_source)
     if is_up_to_scale(session.cameras, source):
-        world = initialize_world(session, model, source, use_imu=config.gravity,
+        world = initialize_world(session, plain, source, use_imu=config.gravity,
                                  contact_threshold=config.contact_threshold)
-        return Initialization(CameraInit(world.w_T_c, None, None, source), world.people, world)
+        body, people, plan = plan_model_error(session, model, plain, world.people, config)
+        world.people = people
+        return Initialization(CameraInit(world.w_T_c, None, None, source), people, world, body=body,
+                              model_error=plan)
     measured, sigmas = metric_cameras(session.cameras, source, session.n_frames)
     refine = measured.ndim == 3 and config.refines_cameras(session.n_cameras)
-    people = initialize_people(session, model, measured, refine_cameras=refine, camera_sigmas=sigmas)
+    people = initialize_people(session, plain, measured, refine_cameras=refine, camera_sigmas=sigmas)
     w_T_c = np.asarray(people[0].w_T_c) if people else measured
-    return Initialization(CameraInit(w_T_c, measured, sigmas, source, refine), people)
+    body, people, plan = plan_model_error(session, model, plain, people, config)
+    return Initialization(CameraInit(w_T_c, measured, sigmas, source, refine), people, body=body,
+                          model_error=plan)
 
 
 def initial_estimate(session: Session, model: BodyModel | None = None, config: ProblemConfig | None = None):
@@ -77,5 +86,6 @@ def initial_estimate(session: Session, model: BodyModel | None = None, config: P
     return initialize(session, model, config).estimate(session, model)
 
 
-__all__ = ["SOURCES", "CameraInit", "Initialization", "PersonInit", "World", "initial_estimate", "initialize",
+__all__ = ["SOURCES", "CameraInit", "Initialization", "ModelErrorPlan", "PersonInit", "World", "initial_estimate",
+           "initialize",
            "initialize_people", "initialize_world", "usable_people"]

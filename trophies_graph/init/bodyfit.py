@@ -17,6 +17,7 @@ from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
+from trophies_graph.body.estimation import EstimationBody
 from trophies_graph.body.kinematics import active_theta, prepare_body
 from trophies_graph.body.model import BodyModel
 from trophies_graph.body.priors import IK_THETA_SIGMA, ik_theta_sigmas
@@ -74,12 +75,13 @@ Linearize = Callable[[np.ndarray, np.ndarray, np.ndarray, bool], tuple]
 
 
 def batched_lm(linearize: Linearize, roots, theta, beta, *, cols, prior_mean, prior_prec, robust, iters: int,
-        beta_prec=None, root_prior=None, lam=None, tol: float = 1e-7):
+        beta_prec=None, beta_mean=None, root_prior=None, lam=None, tol: float = 1e-7):
     """Batched Levenberg–Marquardt over N frames (root [ω, v] and θ[cols] each), optionally with
     a shape β shared by all frames (``beta_prec`` not None: β is a variable with prior
-    precision ``beta_prec`` (B,), eliminated by a Schur complement of the per-frame blocks).
+    precision ``beta_prec`` (B,) around ``beta_mean`` (B,; default 0), eliminated by a Schur
+    complement of the per-frame blocks).
 
-    Cost: Σ_frames [Σ_g w_g ρ(‖r_g‖²) + Σ_cols p (θ − θ₀)² + (t − t₀)ᵀ Λ (t − t₀)] + Σ β² p_β,
+    Cost: Σ_frames [Σ_g w_g ρ(‖r_g‖²) + Σ_cols p (θ − θ₀)² + (t − t₀)ᵀ Λ (t − t₀)] + Σ (β − β̄)² p_β,
     t the root translation, ``root_prior`` = (t₀ (N,3), Λ (N,3,3)) or None, ρ = ``robust`` (kind,
     scale) with IRLS weights ρ' in the Gauss–Newton matrix; Marquardt damping λ_t·diag per frame
     (accepted ×0.3, rejected ×10) and λ_β on the reduced β system. With β free a step is taken
@@ -90,6 +92,7 @@ def batched_lm(linearize: Linearize, roots, theta, beta, *, cols, prior_mean, pr
     cols = np.asarray(cols, dtype=int)
     P = N_ROOT + len(cols)
     fit_beta = beta_prec is not None
+    b_mean = 0.0 if beta_mean is None else np.asarray(beta_mean, dtype=np.float64)
     if lam is None:
         lam = np.full(N, 1e-3)
     lam = lam.copy()
@@ -104,7 +107,7 @@ def batched_lm(linearize: Linearize, roots, theta, beta, *, cols, prior_mean, pr
         s_ = np.einsum("ngd,ngd->ng", r, r)
         rho, drho = robust_rho(s_, kind, c)
         dth = th - prior_mean
-        cb = float(beta_prec @ (b * b)) if fit_beta else 0.0
+        cb = float(beta_prec @ ((b - b_mean) ** 2)) if fit_beta else 0.0
         cf = (w * rho).sum(1) + (prior_prec * dth * dth).sum(1)
         if root_prior is not None:
             dt = R_[:, :3, 3] - root_prior[0]
@@ -134,10 +137,11 @@ def batched_lm(linearize: Linearize, roots, theta, beta, *, cols, prior_mean, pr
             Jbf = Jb.reshape(N, -1, Jb.shape[-1])
             Cb = JW.transpose(0, 2, 1) @ Jbf  # (N,P,B)
             Y = np.linalg.solve(A, np.concatenate([g[..., None], Cb], axis=-1))
-            S = np.einsum("nm,nmb,nmc->bc", Wr, Jbf, Jbf) - np.einsum("npb,npc->bc", Cb, Y[..., 1:])
+            Jb2 = Jbf.reshape(-1, Jbf.shape[-1])  # (N·M, B): the β normal matrix through BLAS
+            S = (Jb2 * Wr.reshape(-1, 1)).T @ Jb2 - Cb.reshape(-1, Cb.shape[-1]).T @ Y[..., 1:].reshape(-1, Cb.shape[-1])
             S += np.diag(beta_prec)
             S[np.diag_indices_from(S)] *= 1.0 + lam_b
-            gb = np.einsum("nm,nmb,nm->b", Wr, Jbf, rf) + beta_prec * beta
+            gb = np.einsum("nm,nmb,nm->b", Wr, Jbf, rf) + beta_prec * (beta - b_mean)
             db = np.linalg.solve(S, -(gb - np.einsum("npb,np->b", Cb, Y[..., 0])))
             dx = -(Y[..., 0] + Y[..., 1:] @ db)
         else:
@@ -332,10 +336,11 @@ def _fit_inputs(model, points, layout, weights, betas, sigma_point, sigma_theta,
     w = np.where(finite, w, 0.0)
     y = np.where(finite[..., None], y, 0.0)
     B = model.n_betas
-    beta = np.zeros(B) if betas is None else model.check_betas(betas).copy()
     for name, v in (("sigma_point", sigma_point), ("sigma_beta", sigma_beta), ("robust_scale", robust_scale)):
         if not (np.isfinite(v) and v > 0):
             raise InputError(f"{name}: expected a positive number, got {v}")
+    beta = np.asarray(model.shape_prior(sigma_beta)[0], dtype=np.float64).copy() if betas is None else \
+        model.check_betas(betas).copy()
     n_th = 3 * (model.n_joints - 1)
     if sigma_theta is None:
         sig_th = theta_prior_sigma(model)
@@ -361,10 +366,14 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
     """Inverse kinematics of ``model`` to world keypoints ``points`` (T,K,3) m of ``layout``.
 
     ``weights`` (T,K) ≥ 0 (default 1; NaN points get 0). Cost per frame:
-    Σ_k (w_k/σ_p²) ρ(‖p_k(x) − y_k‖²) + Σ ((θ − θ̄)/σ_θ)², plus ‖β‖²/σ_β² once for all frames;
-    σ_p = ``sigma_point`` (m); σ_θ = ``sigma_theta`` (rad; scalar, (69,) or (T,69); default
+    Σ_k (w_k/σ_p²) ρ(‖p_k(x) − y_k‖²) + Σ ((θ − θ̄)/σ_θ)², plus Σ ((β − β̄)/σ_β)² once for all
+    frames; σ_p = ``sigma_point`` (m); σ_θ = ``sigma_theta`` (rad; scalar, (69,) or (T,69); default
     :func:`theta_prior_sigma`: anatomical ranges for the unobservable spine / neck / collars, 1 rad
-    elsewhere), θ̄ = ``theta_mean`` ((T,69), default 0); σ_β = ``sigma_beta``.
+    elsewhere), θ̄ = ``theta_mean`` ((T,69), default 0); β̄, σ_β = the model's shape prior
+    (:meth:`BodyModel.shape_prior` with scale ``sigma_beta``; the built-in body: 0 and
+    ``sigma_beta``). A model with bounded shape entries (Anny) is fitted in unbounded coordinates
+    (:class:`~trophies_graph.body.estimation.EstimationBody`), so β stays inside its bounds; the
+    result is the model's own β.
 
     Initialisation: root by weighted Kabsch of the torso keypoints against the rest pose, limbs by
     swinging each rest bone onto its observed direction (other joints start at θ̄). Then
@@ -374,6 +383,14 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
     ``betas`` (B,) is the start, default 0). Frames with fewer than ``min_points`` weighted points
     are not fitted (``valid`` False, NaN pose).
     """
+    if fit_betas and not isinstance(model, EstimationBody) and isinstance(model, BodyModel) \
+            and np.isfinite(np.asarray(model.shape_bounds())).any():
+        body = EstimationBody(model, layout, offsets=False)
+        start = None if betas is None else body.from_model(model.check_betas(betas))
+        fit = fit_body(body, points, layout, weights, betas=start, fit_betas=True, sigma_point=sigma_point,
+                       sigma_theta=sigma_theta, theta_mean=theta_mean, sigma_beta=sigma_beta,
+                       robust_scale=robust_scale, rounds=rounds, iterations=iterations, min_points=min_points)
+        return fit._replace(betas=body.model_betas(fit.betas))
     y, w, beta, sig_th, th_mean = _fit_inputs(model, points, layout, weights, betas, sigma_point, sigma_theta,
                                               theta_mean, sigma_beta, robust_scale)
     T, K = w.shape
@@ -397,7 +414,8 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
         return BodyFit(out_roots, out_theta, beta, valid, resid, 0)
     base = wv / sigma_point ** 2
     cols = active_theta(model, layout)
-    beta_prec = np.full(B, 1.0 / sigma_beta ** 2) if (fit_betas and B) else None
+    beta_mean, beta_sigma = (np.asarray(a, dtype=np.float64) for a in model.shape_prior(sigma_beta))
+    beta_prec = 1.0 / beta_sigma ** 2 if (fit_betas and B) else None
     schedule = [("huber", 4.0 * robust_scale), ("cauchy", 2.0 * robust_scale), ("cauchy", robust_scale)]
     if rounds == 1:
         schedule = [("cauchy", robust_scale)]
@@ -420,7 +438,7 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
         robust = schedule[min(rnd, len(schedule) - 1)]
         roots, theta, beta, lam, _, n = batched_lm(linearize, roots, theta, beta, cols=cols, prior_mean=pm,
                                             prior_prec=pprec, robust=robust,
-                                            iters=iters[rnd], beta_prec=beta_prec, lam=lam)
+                                            iters=iters[rnd], beta_prec=beta_prec, beta_mean=beta_mean, lam=lam)
         total += n
     kern = prepare_body(model, layout, beta)
     fk = kern.forward_kinematics(roots, theta)

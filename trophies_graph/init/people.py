@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from trophies_graph.body.estimation import EstimationBody
 from trophies_graph.body.kinematics import active_theta, prepare_body
 from trophies_graph.body.model import BodyModel
 from trophies_graph.errors import InputError
@@ -358,7 +359,7 @@ def _fit_triangulated(model, layout, tri: Triangulation, body_init, h, best, opt
         # θ that no observed keypoint constrains: the per-view regressor's θ as prior mean
         free = ~theta_observed(model, layout, tri.weights) & (best >= 0)[:, None]  # before filling
         tb = np.maximum(best, 0)
-        th_bi = np.nan_to_num(body_init.theta[tb, np.arange(T), h])
+        th_bi = np.nan_to_num(model.theta_from_regressor(body_init.theta[tb, np.arange(T), h]))
         sig_bi = np.nan_to_num(body_init.theta_sigma[tb, np.arange(T), h], nan=1.0)
         fopts["theta_mean"] = np.where(free, th_bi, 0.0)
         fopts["sigma_theta"] = np.where(free, np.maximum(sig_bi, 0.1)[:, None], theta_prior_sigma(model)[None])
@@ -395,11 +396,12 @@ def _take_body_init(session, model, h, best, good, supported, cams_t, roots, the
     short = bounded & (gap_len <= opt.max_interp_gap)
     use_bi = ~good & (best >= 0) & (supported | ~short)
     if not good.any() and use_bi.any():
-        if body_init.model == model.name and body_init.betas.shape[-1] == model.n_betas:
-            bb = body_init.betas[:, :, h][body_init.present[:, :, h]]
-            betas = np.median(bb, axis=0)
+        n_model = model.n_model_betas if isinstance(model, EstimationBody) else model.n_betas
+        if body_init.model == model.name and body_init.betas.shape[-1] == n_model:
+            bb = np.median(body_init.betas[:, :, h][body_init.present[:, :, h]], axis=0)
+            betas = model.from_model(bb) if isinstance(model, EstimationBody) else bb
         else:
-            betas = np.zeros(model.n_betas)
+            betas = np.asarray(model.shape_prior()[0], dtype=np.float64)
     if use_bi.any():
         tb = np.flatnonzero(use_bi)
         cb = best[tb]
@@ -418,7 +420,7 @@ def _take_body_init(session, model, h, best, good, supported, cams_t, roots, the
         L_prior[tb] = L_bi
         roots[tb] = rb
         th = body_init.theta[cb, tb, h]
-        theta[tb] = th if th.shape[-1] == n_th else 0.0
+        theta[tb] = model.theta_from_regressor(th) if th.shape[-1] == n_th else 0.0
         source[tb] = "body_init"
         view[tb] = cb
     return betas, use_bi, L_prior

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trophies_graph.body.estimation import EstimationBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.estimate import Estimate, PersonTrack
 
@@ -79,12 +80,19 @@ class CameraInit:
 
 @dataclass
 class Initialization:
-    """Cameras, people and (uncalibrated setting) the world, as the problem builder takes them."""
+    """Cameras, people and (uncalibrated setting) the world, as the problem builder takes them.
+
+    ``body``: the body the people's shapes belong to and the graph estimates (the model given
+    to the initialisation, or for an estimation body with offsets the measurements do not ask
+    for, that body without them; None: the model given); ``model_error``: the graph's
+    model-error terms (:class:`~trophies_graph.init.model_error.ModelErrorPlan`; None: none)."""
 
     cameras: CameraInit
     people: list[PersonInit]
     world: object | None = None          # trophies_graph.init.world.World or None
     info: dict = field(default_factory=dict)
+    body: object | None = None
+    model_error: object | None = None
 
     @property
     def up_to_scale(self) -> bool:
@@ -98,10 +106,12 @@ class Initialization:
         w_T_c = self.world.w_T_c_frontend if self.world is not None else np.asarray(self.cameras.w_T_c)
         cams = w_T_c if w_T_c.ndim == 4 else np.repeat(w_T_c[None], T, axis=0)
         people = []
+        body = self.body or model
         for h, p in enumerate(self.people):
-            joints = forward_kinematics(model, p.w_T_root, p.theta, p.betas).joints
+            joints = forward_kinematics(body, p.w_T_root, p.theta, p.betas).joints
             present = np.isfinite(session.uv[:, :, h, :, 0]).any(axis=(0, 2))
-            people.append(PersonTrack(p.person_id, model.name, p.w_T_root, p.theta, p.betas, joints, present))
+            betas = body.model_betas(p.betas) if isinstance(body, EstimationBody) else p.betas
+            people.append(PersonTrack(p.person_id, body.name, p.w_T_root, p.theta, betas, joints, present))
         times = session.times if session.times is not None else np.arange(T, dtype=float)
         floor = None
         if self.world is not None and self.world.floor is not None:

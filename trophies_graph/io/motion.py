@@ -203,6 +203,8 @@ def prepare_people(estimate, session=None, model=None) -> list[PersonMotion]:
         layout = JOINTS_LAYOUT if session is None else session.layout
         if layout == JOINTS_LAYOUT:
             kp, names = fk.joints, tuple(m.joint_names)
+        elif p.keypoints is not None and p.keypoints.shape[1] == session.n_keypoints:
+            kp, names = p.keypoints, tuple(session.keypoint_names)  # the estimate's own (offsets, displacements)
         else:
             kfk = forward_kinematics(m, p.w_T_root, p.theta, p.betas, layout=layout)
             kp, names = kfk.points, tuple(session.keypoint_names)

@@ -21,6 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
+from trophies_graph.body.layouts import layout_names
 from trophies_graph.errors import InputError, check_array
 from trophies_graph.storage import atomic_path
 
@@ -71,8 +72,6 @@ class TRCData:
         """(T, K, 3) the markers in the order of keypoint ``layout`` (canonical names through
         :func:`canonical_marker_name`); NaN for layout keypoints the file lacks. InputError when
         no marker belongs to the layout."""
-        from trophies_graph.body.layouts import layout_names
-
         names = layout_names(layout)
         col = {canonical_marker_name(n): i for i, n in enumerate(self.names)}
         out = np.full((len(self.points), len(names), 3), np.nan)

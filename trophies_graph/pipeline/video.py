@@ -22,6 +22,7 @@ import numpy as np
 
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.projection import project_body
+from trophies_graph.camera import project
 from trophies_graph.config import ProblemConfig
 from trophies_graph.detect.frontend import REPROJ_MIN_CONFIDENCE, detect_videos
 from trophies_graph.errors import InputError
@@ -35,18 +36,25 @@ CALIBRATION_SOURCE = "calibration"
 
 def reprojection_errors(session, estimate, model) -> np.ndarray:
     """(C, T, H, K) pixel distance between ``session``'s detections and ``estimate``'s keypoints
-    (layout of the session) projected through the estimate's cameras; NaN where no detection or
-    the keypoint is behind the camera. Static cameras only."""
+    (layout of the session: the person track's own ``keypoints`` when it carries them, else the
+    body's) projected through the estimate's cameras; NaN where no detection or the keypoint is
+    behind the camera. Static cameras only."""
     if not np.all(estimate.camera_static):
         raise InputError("reprojection_errors: only static cameras")
     intr = [c.intrinsics for c in session.cameras]
     err = np.full(session.conf.shape, np.nan)
     for h, pid in enumerate(session.people):
         p = estimate.person(pid)
-        bp = project_body(model, p.w_T_root, p.theta, p.betas, session.layout, intr, estimate.w_T_c[0],
-                          jacobians=False)
-        uv = np.transpose(bp.uv, (1, 0, 2, 3))              # (C, T, K, 2)
-        valid = np.transpose(bp.valid, (1, 0, 2))
+        if p.keypoints is not None and p.keypoints.shape[1] == session.n_keypoints:
+            T, K = p.keypoints.shape[:2]
+            prs = [project(intr[i], estimate.w_T_c[0, i], p.keypoints.reshape(-1, 3)) for i in range(len(intr))]
+            uv = np.stack([pr.uv.reshape(T, K, 2) for pr in prs])
+            valid = np.stack([pr.valid.reshape(T, K) for pr in prs])
+        else:
+            bp = project_body(model, p.w_T_root, p.theta, p.betas, session.layout, intr, estimate.w_T_c[0],
+                              jacobians=False)
+            uv = np.transpose(bp.uv, (1, 0, 2, 3))              # (C, T, K, 2)
+            valid = np.transpose(bp.valid, (1, 0, 2))
         e = np.linalg.norm(uv - session.uv[:, :, h], axis=-1)
         err[:, :, h] = np.where(valid, e, np.nan)
     return err

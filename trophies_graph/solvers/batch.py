@@ -21,6 +21,7 @@ import numpy as np
 from factors.plane import plane_to_nd
 from trophies_graph import keys as K
 from trophies_graph.body.builtin import BuiltinBody
+from trophies_graph.body.estimation import EstimationBody, estimation_body
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.model import BodyModel
 from trophies_graph.config import ProblemConfig
@@ -80,6 +81,8 @@ def elimination_ordering(problem: Problem) -> gtsam.Ordering:
             frame_keys += [K.root(h, int(t)), K.theta(h, int(t))]
             if problem.config.per_frame:
                 frame_keys.append(K.shape(h, int(t)))
+            if values.exists(K.displacement(h, int(t))):
+                frame_keys.append(K.displacement(h, int(t)))
         if t > 0:
             frame_keys += [k for k in (K.camera(i, int(t)) for i in range(n_cams)) if values.exists(k)]
     for k in frame_keys:
@@ -91,16 +94,17 @@ def elimination_ordering(problem: Problem) -> gtsam.Ordering:
     return ordering
 
 
-def optimize(problem: Problem, cfg: SolverConfig) -> tuple[gtsam.Values, int, float, float]:
+def optimize(problem: Problem, cfg: SolverConfig, lambda_initial: float = 1e-5) -> tuple[gtsam.Values, int, float,
+                                                                                       float]:
     """Run the optimiser (one line of progress per iteration on stderr when ``cfg.progress``).
 
-    ``lm``: :func:`trophies_graph.solvers.lm.levenberg_marquardt` (linear cost per iteration);
-    ``dogleg``: gtsam's ``DoglegOptimizer``.
+    ``lm``: :func:`trophies_graph.solvers.lm.levenberg_marquardt` (linear cost per iteration,
+    damping from ``lambda_initial``); ``dogleg``: gtsam's ``DoglegOptimizer``.
     """
     ordering = elimination_ordering(problem)
     if cfg.optimizer == "lm":
         values, rep = levenberg_marquardt(problem.graph, problem.values, ordering, cfg.max_iterations,
-                                          cfg.relative_tol, progress=cfg.progress)
+                                          cfg.relative_tol, lambda_initial=lambda_initial, progress=cfg.progress)
         return values, rep.iterations, rep.initial_error, rep.final_error
     params = gtsam.DoglegParams()
     params.setOrdering(ordering)
@@ -121,7 +125,56 @@ def optimize(problem: Problem, cfg: SolverConfig) -> tuple[gtsam.Values, int, fl
     return opt.values(), it, e0, opt.error()
 
 
+#: The body-only first stage (a warm start) stops at this many times the relative tolerance, or
+#: after ``STAGE1_ITERATIONS``.
+STAGE1_TOL = 10.0
+STAGE1_ITERATIONS = 5
+#: LM's initial damping in the second stage (its first Gauss–Newton steps overshoot: measured).
+STAGE2_LAMBDA = 1e-2
+
+
+def optimize_staged(session, body, init: Initialization, cfg: SolverConfig) -> tuple[Problem, gtsam.Values, int,
+                                                                                     float, float]:
+    """Build and optimise the problem of ``init``; with keypoint displacements in two stages:
+    first the body alone (offsets and the noise model instead of the displacements: a frame's
+    system is half as wide, and the model error it widens each detection's σ by keeps the robust
+    loss from rejecting correct detections of fast limbs while the body settles), then the whole
+    model from that body, the displacements starting at the triangulation's residuals to it
+    (measured on the Pose2Sim markers: docs/model_error.md). Returns (problem, values,
+    iterations, initial cost, final cost)."""
+    plan = init.model_error
+    pc = cfg.problem
+    if plan is None or not plan.displacements:
+        problem = build_problem(session, body, init, pc)
+        values, iters, e0, e1 = optimize(problem, cfg)
+        return problem, values, iters, e0, e1
+    first = dataclasses.replace(init, model_error=dataclasses.replace(plan, displacements=False, noise_model=True))
+    p1 = build_problem(session, body, first, pc)
+    v1, it1, e0, _ = optimize(p1, dataclasses.replace(cfg, relative_tol=min(STAGE1_TOL * cfg.relative_tol, 0.5),
+                                                      max_iterations=min(STAGE1_ITERATIONS, cfg.max_iterations)))
+    init2 = dataclasses.replace(init, people=people_at(p1, v1, init.people))
+    problem = build_problem(session, body, init2, pc)
+    values, it2, _, e1 = optimize(problem, cfg, lambda_initial=STAGE2_LAMBDA)
+    return problem, values, it1 + it2, e0, e1
+
+
+def people_at(problem: Problem, values: gtsam.Values, people) -> list:
+    """``people`` (PersonInit) with the roots, θ and shape of ``values`` (one shape per person)."""
+    out = []
+    for h, p in zip(problem.people, people):
+        roots = np.stack([values.atPose3(K.root(h, int(t))).matrix() for t in problem.frames])
+        theta = problem.theta_full(np.stack([values.atVector(K.theta(h, int(t))) for t in problem.frames]))
+        w_T_root, th = p.w_T_root.copy(), p.theta.copy()
+        w_T_root[problem.frames], th[problem.frames] = roots, theta
+        out.append(dataclasses.replace(p, w_T_root=w_T_root, theta=th, betas=values.atVector(K.shape(h))))
+    return out
+
+
 def to_estimate(problem: Problem, values: gtsam.Values, session, model: BodyModel) -> Estimate:
+    """The :class:`Estimate` of ``values``: cameras, and per person the model's own β
+    (an estimation body's shape mapped back) with, when the body carries keypoint offsets or the
+    graph displacements, the estimate's keypoints of the session layout (``PersonTrack.keypoints``)
+    and the offsets (``keypoint_offsets``)."""
     T, C = session.n_frames, session.n_cameras
     if problem.config.cameras == "variable":
         cams = np.empty((T, C, 4, 4))
@@ -135,19 +188,34 @@ def to_estimate(problem: Problem, values: gtsam.Values, session, model: BodyMode
     else:
         cams = np.repeat(problem.w_T_c_fixed[None], T, axis=0)
     people = []
+    wrapped = isinstance(model, EstimationBody)
     for h in problem.people:
         roots = np.stack([values.atPose3(K.root(h, t)).matrix() for t in range(T)])
         theta = problem.theta_full(np.stack([values.atVector(K.theta(h, t)) for t in range(T)]))
+        keypoints = offsets = None
         if problem.config.per_frame:
             betas_t = np.stack([values.atVector(K.shape(h, t)) for t in range(T)])
             joints = np.concatenate([forward_kinematics(model, roots[t:t + 1], theta[t:t + 1], betas_t[t]).joints
                                      for t in range(T)])
+            if wrapped:
+                betas_t = np.stack([model.model_betas(b) for b in betas_t])
             betas = np.median(betas_t, axis=0)
         else:
             betas = values.atVector(K.shape(h))
             joints = forward_kinematics(model, roots, theta, betas).joints
+            displaced = values.exists(K.displacement(h, 0))
+            if (wrapped and model.has_offsets) or displaced:
+                keypoints = forward_kinematics(model, roots, theta, betas, layout=session.layout).points
+                if displaced:
+                    moved = problem.projectors[h].moved
+                    keypoints[:, moved] += np.stack([values.atVector(K.displacement(h, t)) for t in range(T)]
+                                                    ).reshape(T, len(moved), 3)
+            if wrapped:
+                offsets = model.offsets(betas) if model.has_offsets else None
+                betas = model.model_betas(betas)
         present = np.isfinite(session.uv[:, :, h, :, 0]).any(axis=(0, 2))
-        people.append(PersonTrack(session.people[h], model.name, roots, theta, betas, joints, present))
+        people.append(PersonTrack(session.people[h], model.name, roots, theta, betas, joints, present,
+                                  keypoints=keypoints, keypoint_offsets=offsets))
     times = session.times if session.times is not None else np.arange(T, dtype=float)
     floor, info = None, {}
     w = problem.world
@@ -249,16 +317,55 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
         warnings.warn("not reconstructed: " + "; ".join(f"person {p!r}: {w}" for p, w in refused.items()),
                       stacklevel=2)
         session = session.subset(people=kept)
+    pc = cfg.problem
     if init is None:
-        init = initialize(session, model, cfg.problem)
+        body = estimation_body(model, session.layout, offsets=pc.keypoint_offsets is not False and not pc.per_frame,
+                               offset_sigma=pc.offset_sigma)
+        init = initialize(session, body, pc)
+    body = init.body or model
     t_init = time.perf_counter() - t0
-    if cfg.problem.per_frame:
-        problem, values, iters, e0, e1 = _solve_frames(session, model, init, cfg)
+    if pc.per_frame:
+        problem, values, iters, e0, e1 = _solve_frames(session, body, init, cfg)
     else:
-        problem = build_problem(session, model, init, cfg.problem)
-        values, iters, e0, e1 = optimize(problem, cfg)
-    estimate = to_estimate(problem, values, session, model)
+        problem, values, iters, e0, e1 = optimize_staged(session, body, init, cfg)
+    estimate = to_estimate(problem, values, session, body)
     wall = time.perf_counter() - t0
-    estimate.info.update({"iterations": iters, "wall_s": wall, "per_frame": cfg.problem.per_frame,
-                          "refused_people": refused, "bridged_frames": bridged_frames(estimate)})
+    estimate.info.update({"iterations": iters, "wall_s": wall, "per_frame": pc.per_frame,
+                          "refused_people": refused, "bridged_frames": bridged_frames(estimate),
+                          "body": body_info(body, init, estimate, pc)})
     return BatchResult(estimate, iters, e0, e1, wall, t_init, residual_stats(problem, values, session), problem)
+
+
+#: An estimated keypoint offset longer than this many prior σ is implausible (a warning names it).
+PLAUSIBLE_OFFSET_SIGMAS = 4.0
+
+
+def body_info(body, init: Initialization, estimate: Estimate, config: ProblemConfig) -> dict:
+    """What the estimate's body estimated (``Estimate.info["body"]``): the model, whether its shape
+    was bounded (logistic coordinates), the model-error terms
+    (:class:`~trophies_graph.init.model_error.ModelErrorPlan`) and per person the final keypoint
+    offsets (``offsets_median_cm``, ``offsets_max_cm``, ``large_offsets``: keypoints beyond
+    ``PLAUSIBLE_OFFSET_SIGMAS`` × the prior σ, with a warning naming them) and the keypoints
+    whose offsets only their prior holds (detected, never by two cameras at once)."""
+    plan = init.model_error
+    wrapped = isinstance(body, EstimationBody)
+    out = {"model": body.name, "bounded_shape": bool(wrapped and body.bounded.any()),
+           "model_error": None if plan is None else plan.as_info()}
+    if not (wrapped and body.has_offsets):
+        return out
+    limit = PLAUSIBLE_OFFSET_SIGMAS * body.offset_sigma
+    people = {}
+    for p in estimate.people:
+        d = np.linalg.norm(p.keypoint_offsets, axis=1)
+        big = [f"{body.keypoint_names[k]} ({100 * d[k]:.1f} cm)" for k in np.flatnonzero(d > limit)]
+        people[p.person_id] = {"offsets_median_cm": 100 * float(np.median(d)), "offsets_max_cm": 100 * float(d.max()),
+                               "large_offsets": big,
+                               "held_by_prior": (plan.summary.get(p.person_id, {}).get("held_by_prior", [])
+                                                 if plan is not None else [])}
+        if big:
+            warnings.warn(f"person {p.person_id!r}: keypoint offsets beyond {100 * limit:.0f} cm "
+                          f"({PLAUSIBLE_OFFSET_SIGMAS:g} × their prior σ): {', '.join(big)} — a keypoint "
+                          "convention far from the body model's, or wrong detections", stacklevel=3)
+    out["offset_sigma_m"] = body.offset_sigma
+    out["people"] = people
+    return out

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from trophies_graph.body import BodyModel, load_model
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.layouts import mirror_index
@@ -45,7 +46,8 @@ from trophies_graph.session import Session
 from trophies_graph.storage import load_npz, save_npz
 from trophies_graph.synth import render
 from trophies_graph.synth.frontends import build_session
-from trophies_graph.synth.motion import Floor, arm_rest_alignment, synthesize, to_reference_theta
+from trophies_graph.body.rest_pose import arm_rest_alignment, to_reference_theta
+from trophies_graph.synth.motion import Floor, synthesize
 from trophies_graph.synth.scene import StaticScene, head_T_camera, ring_cameras
 
 
@@ -215,8 +217,6 @@ def sample_betas(model, rng) -> np.ndarray:
 
 
 def _body_model(model):
-    from trophies_graph.body import BodyModel, load_model
-
     if isinstance(model, BodyModel):
         return model
     if not isinstance(model, (str, Path)):

@@ -12,7 +12,8 @@ Output per person: ``w_T_root`` (T, 4, 4) and ``theta`` (T, 69) for the SMPL-24 
 floor ``z = 0`` (optionally a gentle slope ``z = slope · x``). Units metres, seconds, radians.
 The motion is written for the T-pose rest of the built-in body (SMPL's); legs are solved on the
 model's own skeleton, and the arm rotations are carried over to a model whose rest arms point
-elsewhere (Anny's A-pose) by :func:`to_model_theta`, so every model strikes the same posture.
+elsewhere (Anny's A-pose) by :func:`~trophies_graph.body.rest_pose.to_model_theta`, so every model
+strikes the same posture.
 
 A script is a list of segments: ``("walk", {"path": [(x, y), ...], "speed": 1.1})``,
 ``("stand", {"duration": 1.0})``, ``("squat", {"duration": 2.0, "depth": 0.35})``,
@@ -28,7 +29,8 @@ from scipy.ndimage import gaussian_filter1d, minimum_filter1d, uniform_filter1d
 from scipy.spatial.transform import Rotation
 
 from trophies_graph.body.kinematics import forward_kinematics
-from trophies_graph.body.model import SMPL24_JOINTS, SMPL24_PARENTS, BodyModel, upright_rotation
+from trophies_graph.body.model import SMPL24_JOINTS, BodyModel, upright_rotation
+from trophies_graph.body.rest_pose import ARM_BONES, arm_rest_alignment, to_model_theta, to_reference_theta
 from trophies_graph.errors import InputError
 
 _J = {n: i for i, n in enumerate(SMPL24_JOINTS)}
@@ -478,85 +480,6 @@ def synthesize(model: BodyModel, betas, script, n_frames, fps=30.0, start_xy=(0.
     w_T_root[:, :3, 3] = P
     theta = to_model_theta(theta.reshape(T, 69), arm_rest_alignment(model, betas))
     return w_T_root, theta, tr.planted
-
-
-#: Arm joints whose rest bone direction differs between models (Anny's A-pose against the
-#: T-pose): joint → the child joint its bone points to.
-ARM_BONES: dict[str, str] = {
-    f"{side}_{a}": f"{side}_{b}" for side in _SIDES
-    for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("wrist", "hand"))
-}
-
-
-def _min_rotation(a, b) -> np.ndarray:
-    """The smallest rotation (3×3) taking direction ``a`` onto direction ``b``."""
-    a, b = _normalize(np.asarray(a, float)), _normalize(np.asarray(b, float))
-    axis = np.cross(a, b)
-    ang = np.arctan2(np.linalg.norm(axis), a @ b)
-    if ang < 1e-9:
-        return np.eye(3)
-    if np.pi - ang < 1e-9:  # opposite: any perpendicular axis
-        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-    return Rotation.from_rotvec(_normalize(axis) * ang).as_matrix()
-
-
-def arm_rest_alignment(model: BodyModel, betas) -> np.ndarray:
-    """(24, 3, 3) per joint j the rest rotation A_j taking ``model``'s rest bone of j onto the
-    built-in body's T-pose bone (the convention the motion is written in; SMPL's rest pose).
-
-    Only the arm joints of :data:`ARM_BONES` get a rotation (Anny rests in an A-pose: its upper
-    arms hang ≈ 46° lower); every other A_j is the identity, and all are exactly the identity
-    for a model whose rest arms point like the built-in body's (the built-in body itself, any β).
-    """
-    from trophies_graph.body.builtin import BuiltinBody
-
-    J, _ = model.rest_joints(betas)
-    ref = _reference_rest_joints(BuiltinBody)
-    A = np.tile(np.eye(3), (len(SMPL24_JOINTS), 1, 1))
-    for joint, child in ARM_BONES.items():
-        j, c = _J[joint], _J[child]
-        A[j] = _min_rotation(J[c] - J[j], ref[c] - ref[j])
-    return A
-
-
-_REF_CACHE: dict = {}
-
-
-def _reference_rest_joints(cls) -> np.ndarray:
-    if cls not in _REF_CACHE:
-        m = cls()
-        _REF_CACHE[cls] = m.rest_joints(np.zeros(m.n_betas))[0]
-    return _REF_CACHE[cls]
-
-
-def to_model_theta(theta_ref, A) -> np.ndarray:
-    """θ (…, 69) of a model with rest alignment ``A`` (:func:`arm_rest_alignment`) that poses
-    its bones like ``theta_ref`` (…, 69) poses the reference T-pose body.
-
-    With G_j the world rotation of joint j, the model's joint frame is G_j·A_j (its rest bone
-    then points where the reference bone points), so R_j = A_parentᵀ · R_ref,j · A_j.
-    """
-    return _conjugate(theta_ref, A, inverse=False)
-
-
-def to_reference_theta(theta, A) -> np.ndarray:
-    """Inverse of :func:`to_model_theta`: R_ref,j = A_parent · R_j · A_jᵀ."""
-    return _conjugate(theta, A, inverse=True)
-
-
-def _conjugate(theta, A, inverse: bool) -> np.ndarray:
-    theta = np.asarray(theta, dtype=float)
-    moved = [j for j in range(1, len(SMPL24_JOINTS))
-             if not (np.array_equal(A[j], np.eye(3)) and np.array_equal(A[SMPL24_PARENTS[j]], np.eye(3)))]
-    if not moved:
-        return theta.copy()
-    out = theta.reshape(theta.shape[:-1] + (23, 3)).copy()
-    for j in moved:
-        Ap, Aj = A[SMPL24_PARENTS[j]], A[j]
-        R = Rotation.from_rotvec(out[..., j - 1, :].reshape(-1, 3)).as_matrix()
-        R = Ap @ R @ Aj.T if inverse else Ap.T @ R @ Aj
-        out[..., j - 1, :] = log_so3(R).reshape(out.shape[:-2] + (3,))
-    return out.reshape(theta.shape)
 
 
 def log_so3(R):
