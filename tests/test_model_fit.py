@@ -180,7 +180,7 @@ def test_the_model_s_own_people_get_no_model_error_terms(scene):
     info = res.estimate.info["body"]
     me_info = info["model_error"]
     assert not me_info["keypoint_offsets"] and not me_info["displacements"] and not me_info["noise_model"]
-    assert me_info["people"]["person0"]["gain"] < 0.1 and "auto" in me_info["people"]["person0"]["decided"]
+    assert me_info["people"]["person0"]["asking"] < 0.1 and "auto" in me_info["people"]["person0"]["decided"]
     p = res.estimate.people[0]
     assert p.keypoints is None and p.keypoint_offsets is None and p.betas.shape == (10,)
 
@@ -190,7 +190,7 @@ def test_constant_offsets_are_found_estimated_and_reported(offset_take, offset_s
     s, res, caught = offset_solve
     info = res.estimate.info["body"]
     plan = info["model_error"]
-    assert plan["keypoint_offsets"] and plan["displacements"] and plan["people"]["person0"]["gain"] > 0.3
+    assert plan["keypoint_offsets"] and plan["displacements"] and plan["people"]["person0"]["asking"] > 0.3
     p = res.estimate.people[0]
     assert p.model == "builtin" and p.betas.shape == (10,) and p.keypoint_offsets.shape == (23, 3)
     # offsets trade with the shape, the root and the pose (a constant shift of every keypoint is a
@@ -214,8 +214,9 @@ def test_offsets_beyond_a_plausible_size_warn_naming_the_keypoint(scene):
     p = scene.truth.people[0]
     take = _take(forward_kinematics(body, p.w_T_root, p.theta, body.from_model(p.betas, delta),
                                     layout="coco23").points, scene)
+    # one keypoint asking is too few for the automatic choice (it is left to the robust loss): given
     with pytest.warns(UserWarning, match=r"keypoint offsets beyond .*nose"):
-        res = _solve(_session(take), BuiltinBody(), displacements=False)
+        res = _solve(_session(take), BuiltinBody(), keypoint_offsets=True, displacements=False)
     assert res.estimate.info["body"]["people"]["person0"]["large_offsets"][0].startswith("nose")
 
 
@@ -279,8 +280,8 @@ def test_the_noise_model_adds_the_model_error_at_the_keypoint_s_depth():
 
 
 def test_the_model_error_options_are_checked():
-    with pytest.raises(InputError, match="model_error_gain"):
-        ProblemConfig(model_error_gain=1.5)
+    with pytest.raises(InputError, match="offset_fraction"):
+        ProblemConfig(offset_fraction=1.5)
     with pytest.raises(InputError, match="offset_sigma"):
         ProblemConfig(offset_sigma=0.0)
     with pytest.raises(InputError, match="keypoint_offsets"):

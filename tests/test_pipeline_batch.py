@@ -143,7 +143,7 @@ def test_config_nearest_file_wins_key_by_key(tmp_path):
     cfg, sources = C.ConfigResolver(tmp_path).resolve(tmp_path / "a" / "t")
     assert cfg["solve"] == {"model": "builtin", "cameras": "variable", "per_frame": True, "optimizer": "dogleg",
                             "sigma_px": 4.5, "camera_source": None, "export": [], "videos": [], "frame": None,
-                            "units": "m"}
+                            "units": "m", "keypoint_offsets": "auto", "displacements": "auto"}
     assert sources["solve.sigma_px"] == str(tmp_path / "a" / "Config.toml")
     assert sources["solve.optimizer"] == str(tmp_path / "Config.toml")
     assert "solve.model" not in sources

@@ -19,6 +19,8 @@ from trophies_graph.body.priors import theta_sigmas, theta_smoothing_sigmas
 from trophies_graph.errors import InputError
 
 CAMERA_MODES = ("variable", "frozen")
+#: Command-line / Config.toml words of a switch that may be left to the data (None = auto).
+SWITCHES: dict[str, bool | None] = {"auto": None, "on": True, "off": False}
 DEPTH_SCALES = ("global", "per_frame")
 
 
@@ -49,14 +51,14 @@ class ProblemConfig:
     # keypoint and person (m, offset-joint frame, prior σ offset_sigma), per-frame keypoint
     # displacements δ (AR(1): σ model_sigma m, correlation time displacement_tau s) and, with
     # offsets but without δ, a noise model: each detection's σ² = σ_px² + (f·model_sigma/z)².
-    # None: where the measurements ask for them — offsets when they explain ≥ model_error_gain of
-    # the initial fit's squared residual; displacements with the offsets
+    # None: where the measurements ask for them — offsets when at least offset_fraction of the
+    # keypoints ask for one in the initial fit (init.model_error); displacements with the offsets
     keypoint_offsets: bool | None = None
     displacements: bool | None = None
     offset_sigma: float = 0.02
     model_sigma: float = 0.012
     displacement_tau: float = 0.33
-    model_error_gain: float = 0.2
+    offset_fraction: float = 0.2
     root_prior_rot: float = 0.5
     root_prior_trans: float = 0.5
     joint_limits: bool = True
@@ -95,8 +97,8 @@ class ProblemConfig:
             if f.type == "float":
                 positive = f.name != "contact_threshold"
                 _check_number(f.name, v, positive)
-        if not 0.0 < self.model_error_gain < 1.0:
-            raise InputError(f"config model_error_gain: a fraction in (0, 1), got {self.model_error_gain!r}")
+        if not 0.0 < self.offset_fraction <= 1.0:
+            raise InputError(f"config offset_fraction: a fraction in (0, 1], got {self.offset_fraction!r}")
         if not 0.0 <= self.contact_threshold <= 1.0:
             raise InputError(f"config contact_threshold: a probability in [0, 1], got {self.contact_threshold!r}")
         for name, shapes in (("smooth_theta", ((), (N_THETA,))), ("theta_sigmas", ((N_THETA,),))):
@@ -128,4 +130,4 @@ def _check_number(name: str, value, positive: bool) -> None:
         raise InputError(f"config {name}: {want}, got {value!r}")
 
 
-__all__ = ["CAMERA_MODES", "DEPTH_SCALES", "ProblemConfig"]
+__all__ = ["CAMERA_MODES", "DEPTH_SCALES", "SWITCHES", "ProblemConfig"]

@@ -331,6 +331,8 @@ def _ours_result(res, model, session, t0, w_T_c_given) -> dict:
         "iterations": int(res.iterations),
         "wall_s": time.perf_counter() - t0,
         "betas": [float(b) for b in est.people[0].betas],
+        "model_error": {k: (est.info.get("body", {}).get("model_error") or {}).get(k)
+                        for k in ("keypoint_offsets", "displacements", "noise_model")},
         "camera_change_deg": float(np.max(rotation_angle_deg(cams[:, :3, :3], w_T_c_given[:, :3, :3]))),
         "camera_change_mm": float(1000 * np.max(np.linalg.norm(cams[:, :3, 3] - w_T_c_given[:, :3, 3], axis=1))),
     }

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from trophies_graph.argtypes import positive_float
 from trophies_graph.body import load_model
-from trophies_graph.config import ProblemConfig
+from trophies_graph.config import SWITCHES, ProblemConfig
 from trophies_graph.io.command import add_export_options, print_result
 from trophies_graph.io.exports import check_exports, write_exports
 from trophies_graph.session import Session
@@ -24,6 +24,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--per-frame", action="store_true", help="frames independent (baseline)")
     p.add_argument("--optimizer", choices=list(OPTIMIZERS), default=OPTIMIZERS[0])
     p.add_argument("--sigma-px", type=positive_float, default=2.0, help="keypoint noise (px)")
+    p.add_argument("--keypoint-offsets", choices=list(SWITCHES), default="auto",
+                   help="one constant offset per keypoint and person (auto: where the initial fit asks for them)")
+    p.add_argument("--displacements", choices=list(SWITCHES), default="auto",
+                   help="per-frame keypoint displacements from the body (auto: with the offsets)")
     p.add_argument("--camera-source", metavar="NAME",
                    help="pose source the cameras start from (default: the session's own; needed when it has several)")
     add_export_options(p)  # --export FORMAT... beside the estimate
@@ -36,7 +40,8 @@ def run(args) -> None:
         check_exports(args.formats, out, session.people, session.camera_names, overwrite=args.overwrite,
                       videos=args.videos)
     cfg = SolverConfig(ProblemConfig(per_frame=args.per_frame, cameras=args.cameras, sigma_px=args.sigma_px,
-                                     camera_source=args.camera_source), optimizer=args.optimizer)
+                                     camera_source=args.camera_source, keypoint_offsets=SWITCHES[args.keypoint_offsets],
+                                     displacements=SWITCHES[args.displacements]), optimizer=args.optimizer)
     model = load_model(args.model)
     res = solve(session, model=model, config=cfg)
     write_text(out / "residuals.json", json.dumps(res.residuals, indent=2, default=float))

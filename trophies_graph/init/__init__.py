@@ -66,7 +66,7 @@ def initialize(session: Session, model: BodyModel, config: ProblemConfig | None 
     if is_up_to_scale(session.cameras, source):
         world = initialize_world(session, plain, source, use_imu=config.gravity,
                                  contact_threshold=config.contact_threshold)
-        body, people, plan = plan_model_error(session, model, plain, world.people, config)
+        body, people, plan = plan_model_error(session, model, plain, world.people, config, metric=False)
         world.people = people
         return Initialization(CameraInit(world.w_T_c, None, None, source), people, world, body=body,
                               model_error=plan)

@@ -12,17 +12,17 @@ exactly, none of that is needed and each costs accuracy (measured: docs/model_er
 :func:`plan_model_error` decides on the people initialised *without* offsets (the initial fit of
 :func:`~trophies_graph.init.people.initialize_people`): per keypoint k of a person, the constant
 offset that best explains its triangulated points X_tk in its offset joint's frame,
-δ̂_k = median_t R_tᵀ (X_tk − p_tk) (frames fitted to triangulated keypoints, ≥
-``MIN_OFFSET_FRAMES`` of them), and the fraction of the fit's squared residual it explains,
-
-    gain = 1 − Σ ρ(X − p − R δ̂) / Σ ρ(X − p),     ρ(r) = min(‖r‖, CLIP)²
-
-(a body that generates the points leaves only noise and gains a few %; another model's people
-or real markers gain 50–90 %). With ``config.keypoint_offsets`` None (auto) the offsets are
-estimated when some person's gain reaches ``config.model_error_gain``, starting from δ̂ (the poses
-stay the initial fit's: refitting them with the offsets costs more than the graph's own
-iterations, measured). ``config.displacements`` None follows the offsets; the noise model applies
-where offsets are estimated without displacements. Units: metres, seconds.
+δ̂_k = median_t R_tᵀ (X_tk − p_tk) over the frames fitted to triangulated keypoints (≥
+``MIN_OFFSET_FRAMES`` of them), and its standard error per axis, 1.2533 · 1.4826 MAD / √n (the
+median's). A keypoint *asks for an offset* when δ̂_k is both significant — Σ_axes (δ̂/SE)² ≥
+3·``SIGNIFICANCE``² — and at least ``MIN_OFFSET`` long. With ``config.keypoint_offsets`` None (auto)
+the offsets are estimated when, for some person, at least ``config.offset_fraction`` of the
+counted keypoints ask for one (the fractions measured on the body's own people and on others:
+docs/model_error.md); the people's triangulated frames are then refitted with the offsets,
+starting from δ̂.
+``config.displacements`` None follows the offsets; the noise model applies where offsets are
+estimated without displacements. Also recorded: the ``gain``, the fraction of the fit's squared
+residual (clipped at ``CLIP``) the offsets explain. Units: metres, seconds.
 """
 
 from __future__ import annotations
@@ -35,11 +35,15 @@ import numpy as np
 from trophies_graph.body.estimation import EstimationBody, estimation_body
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.config import ProblemConfig
+from trophies_graph.init.bodyfit import fit_body
 
 #: Frames with a triangulated point a keypoint needs for its initial offset to count.
 MIN_OFFSET_FRAMES = 10
 #: Residuals are clipped at this length (m) in the gain (outliers do not decide).
 CLIP = 0.05
+#: An initial offset asks to be estimated when it is this many standard errors and this long (m).
+SIGNIFICANCE = 3.0
+MIN_OFFSET = 0.005
 
 
 @dataclass
@@ -48,8 +52,9 @@ class ModelErrorPlan:
 
     ``offsets``: keypoint offsets are shape entries; ``displacements``: per-frame δ (AR(1), σ
     ``sigma_m`` m, correlation time ``tau`` s); ``noise_model``: each detection's σ is
-    √(σ_px² + (f·sigma_m/z)²); ``summary``: per person id the initial fit's ``gain``, the initial
-    offsets ``median_cm`` / ``max_cm``, ``held_by_prior`` (keypoints detected but never by two
+    √(σ_px² + (f·sigma_m/z)²); ``summary``: per person id the initial fit's statistics
+    (:func:`initial_offsets`: ``asking``, ``counted``, ``gain``), the initial offsets ``median_cm`` /
+    ``max_cm``, ``held_by_prior`` (keypoints detected but never by two
     cameras in one frame: their offsets are held by the prior) and ``decided`` (how).
     """
 
@@ -75,44 +80,62 @@ def held_by_prior(session, h: int) -> list[str]:
     return [names[k] for k in range(len(names)) if views[:, k].max() == 1]
 
 
-def initial_offsets(body: EstimationBody, plain, person) -> tuple[np.ndarray, float]:
-    """(δ̂ (K, 3) m, gain) of one person initialised with ``plain`` (``body`` without offsets;
-    module docstring)."""
+def initial_offsets(body: EstimationBody, plain, person) -> tuple[np.ndarray, dict]:
+    """(δ̂ (K, 3) m, statistics) of one person initialised with ``plain`` (``body`` without
+    offsets; module docstring): ``asking`` (fraction of the counted keypoints that ask for an
+    offset), ``counted``, ``gain``."""
     good = person.source == "triangulated"
     K = len(body.keypoint_names)
+    d = np.zeros((K, 3))
     if not good.any():
-        return np.zeros((K, 3)), 0.0
+        return d, {"asking": 0.0, "counted": 0, "gain": 0.0}
     roots, theta = person.w_T_root[good], person.theta[good]
     P = forward_kinematics(plain, roots, theta, person.betas, layout=body.layout).points
     R = forward_kinematics(plain, roots, theta, person.betas).rotations[:, body.offset_joint]   # (N, K, 3, 3)
-    X = person.points[good]
-    r = X - P
+    r = person.points[good] - P
     ok = np.isfinite(r).all(-1)
     local = np.einsum("nkji,nkj->nki", R, np.where(ok[..., None], r, 0.0))
-    d = np.zeros((K, 3))
-    for k in np.flatnonzero(ok.sum(0) >= MIN_OFFSET_FRAMES):
-        d[k] = np.median(local[ok[:, k], k], axis=0)
+    counted = np.flatnonzero(ok.sum(0) >= MIN_OFFSET_FRAMES)
+    asking = 0
+    for k in counted:
+        x = local[ok[:, k], k]
+        d[k] = np.median(x, axis=0)
+        se = 1.2533 * 1.4826 * np.median(np.abs(x - d[k]), axis=0) / np.sqrt(len(x))
+        z2 = np.sum((d[k] / np.maximum(se, 1e-6)) ** 2)
+        asking += bool(z2 >= 3 * SIGNIFICANCE ** 2 and np.linalg.norm(d[k]) >= MIN_OFFSET)
     r1 = r - np.einsum("nkij,kj->nki", R, d)
 
     def cost(x):
         return float(np.sum(np.minimum(np.linalg.norm(x[ok], axis=-1), CLIP) ** 2))
 
     c0 = cost(r)
-    return d, (1.0 - cost(r1) / c0) if c0 > 0 else 0.0
+    return d, {"asking": asking / max(len(counted), 1), "counted": int(len(counted)),
+               "gain": (1.0 - cost(r1) / c0) if c0 > 0 else 0.0}
 
 
-def _with_offsets(body: EstimationBody, plain, person, offsets):
-    """``person`` (initialised with ``plain``) with its shape in ``body``'s coordinates and the
-    initial offsets ``offsets`` (K, 3); its poses are kept (the graph refines them with the offsets)."""
+def _refit(body: EstimationBody, plain, person, offsets):
+    """``person`` (initialised with ``plain``) with its shape in ``body``'s coordinates, starting
+    from the initial offsets ``offsets`` (K, 3), its triangulated frames refitted with them: the
+    shape and the offsets then share the keypoints' conventions (a body fitted without offsets
+    carries them in its shape, several σ of its prior on real markers; the graph starting there
+    finds wrong limb poses: docs/model_error.md)."""
     model_betas = plain.model_betas(person.betas) if isinstance(plain, EstimationBody) else person.betas
-    return dataclasses.replace(person, betas=body.from_model(model_betas, offsets))
+    start = body.from_model(model_betas, offsets)
+    good = person.source == "triangulated"
+    if not good.any():
+        return dataclasses.replace(person, betas=start)
+    fit = fit_body(body, person.points, body.layout, person.point_weights, betas=start)
+    use = good & fit.valid
+    return dataclasses.replace(person, w_T_root=np.where(use[:, None, None], fit.w_T_root, person.w_T_root),
+                               theta=np.where(use[:, None], fit.theta, person.theta), betas=fit.betas)
 
 
-def plan_model_error(session, body, plain, people, config: ProblemConfig):
+def plan_model_error(session, body, plain, people, config: ProblemConfig, metric: bool = True):
     """(body, people, plan): the body and initial people the graph estimates, and its
     :class:`ModelErrorPlan` (module docstring). ``body``: the body asked for (an estimation body
     with offsets, or any body without); ``people`` were initialised with ``plain`` (``body``
-    without its offsets, or ``body`` itself)."""
+    without its offsets, or ``body`` itself). ``metric``: the cameras are metric (calibrated);
+    with cameras up to scale the auto choice is no model-error terms (their σ are metres)."""
     held = {p.person_id: held_by_prior(session, h) for h, p in enumerate(people)}
     if not (isinstance(body, EstimationBody) and body.has_offsets):
         plan = ModelErrorPlan(False, bool(config.displacements), False, config.model_sigma, config.displacement_tau,
@@ -120,22 +143,23 @@ def plan_model_error(session, body, plain, people, config: ProblemConfig):
         return plain, people, plan
     summary, found, guesses = {}, False, []
     for p in people:
-        d, gain = initial_offsets(body, plain, p)
+        d, stats = initial_offsets(body, plain, p)
         n = np.linalg.norm(d, axis=1)
-        found |= gain >= config.model_error_gain
+        found |= stats["asking"] >= config.offset_fraction
         guesses.append(d)
-        summary[p.person_id] = {"gain": gain, "median_cm": 100 * float(np.median(n[n > 0])) if (n > 0).any() else 0.0,
+        summary[p.person_id] = {**stats, "median_cm": 100 * float(np.median(n[n > 0])) if (n > 0).any() else 0.0,
                                 "max_cm": 100 * float(n.max()), "held_by_prior": held[p.person_id]}
-    keep = found if config.keypoint_offsets is None else bool(config.keypoint_offsets)
+    keep = (found and metric) if config.keypoint_offsets is None else bool(config.keypoint_offsets)
     how = "given" if config.keypoint_offsets is not None else (
-        f"auto: the initial offsets explain {'at least' if found else 'less than'} "
-        f"{100 * config.model_error_gain:g} % of the initial fit's squared residual")
+        f"auto: {'at least' if found else 'less than'} {100 * config.offset_fraction:g} % of the keypoints ask "
+        f"for an offset (≥ {100 * MIN_OFFSET:g} cm, {SIGNIFICANCE:g} standard errors)"
+        + ("" if metric else "; cameras up to scale: none"))
     for s in summary.values():
         s["decided"] = how
         if not keep:
             s["held_by_prior"] = []
     if keep:
-        people = [_with_offsets(body, plain, p, d) for p, d in zip(people, guesses)]
+        people = [_refit(body, plain, p, d) for p, d in zip(people, guesses)]
     else:
         body = plain
     disp = keep if config.displacements is None else bool(config.displacements)
@@ -150,5 +174,5 @@ def plain_body(body):
     return body
 
 
-__all__ = ["CLIP", "MIN_OFFSET_FRAMES", "ModelErrorPlan", "held_by_prior", "initial_offsets", "plain_body",
-           "plan_model_error"]
+__all__ = ["CLIP", "MIN_OFFSET", "MIN_OFFSET_FRAMES", "SIGNIFICANCE", "ModelErrorPlan", "held_by_prior",
+           "initial_offsets", "plain_body", "plan_model_error"]

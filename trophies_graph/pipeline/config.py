@@ -12,6 +12,8 @@ holds sections::
     optimizer = "lm"        # lm | dogleg
     sigma_px = 2.0          # keypoint noise (px)
     camera_source = "rig"   # pose source the cameras start from (default: the session's own)
+    keypoint_offsets = "auto"  # auto | on | off: constant keypoint offsets (auto: where asked for)
+    displacements = "auto"  # auto | on | off: per-frame keypoint displacements (auto: with offsets)
     export = ["trc"]        # export formats written beside the estimate (solve --export)
     videos = ["cam01.mp4"]  # one per camera, for the video / rerun exports (relative to this file)
     frame = 50              # frame of the gltf-scene export (default: the middle)
@@ -39,7 +41,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10: the same parser, from PyPI
     import tomli as tomllib
 
-from trophies_graph.config import ProblemConfig
+from trophies_graph.config import SWITCHES, ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.io.exports import FORMATS
 from trophies_graph.solvers.batch import SolverConfig
@@ -103,6 +105,8 @@ SOLVE_OPTIONS: dict[str, Option] = {o.name: o for o in (
     Option("optimizer", str, "lm", ("lm", "dogleg")),
     Option("sigma_px", float, 2.0, help="keypoint noise (px)", positive=True),
     Option("camera_source", str, None, help="pose source the cameras start from (default: the session's own)"),
+    Option("keypoint_offsets", str, "auto", tuple(SWITCHES), "constant keypoint offsets (auto: where asked for)"),
+    Option("displacements", str, "auto", tuple(SWITCHES), "per-frame keypoint displacements (auto: with offsets)"),
     Option("export", list, [], tuple(FORMATS), "export formats written beside the estimate"),
     Option("videos", list, [], help="one video per session camera (video / rerun exports)", paths=True),
     Option("frame", int, None, help="frame of the gltf-scene export (default: the middle)"),
@@ -241,5 +245,7 @@ def solver_settings(options: dict):
     solve`` builds them (no progress lines)."""
     o = {**{k: v.default for k, v in SOLVE_OPTIONS.items()}, **options}
     cfg = SolverConfig(ProblemConfig(per_frame=o["per_frame"], cameras=o["cameras"], sigma_px=o["sigma_px"],
-                                     camera_source=o["camera_source"]), optimizer=o["optimizer"], progress=False)
+                                     camera_source=o["camera_source"], keypoint_offsets=SWITCHES[o["keypoint_offsets"]],
+                                     displacements=SWITCHES[o["displacements"]]), optimizer=o["optimizer"],
+                       progress=False)
     return o["model"], cfg
