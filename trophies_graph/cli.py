@@ -24,6 +24,7 @@ BENCHMARKS = {
     "online": "trophies_graph.bench.online",
     "real-pose2sim": "trophies_graph.bench.real_pose2sim",
     "ablation": "trophies_graph.bench.ablation",
+    "real-multiperson": "trophies_graph.bench.real_multiperson",
 }
 
 
@@ -81,11 +82,13 @@ def _cmd_demo(args) -> None:
 def _cmd_solve(args) -> None:
     from trophies_graph.body import load_model
     from trophies_graph.graph.builder import ProblemConfig
+    from trophies_graph.pipeline.run import camera_source
     from trophies_graph.session import Session
     from trophies_graph.solvers.batch import SolverConfig, solve
 
     session = Session.load(args.session)
-    cfg = SolverConfig(ProblemConfig(per_frame=args.per_frame, cameras=args.cameras,
+    source = camera_source(session, args.camera_source)  # the one the session has, or the one chosen
+    cfg = SolverConfig(ProblemConfig(per_frame=args.per_frame, cameras=args.cameras, camera_source=source,
                                      sigma_px=args.sigma_px), optimizer=args.optimizer)
     res = solve(session, model=load_model(args.model), config=cfg)
     out = Path(args.out)
@@ -126,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per-frame", action="store_true", help="frames independent (baseline)")
     p.add_argument("--optimizer", choices=["lm", "dogleg"], default="lm")
     p.add_argument("--sigma-px", type=float, default=2.0, help="keypoint noise (px)")
+    p.add_argument("--camera-source", metavar="NAME",
+                   help="camera pose source to start from (default: the one the session has; needed when it has several)")
     p.set_defaults(func=_cmd_solve)
 
     p = sub.add_parser("synth", help="generate a synthetic session with ground truth")
@@ -151,6 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
     from trophies_graph.detect.command import add_parser as add_detect_parser  # trophies-graph detect
 
     add_detect_parser(sub)
+
+    from trophies_graph.pipeline.command import add_parser as add_run_parser  # trophies-graph run
+
+    add_run_parser(sub)
     return parser
 
 

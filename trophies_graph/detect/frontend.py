@@ -30,21 +30,95 @@ from typing import Callable, Sequence
 import numpy as np
 
 from trophies_graph.body.layouts import LAYOUTS
-from trophies_graph.detect.protocol import Detector, check_detection, detector_name
+from trophies_graph.detect.protocol import Detector, check_detections, detector_name
 from trophies_graph.detect.video import FITS, SyncedVideos, frame_selection, image_map, open_videos
 from trophies_graph.errors import InputError, check_name
 
-__all__ = ["DETECTORS", "DetectionResult", "detect_videos", "detector_factory", "downsample_labels"]
+__all__ = ["DETECTORS", "DetectionResult", "RawDetections", "detect_videos", "detector_factory",
+           "downsample_labels", "run_detectors", "session_from_detections"]
 
 #: Detector name → "module:class" (imported only when used; optional packages stay optional).
-DETECTORS = {"mediapipe": "trophies_graph.detect.mediapipe_pose:MediaPipePose"}
+DETECTORS = {"mediapipe": "trophies_graph.detect.mediapipe_pose:MediaPipePose",
+             "mediapipe-multi": "trophies_graph.detect.mediapipe_multi:MediaPipeMultiPose"}
+
+
+@dataclass
+class RawDetections:
+    """Every detection of every camera, before any person is picked (:func:`run_detectors`).
+
+    - ``camera_names`` (C,), ``videos`` (C,) paths, ``frames`` (T,) video frame indices read,
+      ``fps``, ``fit``, ``image_maps`` (C, 2, 3) video pixels → calibrated image pixels.
+    - ``cameras``: (C,) :class:`~trophies_graph.session.CameraInfo` (the calibration's, or
+      nominal without one); ``calibration``: its path or None.
+    - ``detections``: :class:`~trophies_graph.io.openpose.OpenPoseDetections` (C, T, P, K, 3)
+      [u, v, c] in calibrated image pixels (NaN = missing / no detection; keypoints outside the
+      image are missing).
+    - ``boxes`` (C, T, P, 4): each detection's box [u_min, v_min, u_max, v_max] in calibrated
+      image pixels (NaN = none).
+    - ``label_grids``: per camera a dict t → (h, w) uint8 grid of ``mask_stride`` px cells,
+      label j + 1 = detection j; ``mask_to_image`` (C, 2, 3) grid pixels → calibrated pixels.
+    - ``detect_ms`` (T, C), ``decode_ms`` (T,): detector and decoding times (ms).
+    - ``failures``: one dict per camera whose detector raised: ``camera``, ``frame`` (video frame
+      index), ``error``; that camera has no detections from that frame on, the others are complete.
+    - ``detector``: its name; ``settings``: its ``settings`` attribute.
+    """
+
+    camera_names: tuple[str, ...]
+    videos: tuple[str, ...]
+    frames: np.ndarray
+    fps: float
+    fit: str
+    image_maps: np.ndarray
+    cameras: tuple
+    calibration: str | None
+    detections: object
+    boxes: np.ndarray
+    label_grids: tuple
+    mask_to_image: np.ndarray
+    mask_stride: int
+    detect_ms: np.ndarray
+    decode_ms: np.ndarray
+    failures: tuple
+    detector: str
+    settings: dict
+
+    @property
+    def ms_per_frame(self) -> float:
+        """Mean detector time per frame and camera (ms), first frames (model warm-up) included."""
+        return float(self.detect_ms.mean())
+
+    def save(self, path) -> Path:
+        """Write the detections (not the cameras) to one ``.npz`` (atomic)."""
+        import json
+
+        from trophies_graph.storage import save_npz
+
+        C = len(self.camera_names)
+        arrays = {"keypoints": self.detections.keypoints, "n_people": self.detections.n_people,
+                  "boxes": self.boxes, "frames": self.frames, "detect_ms": self.detect_ms,
+                  "decode_ms": self.decode_ms, "image_maps": self.image_maps, "mask_to_image": self.mask_to_image}
+        for c in range(C):
+            ts = sorted(self.label_grids[c])
+            if ts:
+                arrays[f"labels_{c}"] = np.stack([self.label_grids[c][t] for t in ts])
+                arrays[f"label_frames_{c}"] = np.array(ts)
+        meta = {"camera_names": list(self.camera_names), "videos": list(self.videos), "fps": self.fps,
+                "fit": self.fit, "layout": self.detections.layout, "calibration": self.calibration,
+                "failures": list(self.failures), "detector": self.detector,
+                "settings": {k: v for k, v in self.settings.items() if isinstance(v, (int, float, str, bool))},
+                "mask_stride": self.mask_stride}
+        arrays["meta_json"] = np.array(json.dumps(meta))
+        return save_npz(path, arrays, compress=True)
 
 
 @dataclass
 class DetectionResult:
     """What :func:`detect_videos` produced.
 
-    - ``session``: the :class:`~trophies_graph.session.Session` (C cameras, T frames, one person).
+    - ``session``: the :class:`~trophies_graph.session.Session` (C cameras, T frames; one person
+      for the index / ``"best"`` / ``"associate"`` policies, every participant for ``"people"``).
+    - ``raw``: :class:`RawDetections`, every detection; ``people``: the
+      :class:`~trophies_graph.detect.people.People` found (``person="people"``) or None.
     - ``videos`` (C,) paths; ``frames`` (T,) the video frame indices read.
     - ``image_maps`` (C, 2, 3): video pixels → calibrated image pixels.
     - ``detect_ms`` (T, C): time of each ``detect`` call (ms); ``decode_ms`` (T,): decoding all
@@ -57,6 +131,8 @@ class DetectionResult:
     image_maps: np.ndarray
     detect_ms: np.ndarray
     decode_ms: np.ndarray
+    raw: RawDetections | None = None
+    people: object = None
 
     @property
     def ms_per_frame(self) -> float:
@@ -127,25 +203,37 @@ def _nominal_cameras(sv: SyncedVideos, names):
                  for n, v in zip(names, sv.infos))
 
 
-def detect_videos(videos: Sequence, detector="mediapipe", calibration=None, *, camera_names: Sequence[str] | None = None,
-                  frames=None, fit: str = "exact", mask_stride: int = 8, person: int | str = "best",
-                  min_confidence: float = 0.0, progress: bool = True, detector_options: dict | None = None
-                  ) -> DetectionResult:
-    """Run ``detector`` on synchronized ``videos`` and return the :class:`DetectionResult`.
 
-    ``calibration``: None, a Pose2Sim / anipose TOML or Qualisys path, or a
-    :class:`~trophies_graph.io.calibration.Calibration`; its cameras pair with the videos by name
-    or camera number (``cam01.mp4`` ↔ ``int_cam01_img``), every camera on both sides. Video and
-    calibrated image sizes must agree (``fit="exact"``) unless ``fit="letterbox"`` (see
-    :mod:`.video`). ``camera_names`` default to the video file stems. ``frames``: None (all), a
-    slice or increasing video frame indices. ``person`` / ``min_confidence``: as
-    :func:`~trophies_graph.io.openpose.to_session`. ``progress``: a tqdm bar on stderr.
+def _box_to_calibrated(boxes: np.ndarray, A: np.ndarray, image_size) -> np.ndarray:
+    """Boxes (H, 4) in video pixels → calibrated pixels (the maps scale and shift only), clipped
+    to the image; NaN rows stay NaN."""
+    from trophies_graph.session import apply_affine
+
+    lo, hi = apply_affine(A, boxes[:, :2]), apply_affine(A, boxes[:, 2:])
+    w, h = image_size
+    out = np.concatenate([np.minimum(lo, hi), np.maximum(lo, hi)], axis=1)
+    out[:, [0, 2]] = np.clip(out[:, [0, 2]], -0.5, w - 0.5)
+    out[:, [1, 3]] = np.clip(out[:, [1, 3]], -0.5, h - 0.5)
+    return out
+
+
+def run_detectors(videos: Sequence, detector="mediapipe", calibration=None, *, camera_names: Sequence[str] | None = None,
+                  frames=None, fit: str = "exact", mask_stride: int = 8, progress: bool = True,
+                  detector_options: dict | None = None, save_to=None) -> RawDetections:
+    """Run one ``detector`` per camera on synchronized ``videos``: every detection, mapped to
+    the calibrated image (:class:`RawDetections`). Arguments as :func:`detect_videos`.
+
+    A detector that raises on a frame stops for that camera only (recorded in ``failures``);
+    the other cameras run to the end. Every camera failing raises :class:`InputError` naming
+    each. ``save_to``: a path where the detections are written (:meth:`RawDetections.save`) as
+    soon as they are complete — also when reading stops early on an error, with the frames read
+    so far — before anything else can fail.
     """
     from tqdm import tqdm
 
     from trophies_graph.io.calibration import Calibration, match_cameras, read_calibration
-    from trophies_graph.io.openpose import OpenPoseDetections, to_session
-    from trophies_graph.session import PersonMasks, resize_affine
+    from trophies_graph.io.openpose import OpenPoseDetections
+    from trophies_graph.session import resize_affine
 
     if fit not in FITS:
         raise InputError(f"fit: one of {', '.join(FITS)}, got {fit!r}")
@@ -173,6 +261,37 @@ def detect_videos(videos: Sequence, detector="mediapipe", calibration=None, *, c
         sizes = [(v.width, v.height) for v in sv.infos]
 
     dets, reader = [], None
+    found: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [[] for _ in range(C)]
+    grids: list[dict[int, np.ndarray]] = [{} for _ in range(C)]
+    failures: dict[int, dict] = {}
+    detect_ms, decode_ms = np.zeros((T, C)), np.zeros(T)
+    layout, name, settings, done = None, "detector", {}, 0
+
+    def collect(n_frames: int) -> RawDetections:
+        K = len(LAYOUTS[layout])
+        n_people = np.zeros((C, n_frames), dtype=np.int64)
+        for c in range(C):
+            for t, (uv, _, _) in enumerate(found[c][:n_frames]):
+                n_people[c, t] = len(uv)
+        P = max(int(n_people.max()) if n_people.size else 0, 1)
+        kp = np.full((C, n_frames, P, K, 3), np.nan)
+        bx = np.full((C, n_frames, P, 4), np.nan)
+        for c in range(C):
+            for t, (uv, conf, box) in enumerate(found[c][:n_frames]):
+                kp[c, t, :len(uv), :, :2] = uv
+                kp[c, t, :len(uv), :, 2] = np.where(np.isnan(uv[..., 0]), np.nan, conf)
+                bx[c, t, :len(uv)] = box
+        files = tuple(tuple(f"{v} frame {int(f)}" for f in idx[:n_frames]) for v in videos)
+        od = OpenPoseDetections(names, layout, kp, n_people, files, idx[:n_frames].copy())
+        cameras = calib.camera_infos() if calib is not None else _nominal_cameras(sv, names)
+        return RawDetections(names, tuple(videos), idx[:n_frames].copy(), sv.fps, fit, maps, cameras,
+                             None if calib is None else str(calib.source), od, bx,
+                             tuple({t: g for t, g in grids[c].items() if t < n_frames} for c in range(C)),
+                             np.stack([_compose(maps[c], resize_affine(stride)) for c in range(C)]), stride,
+                             detect_ms[:n_frames], decode_ms[:n_frames],
+                             tuple(failures[c] for c in sorted(failures)), name, settings)
+
+    complete = False
     try:
         for _ in range(C):
             dets.append(make())
@@ -185,10 +304,9 @@ def detect_videos(videos: Sequence, detector="mediapipe", calibration=None, *, c
         if any(d.layout != layout for d in dets):
             raise InputError(f"detectors disagree on the layout: {[d.layout for d in dets]}")
         name = detector_name(dets[0])
+        settings = dict(getattr(dets[0], "settings", {}) or {})
         K = len(LAYOUTS[layout])
-        found: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(C)]
-        grids: list[dict[int, np.ndarray]] = [{} for _ in range(C)]
-        detect_ms, decode_ms = np.zeros((T, C)), np.zeros(T)
+        none = (np.zeros((0, K, 2)), np.zeros((0, K)), np.zeros((0, 4)))
         reader = sv.read(idx)
         bar = tqdm(total=T, desc=f"detect ({name}, {C} cameras)", unit="frame", disable=not progress,
                    file=sys.stderr, dynamic_ncols=True)
@@ -198,51 +316,140 @@ def detect_videos(videos: Sequence, detector="mediapipe", calibration=None, *, c
                 frame_no, imgs = next(reader)
                 decode_ms[t] = 1e3 * (time.perf_counter() - t0)
                 for c, (d, img) in enumerate(zip(dets, imgs)):
+                    if c in failures:
+                        found[c].append(none)
+                        continue
                     t1 = time.perf_counter()
-                    out = d.detect(img)
+                    try:
+                        out = d.detect(img)
+                    except Exception as exc:  # this camera's detector broke: keep the others going
+                        failures[c] = {"camera": names[c], "frame": int(frame_no),
+                                       "error": f"{type(exc).__name__}: {exc}"}
+                        found[c].append(none)
+                        if progress:
+                            print(f"detect: camera {names[c]!r}: detector {name} failed on video frame {frame_no} "
+                                  f"({type(exc).__name__}: {exc}); this camera stops, the others go on",
+                                  file=sys.stderr)
+                        continue
                     detect_ms[t, c] = 1e3 * (time.perf_counter() - t1)
                     where = f"detector {name} on {videos[c]} frame {frame_no}"
-                    uv, conf, mask = check_detection(out, layout, img.shape[:2], where)
-                    uv_c = _to_calibrated(uv, maps[c], img.shape[1::-1], sizes[c])
-                    found[c].append((uv_c, np.where(np.isnan(uv_c[..., 0]), 0.0, conf)))
-                    if mask is not None:
-                        grids[c][t] = downsample_labels(mask, stride)
+                    fd = check_detections(out, layout, img.shape[:2], where)
+                    uv_c = _to_calibrated(fd.uv, maps[c], img.shape[1::-1], sizes[c])
+                    found[c].append((uv_c, np.where(np.isnan(uv_c[..., 0]), 0.0, fd.conf),
+                                     _box_to_calibrated(fd.boxes, maps[c], sizes[c])))
+                    if fd.mask is not None:
+                        grids[c][t] = downsample_labels(fd.mask, stride)
+                done = t + 1
                 bar.set_postfix_str(f"{detect_ms[:t + 1].mean():.0f} ms/frame/camera", refresh=False)
                 bar.update(1)
+        complete = True
     finally:
         if reader is not None:
             reader.close()
         for d in dets:
             d.close()
+        if save_to is not None and not complete and done > 0 and layout is not None:
+            collect(done).save(save_to)  # the frames read before the error are not lost
+    raw = collect(T)
+    if save_to is not None:
+        raw.save(save_to)
+    if len(failures) == C:
+        detail = "; ".join(f"{f['camera']} at video frame {f['frame']}: {f['error']}" for f in raw.failures)
+        raise InputError(f"detector {name} failed on every camera ({detail})"
+                         + (f"; the detections before the failures are in {save_to}" if save_to else ""))
+    return raw
 
-    n_people = np.array([[len(u) for u, _ in cam] for cam in found], dtype=np.int64)
-    P = max(int(n_people.max()), 1)
-    kp = np.full((C, T, P, K, 3), np.nan)
-    for c in range(C):
-        for t, (uv, conf) in enumerate(found[c]):
-            kp[c, t, :len(uv), :, :2] = uv
-            kp[c, t, :len(uv), :, 2] = np.where(np.isnan(uv[..., 0]), np.nan, conf)
-    files = tuple(tuple(f"{v} frame {int(f)}" for f in idx) for v in videos)
-    dets_all = OpenPoseDetections(names, layout, kp, n_people, files, idx.copy())
+
+def session_from_detections(raw: RawDetections, person="best", *, min_confidence: float = 0.0,
+                            people_options: dict | None = None):
+    """(Session, People or None) from :class:`RawDetections`.
+
+    ``person``: an index or ``"best"`` (one detection per camera and frame,
+    :meth:`~trophies_graph.io.openpose.OpenPoseDetections.select`), ``"associate"`` (one person by
+    multi-view association), ``"people"`` (every participant seen consistently by ≥ 2 cameras,
+    :func:`trophies_graph.detect.people.find_people` with ``people_options``; needs a
+    calibration), or a precomputed :class:`~trophies_graph.graph.association.Association`.
+    Masks: label h + 1 = the session's person h where that person's detection covered the cell.
+    """
+    from trophies_graph.graph.association import Association
+    from trophies_graph.io.openpose import to_session
+    from trophies_graph.session import PersonMasks
+
+    dets = raw.detections
+    C, T = dets.keypoints.shape[:2]
     info = {
-        "source": name, "detector": getattr(dets[0], "settings", {}), "videos": videos,
-        "video_frames": [int(f) for f in idx], "fps": sv.fps, "fit": fit,
-        "image_maps": {n: maps[i].tolist() for i, n in enumerate(names)},
-        "mask_stride": stride,
+        "source": raw.detector, "detector": raw.settings, "videos": list(raw.videos),
+        "video_frames": [int(f) for f in raw.frames], "fps": raw.fps, "fit": raw.fit,
+        "image_maps": {n: raw.image_maps[i].tolist() for i, n in enumerate(raw.camera_names)},
+        "mask_stride": raw.mask_stride,
     }
-    cameras = calib if calib is not None else _nominal_cameras(sv, names)
-    if calib is None:
+    if raw.failures:
+        info["detector_failures"] = list(raw.failures)
+    if raw.calibration is not None:
+        info["calibration"] = raw.calibration
+    else:
         info["intrinsics"] = "nominal (no calibration): f = max(w, h) px, principal point at the image centre"
-    session = to_session(dets_all, cameras, person=person, fps=sv.fps, min_confidence=min_confidence, info=info)
+    people = None
+    if isinstance(person, str) and person == "people":
+        from trophies_graph.detect.people import find_people
 
-    chosen = dets_all.select(person)  # (C, T) detection index per camera and frame, −1 = none
+        if raw.calibration is None:
+            raise InputError("person='people': finding every participant needs calibrated cameras (a calibration "
+                             "file), since people are matched across views by their geometry")
+        people = find_people(dets, raw.cameras, boxes=raw.boxes, **(people_options or {}))
+        person_arg, ids = people.association, people.ids
+    elif isinstance(person, str) and person == "associate":
+        from trophies_graph.graph.association import associate
+
+        if raw.calibration is None:
+            raise InputError("person='associate': the multi-view association needs calibrated cameras")
+        person_arg = associate(dets, [c.intrinsics for c in raw.cameras], np.stack([c.w_T_c for c in raw.cameras]),
+                               n_people=1, min_confidence=min_confidence)
+        ids = "p0"
+    else:
+        person_arg, ids = person, "p0"
+    session = to_session(dets, raw.cameras, person=person_arg, person_id=ids, fps=raw.fps,
+                         min_confidence=min_confidence, info=info)
+    chosen = person_arg.index if isinstance(person_arg, Association) else dets.select(person)[..., None]  # (C, T, H)
     masks = []
     for c in range(C):
-        if not grids[c]:
+        if not raw.label_grids[c]:
             continue
-        ts = sorted(grids[c])
-        labels = np.stack([(grids[c][t] == chosen[c, t] + 1) & (chosen[c, t] >= 0) for t in ts]).astype(np.uint8)
-        masks.append(PersonMasks(names[c], np.array(ts), labels, _compose(maps[c], resize_affine(stride))))
+        ts = sorted(raw.label_grids[c])
+        labels = []
+        for t in ts:
+            g = raw.label_grids[c][t]
+            lab = np.zeros_like(g)
+            for h in range(chosen.shape[2]):
+                if chosen[c, t, h] >= 0:
+                    lab[g == chosen[c, t, h] + 1] = h + 1
+            labels.append(lab)
+        masks.append(PersonMasks(raw.camera_names[c], np.array(ts), np.stack(labels), raw.mask_to_image[c]))
     if masks:
         session = dataclasses.replace(session, masks=tuple(masks))
-    return DetectionResult(session, tuple(videos), idx, maps, detect_ms, decode_ms)
+    return session, people
+
+
+def detect_videos(videos: Sequence, detector="mediapipe", calibration=None, *, camera_names: Sequence[str] | None = None,
+                  frames=None, fit: str = "exact", mask_stride: int = 8, person: int | str = "best",
+                  min_confidence: float = 0.0, progress: bool = True, detector_options: dict | None = None,
+                  people_options: dict | None = None, save_detections=None) -> DetectionResult:
+    """Run ``detector`` on synchronized ``videos`` and return the :class:`DetectionResult`.
+
+    ``calibration``: None, a Pose2Sim / anipose TOML or Qualisys path, or a
+    :class:`~trophies_graph.io.calibration.Calibration`; its cameras pair with the videos by name
+    or camera number (``cam01.mp4`` ↔ ``int_cam01_img``), every camera on both sides. Video and
+    calibrated image sizes must agree (``fit="exact"``) unless ``fit="letterbox"`` (see
+    :mod:`.video`). ``camera_names`` default to the video file stems. ``frames``: None (all), a
+    slice or increasing video frame indices. ``person``: see :func:`session_from_detections`
+    (``people_options`` go to :func:`~trophies_graph.detect.people.find_people`);
+    ``min_confidence``: as :func:`~trophies_graph.io.openpose.to_session`. ``progress``: a tqdm
+    bar on stderr. ``save_detections``: a path for every detection (:func:`run_detectors`).
+    """
+    raw = run_detectors(videos, detector, calibration, camera_names=camera_names, frames=frames, fit=fit,
+                        mask_stride=mask_stride, progress=progress, detector_options=detector_options,
+                        save_to=save_detections)
+    session, people = session_from_detections(raw, person, min_confidence=min_confidence,
+                                              people_options=people_options)
+    return DetectionResult(session, raw.videos, raw.frames, raw.image_maps, raw.detect_ms, raw.decode_ms,
+                           raw, people)

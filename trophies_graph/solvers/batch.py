@@ -33,6 +33,9 @@ class SolverConfig:
     max_iterations: int = 30
     relative_tol: float = 1e-3      # stop when an iteration lowers the cost by less than 0.1 %
     progress: bool = True
+    # metric cameras: make them consistent with the people before the solve (the initialisation's
+    # bundle adjustment); False keeps the source poses as given (with cameras="frozen": frozen at them)
+    refine_cameras: bool = True
 
 
 @dataclass
@@ -204,7 +207,7 @@ def residual_stats(problem: Problem, values: gtsam.Values, session) -> dict:
     }
 
 
-def initialize(session, model: BodyModel, source: str = "rig"):
+def initialize(session, model: BodyModel, source: str = "rig", refine_cameras: bool = True):
     """Initial cameras, the measured ones with their stated σ, and the initial bodies.
 
     Returns (w_T_c_init (C,4,4), w_T_c_measured (C,4,4), (σ_rot, σ_trans), people: h → arrays).
@@ -217,7 +220,7 @@ def initialize(session, model: BodyModel, source: str = "rig"):
 
     measured, cam_sigmas = initial_cameras(session.cameras, source)
     inits = initialize_people(session, model, measured, [c.intrinsics for c in session.cameras],
-                              refine_cameras=session.n_cameras >= 2)
+                              refine_cameras=refine_cameras and session.n_cameras >= 2)
     people = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
     w_T_c = np.asarray(inits[0].w_T_c) if inits else measured
     if w_T_c.ndim == 4:
@@ -225,7 +228,8 @@ def initialize(session, model: BodyModel, source: str = "rig"):
     return w_T_c, measured, cam_sigmas, people
 
 
-def _initialize_any(session, model, source, gravity: bool = True, contact_threshold: float = 0.5):
+def _initialize_any(session, model, source, gravity: bool = True, contact_threshold: float = 0.5,
+                    refine_cameras: bool = True):
     """:func:`initialize` plus the world: for an up-to-scale ``source`` (the uncalibrated setting)
     the alignment stage's :class:`~trophies_graph.graph.align.WorldInit` (cameras (T,C,4,4)),
     else None."""
@@ -234,7 +238,7 @@ def _initialize_any(session, model, source, gravity: bool = True, contact_thresh
 
         world = initialize_world(session, model, source, use_imu=gravity, contact_threshold=contact_threshold)
         return world.w_T_c, world.w_T_c, (np.nan, np.nan), world.people, world
-    return (*initialize(session, model, source), None)
+    return (*initialize(session, model, source, refine_cameras), None)
 
 
 def is_up_to_scale(cameras, source: str) -> bool:
@@ -304,7 +308,8 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
     if people_init is None:
         w_T_c0, measured, cam_sigmas, people_init, world = _initialize_any(session, model, cfg.problem.camera_source,
                                                                               cfg.problem.gravity,
-                                                                              cfg.problem.contact_threshold)
+                                                                              cfg.problem.contact_threshold,
+                                                                              cfg.refine_cameras)
     elif is_up_to_scale(session.cameras, cfg.problem.camera_source):
         raise InputError("people_init with an up-to-scale camera source: the alignment stage initialises "
                          "the people itself (leave people_init None)")

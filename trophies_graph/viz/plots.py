@@ -377,3 +377,38 @@ def before_after_figure(initial, final, truth, path, frames=None, intrinsics=Non
     fig.suptitle(title or "before and after optimisation: each estimate SE(3)-aligned to the truth (grey) "
                           "by its cameras")
     return _save(fig, path, rect=(0, 0, 1, 0.97))
+
+
+# ============================================================================ several people
+def draw_cameras_and_bodies(ax, w_T_c, intrinsics, joints, *, names=None, colours=None, labels=None, frames=None,
+                            floor: bool = True) -> None:
+    """On a 3D axis (world, z up, m): static cameras ``w_T_c`` (C, 4, 4) as frusta, and for each
+    person i of ``joints`` (list of (T, 24, 3), NaN where absent) its pelvis path and skeleton at
+    ``frames`` (default 3 spread frames where present) in ``colours[i]``; the floor z = 0."""
+    w_T_c = check_array(w_T_c, "w_T_c (C×4×4)", (None, 4, 4))
+    names = names or [f"cam{i}" for i in range(len(w_T_c))]
+    colours = colours or [f"C{i}" for i in range(len(joints))]
+    labels = labels or [f"person {i}" for i in range(len(joints))]
+    box = [w_T_c[:, :3, 3]]
+    for i, (T, k) in enumerate(zip(w_T_c, intrinsics)):
+        _frustum(ax, T, k, depth=0.5, color="k", lw=0.8)
+        ax.text(*T[:3, 3], f" {names[i]}", fontsize=8)
+    for J, col, lab in zip(joints, colours, labels):
+        J = np.asarray(J, dtype=float)
+        present = np.isfinite(J).all((1, 2))
+        if not present.any():
+            continue
+        ax.plot(*J[:, 0].T, color=col, lw=1.5, alpha=0.7)
+        for t in _frames(present, [f for f in (frames or []) if present[f]] or None, n=3):
+            _skeleton(ax, J[t], col, lw=1.6)
+        ax.plot([], [], color=col, label=lab)
+        box.append(J[present].reshape(-1, 3))
+    pts = np.vstack(box)
+    if floor:
+        mid = 0.5 * (pts.min(0) + pts.max(0))
+        half = 0.5 * np.ptp(pts[:, :2], axis=0) + 0.2
+        box.append(_plane_grid(ax, (0.0, 0.0, 1.0, 0.0), mid, half, "0.6", lw=0.4))
+    _equal_box(ax, np.vstack(box), margin=0.05)
+    ax.grid(False)
+    ax.view_init(30, -70)
+    ax.legend(fontsize=8, loc="upper left")

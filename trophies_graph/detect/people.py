@@ -1,0 +1,617 @@
+"""Who is who: the participants of a multi-view recording, with stable ids, and the bystanders.
+
+Input: every detection of every calibrated static camera (``OpenPoseDetections``-like
+keypoints (C, T, P, K, 3) [u, v, c] px of the calibrated image), the cameras
+(:class:`~trophies_graph.session.CameraInfo` with a static ``w_T_c``), optionally each
+detection's box (C, T, P, 4). World z up, metres; ``fps`` frames per second.
+
+1. **Multi-view tracks**: :func:`trophies_graph.graph.association.associate` with every track
+   (``n_people=None``) — per frame, hypotheses of detections in ≥ 2 views that triangulate
+   consistently, linked over frames by a shortest path.
+2. **Track switches repaired**: that path may jump from one person to another (through a few
+   frames where neither is seen well, or from a leftover detection). Each track's centre
+   c_t (median of its triangulated keypoints, m) is followed; between consecutive present
+   frames t₁ < t₂ a move ‖c_t₂ − c_t₁‖ > ``max_speed`` · (t₂ − t₁)/fps + ``jump_margin`` is a
+   switch: the track is cut there into *tracklets*. Tracklets that overlap in time with centres
+   within ``same_person_m`` (median over the shared frames) are one person seen twice: merged
+   (per frame, the one explained by more views). Tracklets are then linked into people, end to
+   start, where the gap g ≤ ``max_gap_s``·fps frames and the move fits the speed bound;
+   greedily, smallest move first (each tracklet one predecessor, one successor).
+3. **Capture volume**: a person is a participant when, in at least half of its frames, its centre
+   projects inside the images of ≥ ``volume_views`` cameras (default min(3, C)) — the region the
+   rig covers; and it is seen by ≥ 2 cameras in ≥ ``min_frames`` frames. Others (a bystander in
+   the background that two cameras happen to see) are not reconstructed, and are listed.
+4. **Views assigned**: the association gives each person, greedily one person after the other,
+   every detection that lies within its threshold of that person — so where one participant
+   stands behind the other in a view, the first found may take the other's detection. Each view
+   and frame is therefore assigned again, jointly: the cost of detection j for participant h is
+   the median pixel distance of j's keypoints to h's triangulated keypoints projected into the
+   view (at t, or the nearest frame with points within ``near_frames``); the assignment of least
+   total cost (each detection to one participant) keeps the pairs under ``assign_px`` (default
+   the association's ``threshold_px``). This also
+   gives a participant the views where no consistent pair seeded a hypothesis.
+5. **Ids**: ``p0, p1, …`` by first appearance (ties: more frames first); at most ``max_people``
+   participants (the most observed; the others are listed with a warning).
+6. **Bystanders**: the detections (≥ ``min_keypoints`` keypoints with confidence ≥
+   ``min_confidence``) no participant took, linked per camera over frames by box overlap into
+   2D tracks: ``{"camera", "frames", "box"}`` (box: the median [u_min, v_min, u_max, v_max] px),
+   plus ``reason`` and, for a multi-view person outside the capture volume, ``seen_by``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from trophies_graph.errors import InputError
+
+__all__ = ["People", "find_people", "mirror_permutation", "select_people", "triangulate_robust"]
+
+
+@dataclass
+class People:
+    """Result of :func:`find_people`.
+
+    - ``association``: :class:`~trophies_graph.graph.association.Association` of the H
+      participants (index (C, T, H) detection per camera and frame, −1 none; uv, conf, points …).
+    - ``ids`` (H,): ``p0, p1, …``.
+    - ``bystanders``: list of dicts ``camera``, ``frames`` (video-frame-free session frame
+      indices), ``box``, ``reason``, optional ``seen_by`` (cameras of a multi-view bystander).
+    - ``bystander_detections`` (C, T, P) bool: the detections reported as bystanders.
+    - ``warnings``: messages naming cameras and frames (nobody in a frame, a camera that never
+      sees a participant, people over ``max_people``).
+    - ``info``: tracklets, links, per-person summary.
+    """
+
+    association: object
+    ids: tuple[str, ...]
+    bystanders: list
+    bystander_detections: np.ndarray
+    warnings: list = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_people(self) -> int:
+        return len(self.ids)
+
+
+def _ranges(frames) -> str:
+    """'0-3, 7, 9-12' for sorted integer frames."""
+    frames = sorted(int(f) for f in frames)
+    if not frames:
+        return "none"
+    out, start, prev = [], frames[0], frames[0]
+    for f in frames[1:] + [None]:
+        if f is not None and f == prev + 1:
+            prev = f
+            continue
+        out.append(f"{start}" if start == prev else f"{start}-{prev}")
+        if f is not None:
+            start = prev = f
+    return ", ".join(out)
+
+
+def _centres(points: np.ndarray) -> np.ndarray:
+    """(T, 3) median of each frame's triangulated keypoints (NaN where none); points (T, K, 3)."""
+    out = np.full((points.shape[0], 3), np.nan)
+    ok = np.isfinite(points).all(-1)
+    for t in np.flatnonzero(ok.any(-1)):
+        out[t] = np.median(points[t][ok[t]], axis=0)
+    return out
+
+
+def select_people(assoc, sources) -> object:
+    """A new Association whose person h takes, in frame t, person ``sources[h][t]`` of ``assoc``
+    (−1: absent). ``sources`` (H, T) int."""
+    from trophies_graph.graph.association import Association
+
+    src = np.asarray(sources, dtype=np.int64).reshape(-1, assoc.index.shape[1])
+    H, T = src.shape
+    C, _, _, K = assoc.keypoint_index.shape
+    ok = src >= 0
+    s = np.maximum(src, 0)
+    tt = np.arange(T)[None, :]
+
+    def pick(a, frame_axis, fill):
+        a = np.moveaxis(a, (frame_axis, frame_axis + 1), (0, 1))       # (T, H_old, ...)
+        out = a[tt, s]                                                  # (H, T, ...)
+        out = np.where(ok.reshape(ok.shape + (1,) * (out.ndim - 2)), out, fill)
+        return np.moveaxis(out, (1, 0), (frame_axis, frame_axis + 1))
+
+    return Association(
+        index=pick(assoc.index, 1, -1), keypoint_index=pick(assoc.keypoint_index, 1, -1),
+        uv=pick(assoc.uv, 1, np.nan), conf=pick(assoc.conf, 1, 0.0), points=pick(assoc.points, 0, np.nan),
+        view_error_px=pick(assoc.view_error_px, 1, np.nan), cost=pick(assoc.cost, 0, np.nan),
+        present=pick(assoc.present, 0, False), merged=pick(assoc.merged, 1, 0))
+
+
+def _tracklets(assoc, fps, max_speed, jump_margin):
+    """Cut every track at its switches; list of (track h, frames (N,) ascending)."""
+    out = []
+    for h in range(assoc.n_people):
+        c = _centres(assoc.points[:, h])
+        pres = np.flatnonzero(assoc.present[:, h] & np.isfinite(c[:, 0]))
+        if not len(pres):
+            continue
+        start = 0
+        for i in range(1, len(pres)):
+            g = pres[i] - pres[i - 1]
+            if np.linalg.norm(c[pres[i]] - c[pres[i - 1]]) > max_speed * g / fps + jump_margin:
+                out.append((h, pres[start:i]))
+                start = i
+        out.append((h, pres[start:]))
+    return out
+
+
+def _views(assoc, h, frames) -> np.ndarray:
+    return (assoc.index[:, frames, h] >= 0).sum(0)
+
+
+def find_people(detections, cameras, *, layout: str | None = None, boxes=None, fps: float | None = None, max_people: int | None = None,
+                min_confidence: float = 0.3, threshold_px: float = 60.0, min_keypoints: int = 5,
+                max_speed: float = 3.0, jump_margin: float = 0.25, same_person_m: float = 0.3,
+                max_gap_s: float = 1.0, min_frames: int = 5, volume_views: int | None = None,
+                assign_px: float | None = None, near_frames: int = 3, association_options: dict | None = None) -> People:
+    """The participants and the bystanders of ``detections`` (module docstring).
+
+    ``detections``: an ``OpenPoseDetections`` (or (C, T, P, K, 3) keypoints) in calibrated
+    pixels; ``cameras``: C ``CameraInfo`` with static poses (their first pose source), in the
+    detections' order. ``boxes`` (C, T, P, 4) or None (the keypoints' boxes). ``fps``: frame
+    rate (default: from the detections' times if any, else 30). ``min_confidence``,
+    ``threshold_px``, ``min_keypoints``: as :func:`~trophies_graph.graph.association.associate`
+    (``association_options`` adds others). Speeds in m/s, distances in m, times in s.
+    """
+    from trophies_graph.camera import project
+    from trophies_graph.detect.protocol import boxes_from_keypoints
+    from trophies_graph.graph.association import associate
+
+    kp = np.asarray(getattr(detections, "keypoints", detections), dtype=np.float64)
+    layout = getattr(detections, "layout", layout)
+    if kp.ndim != 5 or kp.shape[-1] != 3:
+        raise InputError(f"detections: expected keypoints C×T×P×K×3, got shape {kp.shape}")
+    C, T, P, K, _ = kp.shape
+    names = tuple(c.name for c in cameras)
+    if len(names) != C:
+        raise InputError(f"cameras: {len(names)} for detections of {C} cameras")
+    for cam in cameras:
+        if not cam.static or cam.w_T_c is None or np.asarray(cam.w_T_c).ndim != 2:
+            raise InputError(f"find_people: camera {cam.name!r} needs a static calibrated pose (a calibration file)")
+    if C < 2:
+        raise InputError("find_people: people are matched across views; this needs at least 2 calibrated cameras")
+    if max_people is not None and (not isinstance(max_people, (int, np.integer)) or max_people < 1):
+        raise InputError(f"max_people: a positive integer or None, got {max_people!r}")
+    fps = float(fps) if fps else 30.0
+    intr = [c.intrinsics for c in cameras]
+    w_T_c = np.stack([np.asarray(c.w_T_c, dtype=np.float64) for c in cameras])
+    conf = np.nan_to_num(kp[..., 2], nan=0.0)
+    seen = np.isfinite(kp[..., :2]).all(-1) & (conf >= min_confidence)
+    real = seen.sum(-1) >= min_keypoints                                        # (C, T, P)
+    if boxes is None:
+        boxes = np.stack([np.stack([boxes_from_keypoints(kp[c, t, :, :, :2]) for t in range(T)]) for c in range(C)])
+    boxes = np.asarray(boxes, dtype=np.float64)
+
+    assoc = associate(kp, intr, w_T_c, n_people=None, min_confidence=min_confidence, threshold_px=threshold_px,
+                      min_keypoints=min_keypoints, min_frames=2, **(association_options or {}))
+    # 2. tracklets: cut at switches, merge duplicates, link over gaps
+    pieces = _tracklets(assoc, fps, max_speed, jump_margin)
+    cen = {h: _centres(assoc.points[:, h]) for h in range(assoc.n_people)}
+    # a person: list of (track h, frames); start with one per tracklet
+    persons = [[(h, f)] for h, f in pieces]
+
+    def frames_of(p):
+        return np.unique(np.concatenate([f for _, f in p]))
+
+    def centre_of(p):
+        out = np.full((T, 3), np.nan)
+        for h, f in p:
+            out[f] = cen[h][f]
+        return out
+
+    merged = True
+    while merged:  # duplicates: overlapping in time, same place
+        merged = False
+        for a in range(len(persons)):
+            for b in range(a + 1, len(persons)):
+                fa, fb = frames_of(persons[a]), frames_of(persons[b])
+                both = np.intersect1d(fa, fb)
+                if not len(both):
+                    continue
+                d = np.linalg.norm(centre_of(persons[a])[both] - centre_of(persons[b])[both], axis=1)
+                if np.median(d) < same_person_m:
+                    persons[a] = persons[a] + persons[b]
+                    del persons[b]
+                    merged = True
+                    break
+            if merged:
+                break
+
+    def per_frame_source(p) -> np.ndarray:
+        """(T,) track per frame: where pieces overlap, the one with more views."""
+        src = np.full(T, -1)
+        best = np.zeros(T)
+        for h, f in p:
+            v = _views(assoc, h, f)
+            better = v > best[f]
+            src[f[better]], best[f[better]] = h, v[better]
+        return src
+
+    srcs = [per_frame_source(p) for p in persons]
+    # link end → start
+    max_gap = max(1, int(round(max_gap_s * fps)))
+    order = []
+    for a, sa in enumerate(srcs):
+        fa = np.flatnonzero(sa >= 0)
+        ca = centre_of(persons[a])
+        for b, sb in enumerate(srcs):
+            if a == b:
+                continue
+            fb = np.flatnonzero(sb >= 0)
+            if fb[0] <= fa[-1]:
+                continue
+            g = fb[0] - fa[-1]
+            if g > max_gap:
+                continue
+            d = float(np.linalg.norm(centre_of(persons[b])[fb[0]] - ca[fa[-1]]))
+            if d <= max_speed * g / fps + jump_margin:
+                order.append((d, a, b))
+    nxt, prv = {}, {}
+    for d, a, b in sorted(order):
+        if a in nxt or b in prv:
+            continue
+        # no cycles possible: links go forward in time
+        nxt[a], prv[b] = b, a
+    chains = []
+    for a in range(len(srcs)):
+        if a in prv:
+            continue
+        chain, x = [a], a
+        while x in nxt:
+            x = nxt[x]
+            chain.append(x)
+        chains.append(chain)
+    sources = []
+    for chain in chains:
+        s = np.full(T, -1)
+        for a in chain:
+            s = np.where(srcs[a] >= 0, srcs[a], s)
+        sources.append(s)
+    sources = np.array(sources).reshape(-1, T)
+    cand = select_people(assoc, sources) if len(sources) else None
+
+    # 3. capture volume and views
+    vv = min(3, C) if volume_views is None else int(volume_views)
+    info_people, keep, outside = [], [], []
+    for h in range(len(sources)):
+        pres = np.flatnonzero(sources[h] >= 0)
+        views = (cand.index[:, pres, h] >= 0).sum(0)
+        c = _centres(cand.points[:, h])
+        inside = np.zeros(len(pres), dtype=int)
+        for i, k in enumerate(intr):
+            good = np.isfinite(c[pres]).all(-1)
+            pj = project(k, w_T_c[i], np.where(good[:, None], c[pres], 0.0))
+            u, v = pj.uv[:, 0], pj.uv[:, 1]
+            inside += (good & pj.valid & (u >= 0) & (v >= 0) & (u <= k.width - 1) & (v <= k.height - 1)).astype(int)
+        in_volume = float(np.mean(inside >= vv)) if len(pres) else 0.0
+        multi = int((views >= 2).sum())
+        cams_seen = [names[i] for i in range(C) if (cand.index[i, pres, h] >= 0).any()]
+        rec = {"frames": [int(f) for f in pres], "views_median": float(np.median(views)) if len(pres) else 0.0,
+               "frames_two_views": multi, "in_volume_fraction": in_volume, "cameras": cams_seen,
+               "centre_m": np.nanmedian(c[pres], axis=0).tolist() if len(pres) else [np.nan] * 3}
+        info_people.append(rec)
+        rec["status"] = ("participant" if multi >= min_frames and in_volume >= 0.5 else
+                         "outside the capture volume" if in_volume < 0.5 else
+                         f"seen by two or more cameras in fewer than {min_frames} frames")
+        if rec["status"] == "participant":
+            keep.append(h)
+        elif multi >= 1:
+            outside.append(h)
+    warnings = []
+    # 5. ids: by first appearance; at most max_people
+    keep.sort(key=lambda h: -len(info_people[h]["frames"]))
+    over = []
+    if max_people is not None and len(keep) > max_people:
+        over = keep[max_people:]
+        keep = keep[:max_people]
+        for h in over:
+            r = info_people[h]
+            warnings.append(f"more people than max_people={max_people}: a person seen by {', '.join(r['cameras'])} "
+                            f"in frames {_ranges(r['frames'])} is not reconstructed (raise --max-people to keep it)")
+    keep.sort(key=lambda h: (info_people[h]["frames"][0], -len(info_people[h]["frames"])))
+    ids = tuple(f"p{i}" for i in range(len(keep)))
+    if keep:
+        people = select_people(cand, _identity_sources(sources, keep))
+    else:
+        people = select_people(assoc, np.full((0, T), -1)) if assoc.n_people else None
+    # 4. fill views from unassigned detections
+    used = np.zeros((C, T, P), bool)
+    if people is not None and people.n_people:
+        tau = threshold_px if assign_px is None else assign_px
+        perm = mirror_permutation(layout) if layout is not None else None
+        filled = flipped = 0
+
+        def unmirror(people):
+            if perm is None:
+                return people, 0
+            return _fix_mirrored(people, perm, intr, w_T_c, 0.5 * threshold_px, min_confidence, min_keypoints)
+
+        for _ in range(2):  # sides, then points from the kept views, then views from the points
+            people, n = unmirror(people)
+            flipped += n
+            people = _retriangulate(people, intr, w_T_c, 0.5 * threshold_px, min_confidence)
+            people, n = _assign_views(people, kp, seen, real, intr, w_T_c, tau, near_frames, min_keypoints)
+            filled += n
+        people, n = unmirror(people)
+        flipped += n
+        people = _retriangulate(people, intr, w_T_c, 0.5 * threshold_px, min_confidence)
+        for c in range(C):
+            for h in range(people.n_people):
+                for t in np.flatnonzero(people.keypoint_index[c, :, h].max(-1) >= 0):
+                    used[c, t, np.unique(people.keypoint_index[c, t, h][people.keypoint_index[c, t, h] >= 0])] = True
+    else:
+        filled = flipped = 0
+    # 6. bystanders: what nobody took
+    bystander = real & ~used
+    reason = {}
+    for h in outside + over:
+        for c in range(C):
+            for t in np.flatnonzero(cand.index[c, :, h] >= 0):
+                j = cand.index[c, t, h]
+                if bystander[c, t, j]:
+                    reason[(c, t, j)] = ((info_people[h]["status"] if h in outside else
+                                          f"over max_people={max_people}"), info_people[h]["cameras"])
+    bystanders = _bystander_tracks(bystander, boxes, names, reason)
+    # warnings: frames with nobody, cameras that never see a participant
+    H = len(ids)
+    if H == 0:
+        warnings.append("nobody is seen consistently by two or more cameras: no participant to reconstruct")
+    else:
+        nobody = np.flatnonzero(~(people.index >= 0).any(axis=(0, 2)))
+        if len(nobody):
+            warnings.append(f"frames with no participant in any camera: {_ranges(nobody)}")
+        for c in range(C):
+            if not (people.index[c] >= 0).any():
+                warnings.append(f"camera {names[c]!r} never sees a participant"
+                                + (" (no detection at all)" if not real[c].any() else ""))
+    info = {"tracks": assoc.n_people, "tracklets": len(pieces), "links": len(nxt), "views_reassigned": int(filled), "views_mirrored": int(flipped) if people is not None else 0,
+            "candidates": info_people, "kept": [int(h) for h in keep], "outside_volume": [int(h) for h in outside],
+            "volume_views": vv}
+    return People(people, ids, bystanders, bystander, warnings, info)
+
+
+def _identity_sources(sources, keep):
+    """(len(keep), T) rows of an identity selection: person i of the new association takes,
+    in each frame where candidate ``keep[i]`` is present, that candidate."""
+    T = sources.shape[1]
+    out = np.full((len(keep), T), -1)
+    for i, h in enumerate(keep):
+        out[i, sources[h] >= 0] = h
+    return out
+
+
+def triangulate_robust(uv, conf, intrinsics, w_T_c, *, threshold_px: float = 30.0, min_confidence: float = 0.3):
+    """Keypoints triangulated per frame, robust to wrong views and wrong keypoints.
+
+    ``uv`` (C, T, K, 2) px (NaN = missing), ``conf`` (C, T, K), C static cameras. For every
+    frame and keypoint, each pair of views seeds a point (confidence-weighted ray intersection);
+    the seed of least Σ_views min(e², τ²) (e its reprojection error, τ = ``threshold_px``) wins
+    and is refitted over its inliers (e < τ), twice. Returns (points (T, K, 3) m, NaN with fewer
+    than two inliers; inlier (C, T, K) bool; errors (C, T, K) px against the points, NaN where
+    unobserved)."""
+    from trophies_graph.camera import undistort_pixels
+    from trophies_graph.graph.association import reprojection_errors, triangulate_views
+
+    C, T, K, _ = uv.shape
+    obs = np.isfinite(uv).all(-1) & (conf >= min_confidence) & (conf > 0)
+    rays = np.zeros((T, C, K, 3))
+    for i, k in enumerate(intrinsics):
+        m = obs[i]
+        if m.any():
+            und = undistort_pixels(k, uv[i][m])
+            d = und.rays @ w_T_c[i, :3, :3].T
+            r = rays[:, i]
+            r[m] = np.where(und.converged[:, None], d, 0.0)
+            rays[:, i] = r
+            obs[i][m] &= und.converged
+    w = np.transpose(np.where(obs, np.maximum(conf, 1e-3), 0.0), (1, 0, 2))      # (T, C, K)
+    centres = np.broadcast_to(w_T_c[:, :3, 3], (T, C, 3))
+
+    def errors(X):
+        return np.stack([reprojection_errors(intrinsics[i], w_T_c[i], X, uv[i]) for i in range(C)])  # (C, T, K)
+
+    tau = float(threshold_px)
+    best_score = np.full((T, K), np.inf)
+    best = np.full((T, K, 3), np.nan)
+    for i in range(C):
+        for j in range(i + 1, C):
+            m = np.zeros((1, C, 1))
+            m[0, [i, j]] = 1.0
+            X = triangulate_views(rays, w * m, centres)
+            e = errors(X)
+            score = np.where(obs, np.minimum(np.nan_to_num(e, nan=tau) ** 2, tau ** 2), 0.0).sum(0)
+            score = np.where(np.isfinite(X).all(-1), score, np.inf)
+            better = score < best_score
+            best_score[better], best[better] = score[better], X[better]
+    X = best
+    for _ in range(2):
+        inl = obs & (errors(X) < tau)
+        X2 = triangulate_views(rays, w * np.transpose(inl, (1, 0, 2)), centres)
+        X = np.where(np.isfinite(X2), X2, np.nan)
+    e = errors(X)
+    inl = obs & (e < tau)
+    X[inl.sum(0) < 2] = np.nan
+    return X, inl, np.where(obs, e, np.nan)
+
+
+def _retriangulate(people, intr, w_T_c, tau, min_confidence):
+    """The participants' points from their assigned keypoints (:func:`triangulate_robust`) and
+    each view's median error against them."""
+    from trophies_graph.graph.association import _nanmedian
+
+    pts = np.full(people.points.shape, np.nan)
+    verr = np.full(people.view_error_px.shape, np.nan)
+    for h in range(people.n_people):
+        X, _, e = triangulate_robust(people.uv[:, :, h], people.conf[:, :, h], intr, w_T_c, threshold_px=tau,
+                                     min_confidence=min_confidence)
+        pts[:, h] = X
+        verr[:, :, h] = np.where(people.index[:, :, h] >= 0, _nanmedian(e, 2), np.nan)
+    return dataclasses.replace(people, points=pts, view_error_px=verr)
+
+
+def mirror_permutation(layout: str) -> np.ndarray:
+    """(K,) index array that swaps the left and right keypoints of ``layout`` (others stay)."""
+    from trophies_graph.body.layouts import LAYOUTS
+
+    names = list(LAYOUTS[layout])
+    out = np.arange(len(names))
+    for k, n in enumerate(names):
+        for a, b in (("left", "right"), ("right", "left")):
+            if a in n:
+                m = n.replace(a, b)
+                if m in names:
+                    out[k] = names.index(m)
+    return out
+
+
+def _fix_mirrored(people, perm, intr, w_T_c, tau, min_confidence, min_keypoints):
+    """Views whose left and right keypoints are swapped (a detector seeing a person from behind
+    may label the sides the other way round): per camera, frame and participant, the detection's
+    median error against the points triangulated from the *other* views, as given and with
+    left/right exchanged (``perm``); the exchange is kept where it halves the error. Returns
+    (association, views flipped)."""
+    from trophies_graph.graph.association import reprojection_errors
+
+    C, T, H, K = people.conf.shape
+    uv, conf = people.uv.copy(), people.conf.copy()
+    kidx = people.keypoint_index.copy()
+    if (perm == np.arange(K)).all():
+        return people, 0
+    n = 0
+    for h in range(H):
+        for c in range(C):
+            rows = np.flatnonzero(people.index[c, :, h] >= 0)
+            if not len(rows):
+                continue
+            others = np.ones(C, bool)
+            others[c] = False
+            if (people.index[others][:, rows, h] >= 0).sum(0).max(initial=0) < 2:
+                continue
+            X, _, _ = triangulate_robust(uv[others][:, rows, h], conf[others][:, rows, h],
+                                         [k for i, k in enumerate(intr) if i != c], w_T_c[others],
+                                         threshold_px=tau, min_confidence=min_confidence)
+            z = uv[c, rows, h]
+            ok = conf[c, rows, h] >= min_confidence
+            e0 = np.where(ok, reprojection_errors(intr[c], w_T_c[c], X, z), np.nan)
+            e1 = np.where(ok[:, perm], reprojection_errors(intr[c], w_T_c[c], X, z[:, perm]), np.nan)
+            for r, t in enumerate(rows):
+                a, b = e0[r][np.isfinite(e0[r])], e1[r][np.isfinite(e1[r])]
+                if len(a) >= min_keypoints and len(b) >= min_keypoints and np.median(b) < 0.5 * np.median(a):
+                    uv[c, t, h], conf[c, t, h], kidx[c, t, h] = uv[c, t, h, perm], conf[c, t, h, perm], kidx[c, t, h, perm]
+                    n += 1
+    return dataclasses.replace(people, uv=uv, conf=conf, keypoint_index=kidx), n
+
+
+def _assign_views(people, kp, seen, real, intr, w_T_c, tau, near_frames, min_keypoints):
+    """Every view's detections given to the participants by one assignment per camera and frame
+    (module docstring, step 4): cost = median pixel error of the detection's keypoints against the
+    participant's triangulated keypoints projected into the view (at t, else the nearest frame
+    within ``near_frames``), pairs below ``tau`` px, each detection to one participant at most
+    (the Hungarian method on the costs). Returns (association, views changed)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from trophies_graph.graph.association import reprojection_errors
+
+    C, T, P, K, _ = kp.shape
+    H = people.n_people
+    index, kidx = people.index.copy(), people.keypoint_index.copy()
+    uv, conf = people.uv.copy(), people.conf.copy()
+    has_pts = np.isfinite(people.points).all(-1).sum(-1) >= min_keypoints      # (T, H)
+    changed = 0
+    for t in range(T):
+        src = np.full(H, -1)
+        for h in range(H):
+            for dt in range(near_frames + 1):
+                hit = [tt for tt in (t - dt, t + dt) if 0 <= tt < T and has_pts[tt, h]]
+                if hit:
+                    src[h] = hit[0]
+                    break
+        hs = np.flatnonzero(src >= 0)
+        if not len(hs):
+            continue
+        for c in range(C):
+            js = np.flatnonzero(real[c, t])
+            cost = np.full((len(hs), max(len(js), 1)), np.inf)
+            for a, h in enumerate(hs):
+                if not len(js):
+                    break
+                e = reprojection_errors(intr[c], w_T_c[c], people.points[src[h], h][None], kp[c, t, js, :, :2])
+                e = np.where(seen[c, t, js], e, np.nan)                         # (n, K)
+                for b in range(len(js)):
+                    ok = np.isfinite(e[b])
+                    if ok.sum() >= min_keypoints:
+                        cost[a, b] = np.median(e[b][ok])
+            pick = {}
+            if len(js) and np.isfinite(cost).any():
+                big = 1e6
+                rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
+                pick = {int(hs[r]): int(js[q]) for r, q in zip(rows, cols) if cost[r, q] < tau}
+            for h in hs:
+                d = pick.get(int(h), -1)
+                if d == index[c, t, h]:
+                    continue
+                changed += 1
+                index[c, t, h] = d
+                if d < 0:
+                    kidx[c, t, h], uv[c, t, h], conf[c, t, h] = -1, np.nan, 0.0
+                    continue
+                ok = np.isfinite(kp[c, t, d, :, :2]).all(-1) & (np.nan_to_num(kp[c, t, d, :, 2]) > 0)
+                kidx[c, t, h] = np.where(ok, d, -1)
+                uv[c, t, h] = np.where(ok[:, None], kp[c, t, d, :, :2], np.nan)
+                conf[c, t, h] = np.where(ok, np.nan_to_num(kp[c, t, d, :, 2]), 0.0)
+    present = (index >= 0).any(0)
+    return dataclasses.replace(people, index=index, keypoint_index=kidx, uv=uv, conf=conf, present=present), changed
+
+
+def _iou(a, b) -> float:
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        return 0.0
+    w = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    h = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = w * h
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def _bystander_tracks(mask, boxes, names, reason, max_gap: int = 5, min_iou: float = 0.3) -> list:
+    """Per camera, the bystander detections ``mask`` (C, T, P) linked over frames by box
+    overlap (≥ ``min_iou`` with the track's last box, within ``max_gap`` frames)."""
+    C, T, P = mask.shape
+    out = []
+    for c in range(C):
+        tracks = []                               # each: frames, boxes, last index
+        for t in range(T):
+            for j in np.flatnonzero(mask[c, t]):
+                b = boxes[c, t, j]
+                best, score = None, min_iou
+                for tr in tracks:
+                    if t - tr["frames"][-1] > max_gap or tr["frames"][-1] == t:
+                        continue
+                    s = _iou(tr["boxes"][-1], b)
+                    if s >= score:
+                        best, score = tr, s
+                if best is None:
+                    best = {"frames": [], "boxes": [], "keys": []}
+                    tracks.append(best)
+                best["frames"].append(t)
+                best["boxes"].append(b)
+                best["keys"].append((c, t, int(j)))
+        for tr in tracks:
+            why = [reason[k] for k in tr["keys"] if k in reason]
+            rec = {"camera": names[c], "frames": [int(f) for f in tr["frames"]],
+                   "box": np.nanmedian(np.array(tr["boxes"]), axis=0).round(1).tolist(),
+                   "reason": why[0][0] if why else "seen by one camera only"}
+            if why:
+                rec["seen_by"] = list(why[0][1])
+            out.append(rec)
+    return out

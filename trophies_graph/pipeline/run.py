@@ -1,0 +1,213 @@
+"""One take end to end: videos + calibration → detections → participants → session → solve → report.
+
+:func:`run_take` writes, in ``out_dir``:
+
+- ``detections.npz``: every detection of every camera (written first, as soon as detection ends,
+  so that a later failure — or a detector crashing on one camera — never loses them);
+- ``session/``: the :class:`~trophies_graph.session.Session` of the participants (what
+  ``trophies-graph solve`` reads; its camera pose source is ``calibration`` or, with
+  ``cameras_from_people``, ``selfcal``);
+- ``estimate.npz``: the batch solve (:func:`trophies_graph.solvers.batch.solve`, through its own
+  initialisation), cameras frozen at the calibration (``SolverConfig.refine_cameras=False``) or,
+  self-calibrated, solved as variables under the self-calibration's prior;
+- ``report.json`` and ``report.png`` (:mod:`.report`).
+
+Stages (each with a progress bar on stderr, and its wall time in the report): ``detect``
+(:func:`trophies_graph.detect.frontend.run_detectors`), ``associate``
+(:func:`trophies_graph.detect.people.find_people`), ``self_calibrate`` (only with
+``cameras_from_people``: :func:`trophies_graph.graph.selfcal.self_calibrate` on the participants,
+keeping the calibration file's intrinsics), ``solve``, ``report``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from trophies_graph.errors import InputError
+
+__all__ = ["RunOptions", "camera_source", "demo_data", "run_take"]
+
+#: The vendored two-person demo (Pose2Sim's Demo_MultiPerson: 4 cameras × 100 frames, 60 fps).
+DEMO_DIR = Path(__file__).resolve().parents[1] / "data" / "pose2sim_multiperson"
+
+
+def demo_data() -> dict:
+    """Paths of the vendored two-person demo: ``videos`` (4 mp4) and ``calibration`` (Qualisys)."""
+    videos = [DEMO_DIR / f"cam0{i}.mp4" for i in range(1, 5)]
+    missing = [str(p) for p in videos + [DEMO_DIR / "Calib.qca.txt"] if not p.is_file()]
+    if missing:
+        raise InputError(f"the vendored multi-person demo is incomplete (missing {', '.join(missing)}); "
+                         "reinstall the package")
+    return {"videos": videos, "calibration": DEMO_DIR / "Calib.qca.txt"}
+
+
+@dataclass
+class RunOptions:
+    """How :func:`run_take` runs.
+
+    - ``detector``: a name of :data:`trophies_graph.detect.DETECTORS` or a callable returning a
+      detector; ``detector_options`` go to its constructor.
+    - ``fit``: video vs calibrated image size (``exact`` or ``letterbox``); ``frames``: None, a
+      slice or video frame indices; ``camera_names``: default the video file stems.
+    - ``max_people``: at most this many participants (the most observed; others are listed in the
+      report's warnings); None: every participant found.
+    - ``cameras_from_people``: keep only the calibration's intrinsics and estimate the camera poses,
+      floor and scale from the participants.
+    - ``model``: body model name or file (:func:`trophies_graph.body.load_model`); ``sigma_px``:
+      the detector's keypoint noise (px) for the solve; ``max_iterations`` of the solve.
+    - ``people_options``: keywords of :func:`~trophies_graph.detect.people.find_people`.
+    - ``mask_stride``: pixels per person-mask cell; ``progress``: bars on stderr; ``figure``:
+      write ``report.png``.
+    """
+
+    detector: object = "mediapipe-multi"
+    detector_options: dict = field(default_factory=dict)
+    fit: str = "exact"
+    frames: object = None
+    camera_names: Sequence[str] | None = None
+    max_people: int | None = None
+    cameras_from_people: bool = False
+    model: str = "builtin"
+    sigma_px: float = 5.0
+    max_iterations: int = 30
+    people_options: dict = field(default_factory=dict)
+    mask_stride: int = 8
+    progress: bool = True
+    figure: bool = True
+
+
+def camera_source(session, requested: str | None = None) -> str:
+    """The camera pose source to solve ``session`` with: ``requested`` if every camera has it;
+    else the one source every camera has. Raises :class:`InputError` listing the sources when
+    there are none, several (choose with ``--camera-source``), or ``requested`` is missing."""
+    per_cam = {c.name: c.pose_sources for c in session.cameras}
+    common = [s for s in session.cameras[0].pose_sources if all(s in v for v in per_cam.values())]
+    listing = "; ".join(f"{n}: {', '.join(v) or 'none'}" for n, v in per_cam.items())
+    if requested is not None:
+        if requested not in common:
+            raise InputError(f"camera pose source {requested!r} is not on every camera of the session "
+                             f"(sources per camera — {listing})")
+        return requested
+    if not common:
+        raise InputError(f"the session's cameras share no pose source (sources per camera — {listing}); "
+                         "import or detect with a calibration, or self-calibrate from the people "
+                         "(trophies-graph run --cameras-from-people)")
+    if len(common) > 1:
+        raise InputError(f"the session has several camera pose sources ({', '.join(common)}): choose one with "
+                         f"--camera-source (camera_source=...)")
+    return common[0]
+
+
+class _Stages:
+    """Wall time per stage, and one progress bar per stage on stderr."""
+
+    def __init__(self, progress: bool):
+        self.progress = progress
+        self.wall: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+
+    def run(self, name: str, fn, *args, **kwargs):
+        from tqdm import tqdm
+
+        t0 = time.perf_counter()
+        with tqdm(total=1, desc=name, unit="stage", disable=not self.progress, file=sys.stderr,
+                  dynamic_ncols=True, bar_format="{desc}: {bar} {elapsed}") as bar:
+            out = fn(*args, **kwargs)
+            bar.update(1)
+        self.wall[name] = time.perf_counter() - t0
+        return out
+
+    def total(self) -> float:
+        return time.perf_counter() - self._t0
+
+
+def _detector_options(options: RunOptions) -> dict:
+    opts = dict(options.detector_options or {})
+    if options.detector == "mediapipe-multi" and options.max_people is not None:
+        opts.setdefault("max_people", max(4, int(options.max_people) + 2))  # room to see bystanders
+    return opts
+
+
+def _selfcal_session(session, model, progress: bool):
+    """The session with the people's cameras (source ``selfcal``) and the self-calibration."""
+    from trophies_graph.graph.selfcal import SOURCE, calibrated_session, self_calibrate
+
+    sc = self_calibrate(session, model, progress=progress)
+    return calibrated_session(session, sc.w_T_c, source=SOURCE), sc
+
+
+def run_take(videos: Sequence, calibration, out_dir, options: RunOptions | None = None) -> dict:
+    """Run one take (module docstring) and return its report (the dict written to
+    ``report.json``, :func:`trophies_graph.pipeline.report.build_report`)."""
+    from trophies_graph.body import load_model
+    from trophies_graph.detect.frontend import run_detectors, session_from_detections
+    from trophies_graph.graph.builder import ProblemConfig
+    from trophies_graph.pipeline.report import build_report, report_figure, write_json
+    from trophies_graph.solvers.batch import SolverConfig, solve
+
+    opts = options or RunOptions()
+    if calibration is None:
+        raise InputError("run: a calibration file is required (--calibration): the people are matched across "
+                         "views by the cameras' geometry (with --cameras-from-people only its intrinsics are used)")
+    if opts.max_people is not None and (not isinstance(opts.max_people, (int, np.integer)) or opts.max_people < 1):
+        raise InputError(f"max_people (--max-people): a positive integer, got {opts.max_people!r}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    model = load_model(opts.model)
+    st = _Stages(opts.progress)
+
+    t0 = time.perf_counter()
+    raw = run_detectors(videos, opts.detector, calibration, camera_names=opts.camera_names, frames=opts.frames,
+                        fit=opts.fit, mask_stride=opts.mask_stride, progress=opts.progress,
+                        detector_options=_detector_options(opts), save_to=out / "detections.npz")
+    st.wall["detect"] = time.perf_counter() - t0
+
+    popts = dict(opts.people_options or {})
+    popts.setdefault("fps", raw.fps)
+    popts.setdefault("max_people", opts.max_people)
+    selfcal = None
+    if opts.cameras_from_people:
+        from trophies_graph.pipeline.uncalibrated import associate_uncalibrated
+
+        session, people = st.run("associate (no camera poses)", associate_uncalibrated, raw, popts)
+        session, selfcal = st.run("self_calibrate", _selfcal_session, session, model, False)
+        st.wall["self_calibrate"] = st.wall.pop("self_calibrate")
+        raw = dataclasses.replace(raw, cameras=session.cameras)
+        session, people = st.run("associate", session_from_detections, raw, "people", people_options=popts)
+    else:
+        session, people = st.run("associate", session_from_detections, raw, "people", people_options=popts)
+    if not session.people or people is None or people.n_people == 0:
+        warn = "; ".join(people.warnings) if people is not None else ""
+        raise InputError(f"{out / 'detections.npz'}: nobody is seen consistently by two or more cameras, so there "
+                         f"is no one to reconstruct ({warn or 'no participant'}); the detections are saved there")
+    session.save(out / "session")
+    src = camera_source(session)
+    frozen = not opts.cameras_from_people
+    cfg = SolverConfig(ProblemConfig(cameras="frozen" if frozen else "variable", camera_source=src,
+                                     sigma_px=float(opts.sigma_px)),
+                       max_iterations=int(opts.max_iterations), progress=False, refine_cameras=not frozen)
+    res = st.run("solve", solve, session, model, cfg)
+    res.estimate.save(out / "estimate.npz")
+
+    def report():
+        rep = build_report(session, res.estimate, model, raw, people, wall_s=dict(st.wall), selfcal=selfcal,
+                           calibration=calibration, solve=res)
+        if opts.figure:
+            report_figure(out / "report.png", session, res.estimate, model, raw, people)
+        return rep
+
+    rep = st.run("report", report)
+    rep["wall_s"] = {**st.wall, "total": st.total()}
+    rep["outputs"] = {k: str(out / v) for k, v in (("detections", "detections.npz"), ("session", "session"),
+                                                    ("estimate", "estimate.npz"), ("report", "report.json"))}
+    if opts.figure:
+        rep["outputs"]["figure"] = str(out / "report.png")
+    write_json(out / "report.json", rep)
+    return rep
