@@ -39,7 +39,8 @@ __all__ = ["DETECTORS", "DetectionResult", "RawDetections", "detect_videos", "de
 
 #: Detector name → "module:class" (imported only when used; optional packages stay optional).
 DETECTORS = {"mediapipe": "trophies_graph.detect.mediapipe_pose:MediaPipePose",
-             "mediapipe-multi": "trophies_graph.detect.mediapipe_multi:MediaPipeMultiPose"}
+             "mediapipe-multi": "trophies_graph.detect.mediapipe_multi:MediaPipeMultiPose",
+             "onnx": "trophies_graph.detect.onnx_topdown:OnnxPoseDetector"}
 
 
 @dataclass

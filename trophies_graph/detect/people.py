@@ -28,12 +28,19 @@ detection's box (C, T, P, 4). World z up, metres; ``fps`` frames per second.
    the median pixel distance of j's keypoints to h's triangulated keypoints projected into the
    view (at t, or the nearest frame with points within ``near_frames``); the assignment of least
    total cost (each detection to one participant) keeps the pairs under ``assign_px`` (default
-   the association's ``threshold_px``). This also
+   half the association's ``threshold_px``) whose cost is below ``ambiguity`` × the detection's
+   cost for the next participant (a detection that fits two people about equally — a mixture of
+   both, or one hidden behind the other — is nobody's).
+5. **Outlier keypoints**: a keypoint more than half ``threshold_px`` from the point that the
+   other views triangulate (at least two of them agreeing) is dropped from the participant's
+   detection (a limb of the other person, a guess behind an occluder) — unless
+   ``drop_outliers`` is off. This also
    gives a participant the views where no consistent pair seeded a hypothesis.
-5. **Ids**: ``p0, p1, …`` by first appearance (ties: more frames first); at most ``max_people``
+6. **Ids**: ``p0, p1, …`` by first appearance (ties: more frames first); at most ``max_people``
    participants (the most observed; the others are listed with a warning).
-6. **Bystanders**: the detections (≥ ``min_keypoints`` keypoints with confidence ≥
-   ``min_confidence``) no participant took, linked per camera over frames by box overlap into
+7. **Bystanders**: the detections (≥ ``min_keypoints`` keypoints with confidence ≥
+   ``min_confidence``) no participant took and whose box does not overlap a participant's
+   projected box (IoU < 0.3: those are the participant's unusable detections), linked per camera over frames by box overlap into
    2D tracks: ``{"camera", "frames", "box"}`` (box: the median [u_min, v_min, u_max, v_max] px),
    plus ``reason`` and, for a multi-view person outside the capture volume, ``seen_by``.
 """
@@ -153,7 +160,8 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
                 min_confidence: float = 0.3, threshold_px: float = 60.0, min_keypoints: int = 5,
                 max_speed: float = 3.0, jump_margin: float = 0.25, same_person_m: float = 0.3,
                 max_gap_s: float = 1.0, min_frames: int = 5, volume_views: int | None = None,
-                assign_px: float | None = None, near_frames: int = 3, association_options: dict | None = None) -> People:
+                assign_px: float | None = None, ambiguity: float = 0.7, near_frames: int = 3,
+                drop_outliers: bool = True, association_options: dict | None = None) -> People:
     """The participants and the bystanders of ``detections`` (module docstring).
 
     ``detections``: an ``OpenPoseDetections`` (or (C, T, P, K, 3) keypoints) in calibrated
@@ -327,7 +335,7 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
     # 4. fill views from unassigned detections
     used = np.zeros((C, T, P), bool)
     if people is not None and people.n_people:
-        tau = threshold_px if assign_px is None else assign_px
+        tau = 0.5 * threshold_px if assign_px is None else assign_px
         perm = mirror_permutation(layout) if layout is not None else None
         filled = flipped = 0
 
@@ -340,19 +348,26 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
             people, n = unmirror(people)
             flipped += n
             people = _retriangulate(people, intr, w_T_c, 0.5 * threshold_px, min_confidence)
-            people, n = _assign_views(people, kp, seen, real, intr, w_T_c, tau, near_frames, min_keypoints)
+            people, n = _assign_views(people, kp, seen, real, intr, w_T_c, tau, near_frames, min_keypoints, ambiguity,
+                                      perm)
             filled += n
         people, n = unmirror(people)
         flipped += n
-        people = _retriangulate(people, intr, w_T_c, 0.5 * threshold_px, min_confidence)
+        people, dropped = _retriangulate(people, intr, w_T_c, 0.5 * threshold_px, min_confidence, True) \
+            if drop_outliers else (_retriangulate(people, intr, w_T_c, 0.5 * threshold_px, min_confidence), 0)
         for c in range(C):
             for h in range(people.n_people):
                 for t in np.flatnonzero(people.keypoint_index[c, :, h].max(-1) >= 0):
                     used[c, t, np.unique(people.keypoint_index[c, t, h][people.keypoint_index[c, t, h] >= 0])] = True
+                ts = np.flatnonzero(people.index[c, :, h] >= 0)
+                used[c, ts, people.index[c, ts, h]] = True
+        # near a participant but nobody's (ambiguous): not a bystander either
+        near = _near_participants(people, boxes, real & ~used, intr, w_T_c)
     else:
-        filled = flipped = 0
-    # 6. bystanders: what nobody took
-    bystander = real & ~used
+        filled = flipped = dropped = 0
+        near = np.zeros((C, T, P), bool)
+    # 7. bystanders: what nobody took and no participant is near
+    bystander = real & ~used & ~near
     reason = {}
     for h in outside + over:
         for c in range(C):
@@ -374,7 +389,8 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
             if not (people.index[c] >= 0).any():
                 warnings.append(f"camera {names[c]!r} never sees a participant"
                                 + (" (no detection at all)" if not real[c].any() else ""))
-    info = {"tracks": assoc.n_people, "tracklets": len(pieces), "links": len(nxt), "views_reassigned": int(filled), "views_mirrored": int(flipped) if people is not None else 0,
+    info = {"tracks": assoc.n_people, "ambiguous_detections": int(near.sum()), "tracklets": len(pieces), "links": len(nxt), "views_reassigned": int(filled), "views_mirrored": int(flipped),
+            "outlier_keypoints_dropped": int(dropped),
             "candidates": info_people, "kept": [int(h) for h in keep], "outside_volume": [int(h) for h in outside],
             "volume_views": vv}
     return People(people, ids, bystanders, bystander, warnings, info)
@@ -444,19 +460,33 @@ def triangulate_robust(uv, conf, intrinsics, w_T_c, *, threshold_px: float = 30.
     return X, inl, np.where(obs, e, np.nan)
 
 
-def _retriangulate(people, intr, w_T_c, tau, min_confidence):
+def _retriangulate(people, intr, w_T_c, tau, min_confidence, drop_outliers: bool = False):
     """The participants' points from their assigned keypoints (:func:`triangulate_robust`) and
-    each view's median error against them."""
+    each view's median error against them; ``drop_outliers``: keypoints farther than ``tau``
+    from a point that two other views agree on are removed (uv NaN, conf 0)."""
     from trophies_graph.graph.association import _nanmedian
 
     pts = np.full(people.points.shape, np.nan)
     verr = np.full(people.view_error_px.shape, np.nan)
+    dropped = 0
     for h in range(people.n_people):
-        X, _, e = triangulate_robust(people.uv[:, :, h], people.conf[:, :, h], intr, w_T_c, threshold_px=tau,
-                                     min_confidence=min_confidence)
+        X, inl, e = triangulate_robust(people.uv[:, :, h], people.conf[:, :, h], intr, w_T_c, threshold_px=tau,
+                                       min_confidence=min_confidence)
         pts[:, h] = X
+        if drop_outliers:
+            others = inl.sum(0)[None] - inl                                   # inliers among the other views
+            bad = np.isfinite(e) & (e >= tau) & (others >= 2)
+            if bad.any():
+                uv, conf, kidx = people.uv.copy(), people.conf.copy(), people.keypoint_index.copy()
+                uv[:, :, h][bad] = np.nan
+                conf[:, :, h][bad] = 0.0
+                kidx[:, :, h][bad] = -1
+                people = dataclasses.replace(people, uv=uv, conf=conf, keypoint_index=kidx)
+                dropped += int(bad.sum())
+                e = np.where(bad, np.nan, e)
         verr[:, :, h] = np.where(people.index[:, :, h] >= 0, _nanmedian(e, 2), np.nan)
-    return dataclasses.replace(people, points=pts, view_error_px=verr)
+    people = dataclasses.replace(people, points=pts, view_error_px=verr)
+    return (people, dropped) if drop_outliers else people
 
 
 def mirror_permutation(layout: str) -> np.ndarray:
@@ -512,12 +542,15 @@ def _fix_mirrored(people, perm, intr, w_T_c, tau, min_confidence, min_keypoints)
     return dataclasses.replace(people, uv=uv, conf=conf, keypoint_index=kidx), n
 
 
-def _assign_views(people, kp, seen, real, intr, w_T_c, tau, near_frames, min_keypoints):
+def _assign_views(people, kp, seen, real, intr, w_T_c, tau, near_frames, min_keypoints, ambiguity: float = 0.7,
+                  perm=None):
     """Every view's detections given to the participants by one assignment per camera and frame
     (module docstring, step 4): cost = median pixel error of the detection's keypoints against the
     participant's triangulated keypoints projected into the view (at t, else the nearest frame
-    within ``near_frames``), pairs below ``tau`` px, each detection to one participant at most
-    (the Hungarian method on the costs). Returns (association, views changed)."""
+    within ``near_frames``), the smaller of the detection as given and with left and right
+    exchanged (``perm``); pairs below ``tau`` px and below ``ambiguity`` × the detection's cost
+    for the next participant, each detection to one participant at most (the Hungarian method on
+    the costs). Returns (association, views changed)."""
     from scipy.optimize import linear_sum_assignment
 
     from trophies_graph.graph.association import reprojection_errors
@@ -527,6 +560,8 @@ def _assign_views(people, kp, seen, real, intr, w_T_c, tau, near_frames, min_key
     index, kidx = people.index.copy(), people.keypoint_index.copy()
     uv, conf = people.uv.copy(), people.conf.copy()
     has_pts = np.isfinite(people.points).all(-1).sum(-1) >= min_keypoints      # (T, H)
+    variants = [np.arange(K)] + ([np.asarray(perm)] if perm is not None and (np.asarray(perm) != np.arange(K)).any()
+                                 else [])
     changed = 0
     for t in range(T):
         src = np.full(H, -1)
@@ -542,35 +577,68 @@ def _assign_views(people, kp, seen, real, intr, w_T_c, tau, near_frames, min_key
         for c in range(C):
             js = np.flatnonzero(real[c, t])
             cost = np.full((len(hs), max(len(js), 1)), np.inf)
+            flip = np.zeros(cost.shape, dtype=int)
             for a, h in enumerate(hs):
                 if not len(js):
                     break
-                e = reprojection_errors(intr[c], w_T_c[c], people.points[src[h], h][None], kp[c, t, js, :, :2])
-                e = np.where(seen[c, t, js], e, np.nan)                         # (n, K)
-                for b in range(len(js)):
-                    ok = np.isfinite(e[b])
-                    if ok.sum() >= min_keypoints:
-                        cost[a, b] = np.median(e[b][ok])
+                for v, order in enumerate(variants):
+                    e = reprojection_errors(intr[c], w_T_c[c], people.points[src[h], h][None],
+                                            kp[c, t, js][:, order, :2])
+                    e = np.where(seen[c, t, js][:, order], e, np.nan)             # (n, K)
+                    for b in range(len(js)):
+                        ok = np.isfinite(e[b])
+                        if ok.sum() >= min_keypoints:
+                            m = float(np.median(e[b][ok]))
+                            if m < cost[a, b]:
+                                cost[a, b], flip[a, b] = m, v
             pick = {}
             if len(js) and np.isfinite(cost).any():
-                big = 1e6
-                rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
-                pick = {int(hs[r]): int(js[q]) for r, q in zip(rows, cols) if cost[r, q] < tau}
+                rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
+                # a detection that fits another participant nearly as well is ambiguous (a mixture of
+                # two people, or one hidden behind the other): nobody takes it
+                second = np.array([np.sort(cost[:, q])[1] if len(hs) > 1 else np.inf for q in range(cost.shape[1])])
+                pick = {int(hs[r]): (int(js[q]), int(flip[r, q])) for r, q in zip(rows, cols)
+                        if cost[r, q] < tau and cost[r, q] < ambiguity * second[q]}
             for h in hs:
-                d = pick.get(int(h), -1)
-                if d == index[c, t, h]:
+                d, v = pick.get(int(h), (-1, 0))
+                if d == index[c, t, h] and v == 0:
                     continue
                 changed += 1
                 index[c, t, h] = d
                 if d < 0:
                     kidx[c, t, h], uv[c, t, h], conf[c, t, h] = -1, np.nan, 0.0
                     continue
-                ok = np.isfinite(kp[c, t, d, :, :2]).all(-1) & (np.nan_to_num(kp[c, t, d, :, 2]) > 0)
+                order = variants[v]
+                z = kp[c, t, d][order]
+                ok = np.isfinite(z[:, :2]).all(-1) & (np.nan_to_num(z[:, 2]) > 0)
                 kidx[c, t, h] = np.where(ok, d, -1)
-                uv[c, t, h] = np.where(ok[:, None], kp[c, t, d, :, :2], np.nan)
-                conf[c, t, h] = np.where(ok, np.nan_to_num(kp[c, t, d, :, 2]), 0.0)
+                uv[c, t, h] = np.where(ok[:, None], z[:, :2], np.nan)
+                conf[c, t, h] = np.where(ok, np.nan_to_num(z[:, 2]), 0.0)
     present = (index >= 0).any(0)
     return dataclasses.replace(people, index=index, keypoint_index=kidx, uv=uv, conf=conf, present=present), changed
+
+
+def _near_participants(people, boxes, cand, intr, w_T_c, min_iou: float = 0.3) -> np.ndarray:
+    """(C, T, P) bool: candidate detections ``cand`` whose box overlaps (IoU ≥ ``min_iou``)
+    the box of some participant's projected points at that frame — a participant's detection
+    too poor to use, not a bystander."""
+    from trophies_graph.camera import project
+
+    out = np.zeros(cand.shape, bool)
+    for c, t, j in zip(*np.nonzero(cand)):
+        for h in range(people.n_people):
+            X = people.points[t, h]
+            ok = np.isfinite(X).all(-1)
+            if ok.sum() < 3:
+                continue
+            pr = project(intr[c], w_T_c[c], X[ok])
+            q = pr.uv[pr.valid]
+            if len(q) < 3:
+                continue
+            if _iou(np.r_[q.min(0), q.max(0)], boxes[c, t, j]) >= min_iou:
+                out[c, t, j] = True
+                break
+    return out
 
 
 def _iou(a, b) -> float:

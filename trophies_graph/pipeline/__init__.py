@@ -8,6 +8,6 @@
   (``report.png``).
 """
 
-from trophies_graph.pipeline.run import RunOptions, camera_source, demo_data, run_take
+from trophies_graph.pipeline.run import RunOptions, camera_source, demo_data, run_detections, run_take
 
-__all__ = ["RunOptions", "camera_source", "demo_data", "run_take"]
+__all__ = ["RunOptions", "camera_source", "demo_data", "run_detections", "run_take"]

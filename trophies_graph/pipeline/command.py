@@ -11,7 +11,10 @@ def _cmd(args) -> None:
     from trophies_graph.detect.command import parse_frames
     from trophies_graph.pipeline.run import RunOptions, run_take
 
-    opts = RunOptions(detector=args.detector, fit=args.fit, frames=parse_frames(args.frames), camera_names=args.names,
+    detector, dopts = args.detector, {}
+    if args.onnx_model:
+        detector, dopts = "onnx", {"model": args.onnx_model, "layout": args.onnx_layout}
+    opts = RunOptions(detector=detector, detector_options=dopts, fit=args.fit, frames=parse_frames(args.frames), camera_names=args.names,
                       max_people=args.max_people, cameras_from_people=args.cameras_from_people, model=args.model,
                       sigma_px=args.sigma_px, progress=not args.no_progress, figure=not args.no_figure)
     rep = run_take(args.videos, args.calibration, args.out, opts)
@@ -46,6 +49,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--max-people", type=int, metavar="N", help="reconstruct at most N participants")
     p.add_argument("--frames", metavar="START:STOP[:STEP]", help="video frames to read (default all)")
     p.add_argument("--detector", choices=list(DETECTORS), default="mediapipe-multi")
+    p.add_argument("--onnx-model", metavar="FILE",
+                   help="a top-down keypoint model (RTMPose / ViTPose ONNX) on MediaPipe's person boxes (extra 'onnx')")
+    p.add_argument("--onnx-layout", default="coco17", help="keypoint layout of --onnx-model (coco17, halpe26, ...)")
     p.add_argument("--names", nargs="+", metavar="NAME", help="camera names (default the video file names)")
     p.add_argument("--model", default="builtin", help="body model: builtin, anny, or a SMPL/SMPL-X file")
     p.add_argument("--sigma-px", type=float, default=5.0, help="keypoint noise of the detector (px)")

@@ -11,7 +11,10 @@ estimate's camera (:func:`trophies_graph.detect.pipeline.reprojection_errors`). 
 - ``assigned_fraction``: of the detections whose confidence (mean over its keypoints, 0 for a
   missing keypoint) is ≥ :data:`MIN_CONFIDENCE` and that are not reported as bystanders, the
   fraction assigned to a reconstructed person whose reprojection lies within
-  :data:`ASSIGNED_PX` of the detection (median over the detection's confident keypoints);
+  :data:`ASSIGNED_PX` of the detection's median keypoint: the coordinate-wise median of the
+  detection's confident keypoints against the same median of the person's reprojected
+  keypoints (the right person, where it is); ``assigned_fraction_keypoints`` is the stricter
+  figure, the median over those keypoints of each one's reprojection error ≤ :data:`ASSIGNED_PX`;
 - ``bystander_fraction``: of all detections with confidence ≥ :data:`MIN_CONFIDENCE`, the
   fraction reported as bystanders; ``bystanders``: list of {camera, frames, box, reason, …};
 - ``wall_s``: seconds per stage (and ``total``);
@@ -110,14 +113,22 @@ def build_report(session, estimate, model, raw, people, *, wall_s: dict, selfcal
     byst = people.bystander_detections & eligible
     rest = eligible & ~byst
     good = np.zeros_like(rest)
+    good_kp = np.zeros_like(rest)
+    proj = _projections(session, estimate, model)                             # (C, T, H, K, 2)
     for c in range(C):
         for t in range(T):
             for h in range(H):
                 j = index[c, t, h]
                 if j < 0 or not rest[c, t, j]:
                     continue
+                z = dets.keypoints[c, t, j]
+                ok = (np.nan_to_num(z[:, 2]) >= MIN_CONFIDENCE) & np.isfinite(proj[c, t, h]).all(-1)
+                if ok.sum() == 0:
+                    continue
+                d = np.linalg.norm(np.median(z[ok, :2], axis=0) - np.median(proj[c, t, h][ok], axis=0))
+                good[c, t, j] = d <= ASSIGNED_PX
                 e = err[c, t, h][use[c, t, h]]
-                good[c, t, j] = e.size > 0 and float(np.median(e)) <= ASSIGNED_PX
+                good_kp[c, t, j] = e.size > 0 and float(np.median(e)) <= ASSIGNED_PX
     n_el, n_rest = int(eligible.sum()), int(rest.sum())
     rep = {
         "people": list(session.people),
@@ -125,6 +136,7 @@ def build_report(session, estimate, model, raw, people, *, wall_s: dict, selfcal
         "cameras": list(session.camera_names),
         "per_person": per_person,
         "assigned_fraction": float(good.sum() / n_rest) if n_rest else None,
+        "assigned_fraction_keypoints": float(good_kp.sum() / n_rest) if n_rest else None,
         "bystander_fraction": float(byst.sum() / n_el) if n_el else None,
         "bystanders": people.bystanders,
         "wall_s": dict(wall_s),
@@ -166,12 +178,27 @@ def compare_cameras(estimate, calibration, names) -> dict:
     ref = np.asarray(cal.w_T_c)
     S = align_cameras(ours, ref, with_scale=True)
     R = S.R @ ours[:, :3, :3]
-    rot = np.array([rotation_angle_deg(R[i].T @ ref[i, :3, :3]) for i in range(len(names))])
+    rot = np.array([rotation_angle_deg(R[i], ref[i, :3, :3]) for i in range(len(names))])
     cen = np.linalg.norm(S.s * ours[:, :3, 3] @ S.R.T + S.t - ref[:, :3, 3], axis=1)
     return {"rotation_err_deg": {n: float(r) for n, r in zip(names, rot)},
             "centre_err_cm": {n: float(100 * c) for n, c in zip(names, cen)},
             "max_rotation_err_deg": float(rot.max()), "max_centre_err_cm": float(100 * cen.max()),
             "sim3_scale": float(S.s)}
+
+
+def _projections(session, estimate, model) -> np.ndarray:
+    """(C, T, H, K, 2) the solved bodies' keypoints projected into every camera (NaN behind)."""
+    from trophies_graph.body.projection import project_body
+
+    intr = [c.intrinsics for c in session.cameras]
+    out = np.full(session.uv.shape, np.nan)
+    for h, pid in enumerate(session.people):
+        p = estimate.person(pid)
+        bp = project_body(model, p.w_T_root, p.theta, p.betas, session.layout, intr, estimate.w_T_c[0],
+                          jacobians=False)
+        uv = np.transpose(bp.uv, (1, 0, 2, 3))
+        out[:, :, h] = np.where(np.transpose(bp.valid, (1, 0, 2))[..., None], uv, np.nan)
+    return out
 
 
 def _frame_to_show(people) -> int:

@@ -32,7 +32,7 @@ import numpy as np
 
 from trophies_graph.errors import InputError
 
-__all__ = ["RunOptions", "camera_source", "demo_data", "run_take"]
+__all__ = ["RunOptions", "camera_source", "demo_data", "run_detections", "run_take"]
 
 #: The vendored two-person demo (Pose2Sim's Demo_MultiPerson: 4 cameras × 100 frames, 60 fps).
 DEMO_DIR = Path(__file__).resolve().parents[1] / "data" / "pose2sim_multiperson"
@@ -146,28 +146,46 @@ def _selfcal_session(session, model, progress: bool):
 def run_take(videos: Sequence, calibration, out_dir, options: RunOptions | None = None) -> dict:
     """Run one take (module docstring) and return its report (the dict written to
     ``report.json``, :func:`trophies_graph.pipeline.report.build_report`)."""
-    from trophies_graph.body import load_model
-    from trophies_graph.detect.frontend import run_detectors, session_from_detections
-    from trophies_graph.graph.builder import ProblemConfig
-    from trophies_graph.pipeline.report import build_report, report_figure, write_json
-    from trophies_graph.solvers.batch import SolverConfig, solve
+    from trophies_graph.detect.frontend import run_detectors
 
     opts = options or RunOptions()
     if calibration is None:
         raise InputError("run: a calibration file is required (--calibration): the people are matched across "
                          "views by the cameras' geometry (with --cameras-from-people only its intrinsics are used)")
-    if opts.max_people is not None and (not isinstance(opts.max_people, (int, np.integer)) or opts.max_people < 1):
-        raise InputError(f"max_people (--max-people): a positive integer, got {opts.max_people!r}")
+    _check_max_people(opts.max_people)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    model = load_model(opts.model)
-    st = _Stages(opts.progress)
-
     t0 = time.perf_counter()
     raw = run_detectors(videos, opts.detector, calibration, camera_names=opts.camera_names, frames=opts.frames,
                         fit=opts.fit, mask_stride=opts.mask_stride, progress=opts.progress,
                         detector_options=_detector_options(opts), save_to=out / "detections.npz")
-    st.wall["detect"] = time.perf_counter() - t0
+    return run_detections(raw, calibration, out, opts, detect_s=time.perf_counter() - t0)
+
+
+def _check_max_people(n) -> None:
+    if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
+        raise InputError(f"max_people (--max-people): a positive integer, got {n!r}")
+
+
+def run_detections(raw, calibration, out_dir, options: RunOptions | None = None, detect_s: float = 0.0) -> dict:
+    """The stages after detection (associate, self-calibrate, solve, report) on
+    :class:`~trophies_graph.detect.frontend.RawDetections` — from :func:`run_take`, or from
+    detections made elsewhere (e.g. OpenPose JSON through
+    :func:`~trophies_graph.detect.frontend.raw_from_openpose`)."""
+    from trophies_graph.body import load_model
+    from trophies_graph.detect.frontend import session_from_detections
+    from trophies_graph.graph.builder import ProblemConfig
+    from trophies_graph.pipeline.report import build_report, report_figure, write_json
+    from trophies_graph.solvers.batch import SolverConfig, solve
+
+    opts = options or RunOptions()
+    _check_max_people(opts.max_people)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    model = load_model(opts.model)
+    st = _Stages(opts.progress)
+    st._t0 -= detect_s
+    st.wall["detect"] = float(detect_s)
 
     popts = dict(opts.people_options or {})
     popts.setdefault("fps", raw.fps)
@@ -176,13 +194,10 @@ def run_take(videos: Sequence, calibration, out_dir, options: RunOptions | None 
     if opts.cameras_from_people:
         from trophies_graph.pipeline.uncalibrated import associate_uncalibrated
 
-        session, people = st.run("associate (no camera poses)", associate_uncalibrated, raw, popts)
-        session, selfcal = st.run("self_calibrate", _selfcal_session, session, model, False)
-        st.wall["self_calibrate"] = st.wall.pop("self_calibrate")
-        raw = dataclasses.replace(raw, cameras=session.cameras)
-        session, people = st.run("associate", session_from_detections, raw, "people", people_options=popts)
-    else:
-        session, people = st.run("associate", session_from_detections, raw, "people", people_options=popts)
+        first, _ = st.run("associate (no camera poses)", associate_uncalibrated, raw)
+        _, selfcal = st.run("self_calibrate", _selfcal_session, first, model, False)
+        raw = dataclasses.replace(raw, cameras=_with_poses(raw.cameras, selfcal.w_T_c))
+    session, people = st.run("associate", session_from_detections, raw, "people", people_options=popts)
     if not session.people or people is None or people.n_people == 0:
         warn = "; ".join(people.warnings) if people is not None else ""
         raise InputError(f"{out / 'detections.npz'}: nobody is seen consistently by two or more cameras, so there "
@@ -211,3 +226,11 @@ def run_take(videos: Sequence, calibration, out_dir, options: RunOptions | None 
         rep["outputs"]["figure"] = str(out / "report.png")
     write_json(out / "report.json", rep)
     return rep
+
+
+def _with_poses(cameras, w_T_c, source: str = "selfcal", sigma=(0.05, 0.1)):
+    """The cameras with ``w_T_c`` (C, 4, 4) as their only pose source ``source`` (metric, σ rad / m)."""
+    from trophies_graph.session import CameraPoses
+
+    return tuple(dataclasses.replace(c, poses=(CameraPoses(source, np.asarray(w_T_c[i]), sigma[0], sigma[1]),))
+                 for i, c in enumerate(cameras))

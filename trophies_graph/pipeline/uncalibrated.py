@@ -1,0 +1,212 @@
+"""Who is who across views when only the intrinsics are known (``run --cameras-from-people``).
+
+Without camera poses the people cannot be matched by triangulation, so they are matched by the
+epipolar geometry they imply:
+
+1. **2D tracks per camera**: each detection joins the track whose last detection (within
+   ``max_gap`` frames) has its keypoints closest — median distance over the confident keypoints
+   both have, under ``link_fraction`` of the box height.
+2. **Track pairs across cameras**: for every two tracks a (camera i) and b (camera j), the
+   keypoints both see in the same frames are correspondences of one moving 3D point set, so if
+   a and b are one person they satisfy one essential matrix (normalised coordinates, the
+   intrinsics' undistortion). RANSAC (``cv2.findEssentialMat``, threshold ``threshold_px`` / f)
+   counts the inliers (≥ ``min_inliers`` to count at all). Noise and a shallow calibration object
+   keep the right pair's inlier ratio low, but it has clearly more inliers than a wrong pair.
+3. **Identities**: a pair is a strong match when each track is the other's best in its camera,
+   by a factor ``margin`` over the second best; strong matches are joined, most inliers first,
+   into groups that never hold two tracks of one camera at the same frame. Every other track
+   (e.g. a person's track broken in two in one camera) joins the group with which it shares the
+   most inliers, by the same margin. Groups seen by ≥ 2 cameras are the people the
+   self-calibration uses.
+
+The result is a session (one person per group, the calibration's intrinsics, no poses used)
+that :func:`trophies_graph.graph.selfcal.self_calibrate` takes; with the cameras it returns, the
+calibrated association (:func:`trophies_graph.detect.people.find_people`) then runs as usual.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from trophies_graph.errors import InputError
+
+__all__ = ["associate_uncalibrated", "tracks_2d"]
+
+
+def tracks_2d(keypoints: np.ndarray, min_confidence: float = 0.5, link_fraction: float = 0.3,
+              max_gap: int = 5, min_keypoints: int = 5) -> np.ndarray:
+    """(C, T, P) int: 2D track id of each detection per camera (−1 = no detection); ids are
+    unique over cameras. ``keypoints`` (C, T, P, K, 3)."""
+    C, T, P, K, _ = keypoints.shape
+    uv = keypoints[..., :2]
+    conf = np.nan_to_num(keypoints[..., 2], nan=0.0)
+    good = np.isfinite(uv).all(-1) & (conf >= min_confidence)
+    out = np.full((C, T, P), -1)
+    nid = 0
+    for c in range(C):
+        last = {}                                           # track id → (t, uv, good, height)
+        for t in range(T):
+            js = [j for j in range(P) if good[c, t, j].sum() >= min_keypoints]
+            cand = []
+            for j in js:
+                p = uv[c, t, j][good[c, t, j]]
+                height = max(float(p[:, 1].max() - p[:, 1].min()), 1.0)
+                for tid, (tt, u2, g2, h2) in last.items():
+                    if t - tt > max_gap:
+                        continue
+                    both = good[c, t, j] & g2
+                    if both.sum() < min_keypoints:
+                        continue
+                    d = float(np.median(np.linalg.norm(uv[c, t, j][both] - u2[both], axis=-1)))
+                    if d < link_fraction * max(height, h2) * (t - tt):
+                        cand.append((d, j, tid, height))
+            taken_j, taken_t = set(), set()
+            for d, j, tid, height in sorted(cand):
+                if j in taken_j or tid in taken_t:
+                    continue
+                out[c, t, j] = tid
+                taken_j.add(j)
+                taken_t.add(tid)
+            for j in js:
+                if j not in taken_j:
+                    out[c, t, j] = nid
+                    nid += 1
+                p = uv[c, t, j][good[c, t, j]]
+                last[int(out[c, t, j])] = (t, uv[c, t, j], good[c, t, j], max(float(p[:, 1].max() - p[:, 1].min()), 1.0))
+    return out
+
+
+def _pair_inliers(xa, xb, threshold: float):
+    """Inliers of one essential matrix between normalised points xa, xb (N, 2)."""
+    import cv2
+
+    if len(xa) < 8:
+        return 0
+    E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=threshold)
+    if E is None or mask is None:
+        return 0
+    return int(mask.sum())
+
+
+def associate_uncalibrated(raw, people_options: dict | None = None, *, min_confidence: float = 0.5,
+                           threshold_px: float = 8.0, min_inliers: int = 60, margin: float = 1.15,
+                           min_frames: int = 10, max_correspondences: int = 3000, seed: int = 0):
+    """(Session, None): the people of ``raw`` (:class:`~trophies_graph.detect.frontend.RawDetections`)
+    matched across views without camera poses (module docstring); the session's cameras carry
+    the intrinsics only (no pose source)."""
+    import dataclasses
+
+    from trophies_graph.camera import undistort_pixels
+    from trophies_graph.detect.people import select_people  # noqa: F401  (same Association layout)
+    from trophies_graph.graph.association import Association
+    from trophies_graph.io.openpose import to_session
+
+    dets = raw.detections
+    kp = dets.keypoints
+    C, T, P, K, _ = kp.shape
+    if C < 2:
+        raise InputError("cameras from people: needs at least 2 cameras")
+    tid = tracks_2d(kp, min_confidence)
+    conf = np.nan_to_num(kp[..., 2], nan=0.0)
+    good = np.isfinite(kp[..., :2]).all(-1) & (conf >= min_confidence)
+    norm = np.full(kp.shape[:-1] + (2,), np.nan)
+    for c, cam in enumerate(raw.cameras):
+        m = good[c]
+        if m.any():
+            und = undistort_pixels(cam.intrinsics, kp[c][..., :2][m])
+            norm[c][m] = und.rays[:, :2] / und.rays[:, 2:]
+    rng = np.random.default_rng(seed)
+    ids = {c: sorted(set(tid[c][tid[c] >= 0].tolist())) for c in range(C)}
+    cam_of = {t_: c for c in range(C) for t_ in ids[c]}
+    frames_of = {}
+    for c in range(C):
+        for t_ in ids[c]:
+            ts, js = np.nonzero(tid[c] == t_)
+            frames_of[t_] = dict(zip(ts.tolist(), js.tolist()))
+    weight: dict[tuple[int, int], int] = {}
+    for i in range(C):
+        f = np.mean([raw.cameras[i].intrinsics.fx, raw.cameras[i].intrinsics.fy])
+        for j in range(i + 1, C):
+            for a in ids[i]:
+                for b in ids[j]:
+                    common = sorted(set(frames_of[a]) & set(frames_of[b]))
+                    if len(common) < min_frames:
+                        continue
+                    xa, xb = [], []
+                    for t in common:
+                        ja, jb = frames_of[a][t], frames_of[b][t]
+                        both = good[i, t, ja] & good[j, t, jb]
+                        xa.append(norm[i, t, ja][both])
+                        xb.append(norm[j, t, jb][both])
+                    xa, xb = np.concatenate(xa), np.concatenate(xb)
+                    if len(xa) < min_inliers:
+                        continue
+                    if len(xa) > max_correspondences:
+                        pick = rng.choice(len(xa), max_correspondences, replace=False)
+                        xa, xb = xa[pick], xb[pick]
+                    n = _pair_inliers(xa, xb, threshold_px / f)
+                    if n >= min_inliers:
+                        weight[(a, b)] = weight[(b, a)] = n
+    # strong edges: each track's best in the other camera, by a margin, both ways
+    def best_in(a, cam):
+        w = sorted(((weight.get((a, b), 0), b) for b in ids[cam]), reverse=True)
+        if not w or w[0][0] == 0:
+            return None
+        if len(w) > 1 and w[0][0] < margin * w[1][0]:
+            return None
+        return w[0][1]
+
+    edges = sorted(((n, a, b) for (a, b), n in weight.items() if a < b and best_in(a, cam_of[b]) == b
+                    and best_in(b, cam_of[a]) == a), reverse=True)
+    group = {t_: {t_} for t_ in cam_of}
+
+    def clash(ga, gb):
+        return any(cam_of[x] == cam_of[y] and set(frames_of[x]) & set(frames_of[y]) for x in ga for y in gb)
+
+    def join(ga, gb):
+        merged = ga | gb
+        for x in merged:
+            group[x] = merged
+
+    for n, a, b in edges:
+        if group[a] is not group[b] and not clash(group[a], group[b]):
+            join(group[a], group[b])
+    # the other tracks join the group they share the most inliers with, by a margin
+    for a in sorted(cam_of, key=lambda x: -len(frames_of[x])):
+        if len(group[a]) > 1:
+            continue
+        cores = {id(g): g for g in group.values() if len(g) > 1}.values()
+        score = sorted(((sum(weight.get((a, b), 0) for b in g), id(g), g) for g in cores if not clash({a}, g)),
+                       key=lambda x: -x[0])
+        if score and score[0][0] >= min_inliers and (len(score) == 1 or score[0][0] >= margin * score[1][0]):
+            join(group[a], score[0][2])
+    groups = []
+    for g in {id(g): g for g in group.values()}.values():
+        if len({cam_of[x] for x in g}) >= 2:
+            groups.append(sorted(g))
+    if not groups:
+        raise InputError("cameras from people: no person could be matched between two cameras by the epipolar "
+                         "geometry (too few shared keypoints); check that the cameras see the same people at the "
+                         "same time, or give a calibration with camera poses")
+    groups.sort(key=lambda g: -sum(len(frames_of[x]) for x in g))
+    H = len(groups)
+    index = np.full((C, T, H), -1)
+    for h, g in enumerate(groups):
+        for x in g:
+            for t, jx in frames_of[x].items():
+                index[cam_of[x], t, h] = jx
+    cc = np.arange(C)[:, None, None]
+    tt = np.arange(T)[None, :, None]
+    sel = kp[cc, tt, np.maximum(index, 0)]                                  # (C, T, H, K, 3)
+    ok = (index >= 0)[..., None] & np.isfinite(sel[..., :2]).all(-1) & (np.nan_to_num(sel[..., 2]) > 0)
+    uv = np.where(ok[..., None], sel[..., :2], np.nan)
+    cf = np.where(ok, np.nan_to_num(sel[..., 2]), 0.0)
+    assoc = Association(index=index, keypoint_index=np.where(ok, index[..., None], -1), uv=uv, conf=cf,
+                        points=np.full((T, H, K, 3), np.nan), view_error_px=np.full((C, T, H), np.nan),
+                        cost=np.where((index >= 0).any(0), 0.0, np.nan), present=(index >= 0).any(0),
+                        merged=np.zeros((C, T, H), int))
+    cameras = tuple(dataclasses.replace(c, poses=()) for c in raw.cameras)
+    session = to_session(dets, cameras, person=assoc, person_id=tuple(f"g{h}" for h in range(H)), fps=raw.fps,
+                         info={"source": raw.detector, "person_policy": "epipolar tracks (no camera poses)",
+                               "epipolar_matches": len(edges), "tracks_2d": len(cam_of)})
+    return session, None
