@@ -71,6 +71,9 @@ for _n in CANONICAL_KEYPOINTS:
     if _n.startswith("left_"):
         MIRROR[_n] = "right_" + _n[5:]
         MIRROR["right_" + _n[5:]] = _n
+    elif _n.endswith("_left"):  # mouth_left ↔ mouth_right
+        MIRROR[_n] = _n[:-5] + "_right"
+        MIRROR[_n[:-5] + "_right"] = _n
 
 
 def layout_names(layout: str) -> tuple[str, ...]:

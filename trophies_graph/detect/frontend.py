@@ -35,7 +35,7 @@ from trophies_graph.detect.video import FITS, SyncedVideos, frame_selection, ima
 from trophies_graph.errors import InputError, check_name
 
 __all__ = ["DETECTORS", "DetectionResult", "RawDetections", "detect_videos", "detector_factory",
-           "downsample_labels", "run_detectors", "session_from_detections"]
+           "downsample_labels", "raw_from_openpose", "run_detectors", "session_from_detections"]
 
 #: Detector name → "module:class" (imported only when used; optional packages stay optional).
 DETECTORS = {"mediapipe": "trophies_graph.detect.mediapipe_pose:MediaPipePose",
@@ -454,3 +454,23 @@ def detect_videos(videos: Sequence, detector="mediapipe", calibration=None, *, c
                                               people_options=people_options)
     return DetectionResult(session, raw.videos, raw.frames, raw.image_maps, raw.detect_ms, raw.decode_ms,
                            raw, people)
+
+
+def raw_from_openpose(dets, calibration, *, fps: float = 30.0) -> RawDetections:
+    """:class:`RawDetections` from detections made elsewhere (an
+    :class:`~trophies_graph.io.openpose.OpenPoseDetections`, e.g. OpenPose JSON folders) and a
+    calibration (path or :class:`~trophies_graph.io.calibration.Calibration`, paired by camera
+    name or number), so that :func:`trophies_graph.pipeline.run.run_detections` can take them:
+    no videos, no masks, boxes from the keypoints."""
+    from trophies_graph.detect.protocol import boxes_from_keypoints
+    from trophies_graph.io.calibration import Calibration, match_cameras, read_calibration
+
+    calib = calibration if isinstance(calibration, Calibration) else read_calibration(calibration)
+    calib = match_cameras(calib, dets.camera_names, "detections")
+    C, T = dets.keypoints.shape[:2]
+    boxes = np.stack([np.stack([boxes_from_keypoints(dets.uv[c, t]) for t in range(T)]) for c in range(C)])
+    eye = np.repeat(np.array([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]]), C, axis=0)
+    return RawDetections(tuple(dets.camera_names), tuple("" for _ in range(C)), np.asarray(dets.frame_numbers),
+                         float(fps), "exact", eye, calib.camera_infos(), str(calib.source), dets, boxes,
+                         tuple({} for _ in range(C)), eye.copy(), 1, np.zeros((T, C)), np.zeros(T), (),
+                         "openpose", {"layout": dets.layout})

@@ -15,8 +15,9 @@ detection's box (C, T, P, 4). World z up, metres; ``fps`` frames per second.
    switch: the track is cut there into *tracklets*. Tracklets that overlap in time with centres
    within ``same_person_m`` (median over the shared frames) are one person seen twice: merged
    (per frame, the one explained by more views). Tracklets are then linked into people, end to
-   start, where the gap g ≤ ``max_gap_s``·fps frames and the move fits the speed bound;
-   greedily, smallest move first (each tracklet one predecessor, one successor).
+   start (overlapping by at most 5 frames), where the gap g ≤ ``max_gap_s``·fps frames and the
+   move fits the speed bound; greedily, smallest move first (each tracklet one predecessor, one
+   successor).
 3. **Capture volume**: a person is a participant when, in at least half of its frames, its centre
    projects inside the images of ≥ ``volume_views`` cameras (default min(3, C)) — the region the
    rig covers; and it is seen by ≥ 2 cameras in ≥ ``min_frames`` frames. Others (a bystander in
@@ -248,6 +249,7 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
     srcs = [per_frame_source(p) for p in persons]
     # link end → start
     max_gap = max(1, int(round(max_gap_s * fps)))
+    max_overlap = 5
     order = []
     for a, sa in enumerate(srcs):
         fa = np.flatnonzero(sa >= 0)
@@ -256,12 +258,15 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
             if a == b:
                 continue
             fb = np.flatnonzero(sb >= 0)
-            if fb[0] <= fa[-1]:
+            # b starts after a starts and ends after a ends, overlapping a's end by ≤ max_overlap frames
+            if not (fb[0] > fa[0] and fb[-1] > fa[-1] and fb[0] > fa[-1] - max_overlap):
                 continue
-            g = fb[0] - fa[-1]
+            before = fa[fa <= fb[0]]
+            ta = int(before[-1]) if len(before) else int(fa[-1])
+            g = max(1, int(fb[0]) - ta)
             if g > max_gap:
                 continue
-            d = float(np.linalg.norm(centre_of(persons[b])[fb[0]] - ca[fa[-1]]))
+            d = float(np.linalg.norm(centre_of(persons[b])[fb[0]] - ca[ta]))
             if d <= max_speed * g / fps + jump_margin:
                 order.append((d, a, b))
     nxt, prv = {}, {}
@@ -491,17 +496,9 @@ def _retriangulate(people, intr, w_T_c, tau, min_confidence, drop_outliers: bool
 
 def mirror_permutation(layout: str) -> np.ndarray:
     """(K,) index array that swaps the left and right keypoints of ``layout`` (others stay)."""
-    from trophies_graph.body.layouts import LAYOUTS
+    from trophies_graph.body.layouts import mirror_index
 
-    names = list(LAYOUTS[layout])
-    out = np.arange(len(names))
-    for k, n in enumerate(names):
-        for a, b in (("left", "right"), ("right", "left")):
-            if a in n:
-                m = n.replace(a, b)
-                if m in names:
-                    out[k] = names.index(m)
-    return out
+    return np.asarray(mirror_index(layout), dtype=np.int64)
 
 
 def _fix_mirrored(people, perm, intr, w_T_c, tau, min_confidence, min_keypoints):

@@ -11,10 +11,11 @@ estimate's camera (:func:`trophies_graph.detect.pipeline.reprojection_errors`). 
 - ``assigned_fraction``: of the detections whose confidence (mean over its keypoints, 0 for a
   missing keypoint) is ≥ :data:`MIN_CONFIDENCE` and that are not reported as bystanders, the
   fraction assigned to a reconstructed person whose reprojection lies within
-  :data:`ASSIGNED_PX` of the detection's median keypoint: the coordinate-wise median of the
-  detection's confident keypoints against the same median of the person's reprojected
-  keypoints (the right person, where it is); ``assigned_fraction_keypoints`` is the stricter
-  figure, the median over those keypoints of each one's reprojection error ≤ :data:`ASSIGNED_PX`;
+  :data:`ASSIGNED_PX` of the detection: the median over the detection's own confident keypoints
+  (as the detector gave them, before any outlier keypoint was dropped; left and right as given
+  or exchanged, whichever fits) of the distance to the person's reprojected keypoint. (The
+  coordinate-wise median of the keypoints is not used as "the detection's median keypoint": it
+  jumps between the upper and lower body when those form two clusters.);
 - ``bystander_fraction``: of all detections with confidence ≥ :data:`MIN_CONFIDENCE`, the
   fraction reported as bystanders; ``bystanders``: list of {camera, frames, box, reason, …};
 - ``wall_s``: seconds per stage (and ``total``);
@@ -112,9 +113,11 @@ def build_report(session, estimate, model, raw, people, *, wall_s: dict, selfcal
     eligible = slot & (dconf >= MIN_CONFIDENCE)
     byst = people.bystander_detections & eligible
     rest = eligible & ~byst
+    from trophies_graph.detect.people import mirror_permutation
+
     good = np.zeros_like(rest)
-    good_kp = np.zeros_like(rest)
     proj = _projections(session, estimate, model)                             # (C, T, H, K, 2)
+    perm = mirror_permutation(session.layout)
     for c in range(C):
         for t in range(T):
             for h in range(H):
@@ -122,13 +125,13 @@ def build_report(session, estimate, model, raw, people, *, wall_s: dict, selfcal
                 if j < 0 or not rest[c, t, j]:
                     continue
                 z = dets.keypoints[c, t, j]
-                ok = (np.nan_to_num(z[:, 2]) >= MIN_CONFIDENCE) & np.isfinite(proj[c, t, h]).all(-1)
-                if ok.sum() == 0:
-                    continue
-                d = np.linalg.norm(np.median(z[ok, :2], axis=0) - np.median(proj[c, t, h][ok], axis=0))
-                good[c, t, j] = d <= ASSIGNED_PX
-                e = err[c, t, h][use[c, t, h]]
-                good_kp[c, t, j] = e.size > 0 and float(np.median(e)) <= ASSIGNED_PX
+                best = np.inf
+                for order in (np.arange(len(perm)), perm):
+                    zz = z[order]
+                    ok = (np.nan_to_num(zz[:, 2]) >= MIN_CONFIDENCE) & np.isfinite(proj[c, t, h]).all(-1)
+                    if ok.any():
+                        best = min(best, float(np.median(np.linalg.norm(zz[ok, :2] - proj[c, t, h][ok], axis=-1))))
+                good[c, t, j] = best <= ASSIGNED_PX
     n_el, n_rest = int(eligible.sum()), int(rest.sum())
     rep = {
         "people": list(session.people),
@@ -136,7 +139,6 @@ def build_report(session, estimate, model, raw, people, *, wall_s: dict, selfcal
         "cameras": list(session.camera_names),
         "per_person": per_person,
         "assigned_fraction": float(good.sum() / n_rest) if n_rest else None,
-        "assigned_fraction_keypoints": float(good_kp.sum() / n_rest) if n_rest else None,
         "bystander_fraction": float(byst.sum() / n_el) if n_el else None,
         "bystanders": people.bystanders,
         "wall_s": dict(wall_s),
@@ -214,8 +216,11 @@ def _read_frame(path: str, frame: int):
 
     cap = cv2.VideoCapture(str(path))
     try:
-        cap.set(cv2.CAP_PROP_POS_FRAMES, int(frame))
-        ok, img = cap.read()
+        ok, img = False, None
+        for _ in range(int(frame) + 1):  # sequential decoding: seeking is not frame-exact in every container
+            ok, img = cap.read()
+            if not ok:
+                break
     finally:
         cap.release()
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if ok and img is not None else None
@@ -243,7 +248,7 @@ def report_figure(path, session, estimate, model, raw, people, frame: int | None
     grid = fig.add_gridspec(1, C + 2)
     for c in range(C):
         ax = fig.add_subplot(grid[0, c])
-        img = _read_frame(raw.videos[c], raw.frames[t])
+        img = _read_frame(raw.videos[c], raw.frames[t]) if raw.videos[c] else None
         k = intr[c]
         if img is not None:
             A = raw.image_maps[c]  # video → calibrated pixels: show the video in calibrated pixels

@@ -6,17 +6,17 @@ epipolar geometry they imply:
 1. **2D tracks per camera**: each detection joins the track whose last detection (within
    ``max_gap`` frames) has its keypoints closest — median distance over the confident keypoints
    both have, under ``link_fraction`` of the box height.
-2. **Track pairs across cameras**: for every two tracks a (camera i) and b (camera j), the
-   keypoints both see in the same frames are correspondences of one moving 3D point set, so if
-   a and b are one person they satisfy one essential matrix (normalised coordinates, the
-   intrinsics' undistortion). RANSAC (``cv2.findEssentialMat``, threshold ``threshold_px`` / f)
-   counts the inliers (≥ ``min_inliers`` to count at all). Noise and a shallow calibration object
-   keep the right pair's inlier ratio low, but it has clearly more inliers than a wrong pair.
-3. **Identities**: a pair is a strong match when each track is the other's best in its camera,
-   by a factor ``margin`` over the second best; strong matches are joined, most inliers first,
-   into groups that never hold two tracks of one camera at the same frame. Every other track
-   (e.g. a person's track broken in two in one camera) joins the group with which it shares the
-   most inliers, by the same margin. Groups seen by ≥ 2 cameras are the people the
+2. **Tracks matched across a camera pair**: for two tracks a (camera i) and b (camera j), the
+   keypoints both see in the same frames are correspondences of one moving 3D point set; if a
+   and b are one person, and every other matched pair is too, all of them satisfy the one
+   essential matrix of the two cameras (normalised coordinates, the intrinsics' undistortion).
+   Every one-to-one matching of the two cameras' tracks (the largest ones, at most
+   ``max_matchings``) is scored by the inliers of one RANSAC essential matrix on the union of
+   its pairs' correspondences (``cv2.findEssentialMat``, threshold ``threshold_px`` / f); the
+   best matching wins, and where a second matching scores within ``margin`` of it only the pairs
+   both share are kept. A pair needs ≥ ``min_inliers`` inliers of its own.
+3. **Identities**: the matched pairs are joined, most inliers first, into groups that never hold
+   two tracks of one camera at the same frame. Groups seen by ≥ 2 cameras are the people the
    self-calibration uses.
 
 The result is a session (one person per group, the calibration's intrinsics, no poses used)
@@ -76,21 +76,44 @@ def tracks_2d(keypoints: np.ndarray, min_confidence: float = 0.5, link_fraction:
     return out
 
 
-def _pair_inliers(xa, xb, threshold: float):
-    """Inliers of one essential matrix between normalised points xa, xb (N, 2)."""
+def _inliers(xa, xb, threshold: float):
+    """(count, mask (N,) bool) of the inliers of one essential matrix (RANSAC) between normalised
+    points xa, xb (N, 2)."""
     import cv2
 
     if len(xa) < 8:
-        return 0
+        return 0, np.zeros(len(xa), bool)
     E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=threshold)
     if E is None or mask is None:
-        return 0
-    return int(mask.sum())
+        return 0, np.zeros(len(xa), bool)
+    m = mask.ravel()[:len(xa)].astype(bool)
+    return int(m.sum()), m
+
+
+def _matchings(A, B, allowed: set, limit: int):
+    """Track matchings between cameras: one-to-one sets of allowed pairs (a, b), the largest
+    first, at most ``limit`` of them (enumerated by depth-first search)."""
+    import itertools
+
+    A, B = list(A), list(B)
+    out = []
+    for k in range(min(len(A), len(B)), 0, -1):
+        for sa in itertools.combinations(A, k):
+            for sb in itertools.permutations(B, k):
+                m = tuple(zip(sa, sb))
+                if all(p in allowed for p in m):
+                    out.append(m)
+                    if len(out) >= limit:
+                        return out
+        if out:
+            return out  # the largest matchings only: a smaller one explains fewer correspondences
+    return out
 
 
 def associate_uncalibrated(raw, people_options: dict | None = None, *, min_confidence: float = 0.5,
-                           threshold_px: float = 8.0, min_inliers: int = 60, margin: float = 1.15,
-                           min_frames: int = 10, max_correspondences: int = 3000, seed: int = 0):
+                           threshold_px: float = 8.0, min_inliers: int = 60, margin: float = 1.1,
+                           min_frames: int = 10, max_correspondences: int = 2000, max_matchings: int = 24,
+                           seed: int = 0):
     """(Session, None): the people of ``raw`` (:class:`~trophies_graph.detect.frontend.RawDetections`)
     matched across views without camera poses (module docstring); the session's cameras carry
     the intrinsics only (no pose source)."""
@@ -123,41 +146,48 @@ def associate_uncalibrated(raw, people_options: dict | None = None, *, min_confi
         for t_ in ids[c]:
             ts, js = np.nonzero(tid[c] == t_)
             frames_of[t_] = dict(zip(ts.tolist(), js.tolist()))
-    weight: dict[tuple[int, int], int] = {}
+    def correspondences(i, j, a, b):
+        common = sorted(set(frames_of[a]) & set(frames_of[b]))
+        if len(common) < min_frames:
+            return None
+        xa, xb = [], []
+        for t in common:
+            ja, jb = frames_of[a][t], frames_of[b][t]
+            both = good[i, t, ja] & good[j, t, jb]
+            xa.append(norm[i, t, ja][both])
+            xb.append(norm[j, t, jb][both])
+        xa, xb = np.concatenate(xa), np.concatenate(xb)
+        if len(xa) > max_correspondences:
+            pick = rng.choice(len(xa), max_correspondences, replace=False)
+            xa, xb = xa[pick], xb[pick]
+        return xa, xb
+
+    # per camera pair, the matching of tracks that one essential matrix explains best
+    edges = []
     for i in range(C):
         f = np.mean([raw.cameras[i].intrinsics.fx, raw.cameras[i].intrinsics.fy])
         for j in range(i + 1, C):
-            for a in ids[i]:
-                for b in ids[j]:
-                    common = sorted(set(frames_of[a]) & set(frames_of[b]))
-                    if len(common) < min_frames:
-                        continue
-                    xa, xb = [], []
-                    for t in common:
-                        ja, jb = frames_of[a][t], frames_of[b][t]
-                        both = good[i, t, ja] & good[j, t, jb]
-                        xa.append(norm[i, t, ja][both])
-                        xb.append(norm[j, t, jb][both])
-                    xa, xb = np.concatenate(xa), np.concatenate(xb)
-                    if len(xa) < min_inliers:
-                        continue
-                    if len(xa) > max_correspondences:
-                        pick = rng.choice(len(xa), max_correspondences, replace=False)
-                        xa, xb = xa[pick], xb[pick]
-                    n = _pair_inliers(xa, xb, threshold_px / f)
-                    if n >= min_inliers:
-                        weight[(a, b)] = weight[(b, a)] = n
-    # strong edges: each track's best in the other camera, by a margin, both ways
-    def best_in(a, cam):
-        w = sorted(((weight.get((a, b), 0), b) for b in ids[cam]), reverse=True)
-        if not w or w[0][0] == 0:
-            return None
-        if len(w) > 1 and w[0][0] < margin * w[1][0]:
-            return None
-        return w[0][1]
-
-    edges = sorted(((n, a, b) for (a, b), n in weight.items() if a < b and best_in(a, cam_of[b]) == b
-                    and best_in(b, cam_of[a]) == a), reverse=True)
+            corr = {(a, b): correspondences(i, j, a, b) for a in ids[i] for b in ids[j]}
+            corr = {k: v for k, v in corr.items() if v is not None and len(v[0]) >= min_inliers // 2}
+            scored = []
+            for m in _matchings(ids[i], ids[j], set(corr), max_matchings):
+                xa = np.concatenate([corr[p][0] for p in m])
+                xb = np.concatenate([corr[p][1] for p in m])
+                n, inl = _inliers(xa, xb, threshold_px / f)
+                sizes = np.cumsum([0] + [len(corr[p][0]) for p in m])
+                per = [int(inl[sizes[k]:sizes[k + 1]].sum()) for k in range(len(m))]
+                scored.append((n, m, per))
+            if not scored:
+                continue
+            scored.sort(key=lambda x: -x[0])
+            n, m, per = scored[0]
+            if len(scored) > 1 and n < margin * scored[1][0] and set(m) != set(scored[1][1]):
+                # two matchings explain about as much: keep only the pairs both agree on
+                m_keep = [p for p in m if p in set(scored[1][1])]
+                per = [q for p, q in zip(m, per) if p in m_keep]
+                m = m_keep
+            edges += [(q, a, b) for (a, b), q in zip(m, per) if q >= min_inliers]
+    edges.sort(reverse=True)
     group = {t_: {t_} for t_ in cam_of}
 
     def clash(ga, gb):
@@ -171,15 +201,6 @@ def associate_uncalibrated(raw, people_options: dict | None = None, *, min_confi
     for n, a, b in edges:
         if group[a] is not group[b] and not clash(group[a], group[b]):
             join(group[a], group[b])
-    # the other tracks join the group they share the most inliers with, by a margin
-    for a in sorted(cam_of, key=lambda x: -len(frames_of[x])):
-        if len(group[a]) > 1:
-            continue
-        cores = {id(g): g for g in group.values() if len(g) > 1}.values()
-        score = sorted(((sum(weight.get((a, b), 0) for b in g), id(g), g) for g in cores if not clash({a}, g)),
-                       key=lambda x: -x[0])
-        if score and score[0][0] >= min_inliers and (len(score) == 1 or score[0][0] >= margin * score[1][0]):
-            join(group[a], score[0][2])
     groups = []
     for g in {id(g): g for g in group.values()}.values():
         if len({cam_of[x] for x in g}) >= 2:
