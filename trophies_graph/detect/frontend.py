@@ -398,6 +398,11 @@ def session_from_detections(raw: RawDetections, person="best", *, min_confidence
             raise InputError("person='people': finding every participant needs calibrated cameras (a calibration "
                              "file), since people are matched across views by their geometry")
         people = find_people(dets, raw.cameras, boxes=raw.boxes, **(people_options or {}))
+        if people.n_people == 0:
+            from trophies_graph.detect.people import NobodyFound
+
+            raise NobodyFound("nobody is seen consistently by two or more cameras, so there is no one to reconstruct"
+                              + (f" ({'; '.join(people.warnings)})" if people.warnings else ""))
         person_arg, ids = people.association, people.ids
     elif isinstance(person, str) and person == "associate":
         from trophies_graph.graph.association import associate

@@ -55,7 +55,11 @@ import numpy as np
 
 from trophies_graph.errors import InputError
 
-__all__ = ["People", "find_people", "mirror_permutation", "select_people", "triangulate_robust"]
+__all__ = ["NobodyFound", "People", "find_people", "mirror_permutation", "select_people", "triangulate_robust"]
+
+
+class NobodyFound(InputError):
+    """No participant: nobody is seen consistently by two or more cameras."""
 
 
 @dataclass
@@ -135,7 +139,31 @@ def select_people(assoc, sources) -> object:
         present=pick(assoc.present, 0, False), merged=pick(assoc.merged, 1, 0))
 
 
-def _tracklets(assoc, fps, max_speed, jump_margin):
+def _move(Pa: np.ndarray, Pb: np.ndarray, min_shared: int = 3, perm=None) -> np.ndarray:
+    """Displacement (m) between keypoint sets Pa, Pb (..., K, 3): the median over the keypoints
+    both have of their distance (the subset a frame triangulates changes, its centre with it),
+    the smaller of Pb as it is and with left and right exchanged (``perm``: a frame whose sides
+    were triangulated the other way round has not moved); the distance of the centres where
+    fewer than ``min_shared`` are shared."""
+    def med_of(Q):
+        d = np.linalg.norm(Pa - Q, axis=-1)                        # (..., K), NaN where either lacks it
+        ok = np.isfinite(d)
+        with np.errstate(all="ignore"):
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return np.where(ok.sum(-1) >= min_shared, np.nanmedian(np.where(ok, d, np.nan), axis=-1), np.nan)
+
+    med = med_of(Pb)
+    if perm is not None:
+        med = np.fmin(med, med_of(Pb[..., perm, :]))
+    ca = np.nanmedian(np.where(np.isfinite(Pa), Pa, np.nan), axis=-2) if np.isfinite(Pa).any() else np.nan
+    cb = np.nanmedian(np.where(np.isfinite(Pb), Pb, np.nan), axis=-2) if np.isfinite(Pb).any() else np.nan
+    return np.where(np.isfinite(med), med, np.linalg.norm(np.asarray(ca) - np.asarray(cb), axis=-1))
+
+
+def _tracklets(assoc, fps, max_speed, jump_margin, perm=None):
     """Cut every track at its switches; list of (track h, frames (N,) ascending)."""
     out = []
     for h in range(assoc.n_people):
@@ -144,9 +172,10 @@ def _tracklets(assoc, fps, max_speed, jump_margin):
         if not len(pres):
             continue
         start = 0
+        P = assoc.points[:, h]
         for i in range(1, len(pres)):
             g = pres[i] - pres[i - 1]
-            if np.linalg.norm(c[pres[i]] - c[pres[i - 1]]) > max_speed * g / fps + jump_margin:
+            if _move(P[pres[i]], P[pres[i - 1]], perm=perm) > max_speed * g / fps + jump_margin:
                 out.append((h, pres[start:i]))
                 start = i
         out.append((h, pres[start:]))
@@ -203,8 +232,12 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
 
     assoc = associate(kp, intr, w_T_c, n_people=None, min_confidence=min_confidence, threshold_px=threshold_px,
                       min_keypoints=min_keypoints, min_frames=2, **(association_options or {}))
-    # 2. tracklets: cut at switches, merge duplicates, link over gaps
-    pieces = _tracklets(assoc, fps, max_speed, jump_margin)
+    # 2. tracklets: cut at switches, merge duplicates, link over gaps — on robust points (the
+    # association's own triangulation takes every keypoint, wrong ones too)
+    if assoc.n_people:
+        assoc = _retriangulate(assoc, intr, w_T_c, 0.5 * threshold_px, min_confidence)
+    perm = mirror_permutation(layout) if layout is not None else None
+    pieces = _tracklets(assoc, fps, max_speed, jump_margin, perm)
     cen = {h: _centres(assoc.points[:, h]) for h in range(assoc.n_people)}
     # a person: list of (track h, frames); start with one per tracklet
     persons = [[(h, f)] for h, f in pieces]
@@ -218,6 +251,12 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
             out[f] = cen[h][f]
         return out
 
+    def points_of(p):
+        out = np.full((T, K, 3), np.nan)
+        for h, f in p:
+            out[f] = assoc.points[f, h]
+        return out
+
     merged = True
     while merged:  # duplicates: overlapping in time, same place
         merged = False
@@ -227,7 +266,7 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
                 both = np.intersect1d(fa, fb)
                 if not len(both):
                     continue
-                d = np.linalg.norm(centre_of(persons[a])[both] - centre_of(persons[b])[both], axis=1)
+                d = _move(points_of(persons[a])[both], points_of(persons[b])[both], perm=perm)
                 if np.median(d) < same_person_m:
                     persons[a] = persons[a] + persons[b]
                     del persons[b]
@@ -253,7 +292,7 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
     order = []
     for a, sa in enumerate(srcs):
         fa = np.flatnonzero(sa >= 0)
-        ca = centre_of(persons[a])
+        pa = points_of(persons[a])
         for b, sb in enumerate(srcs):
             if a == b:
                 continue
@@ -261,14 +300,22 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
             # b starts after a starts and ends after a ends, overlapping a's end by ≤ max_overlap frames
             if not (fb[0] > fa[0] and fb[-1] > fa[-1] and fb[0] > fa[-1] - max_overlap):
                 continue
-            before = fa[fa <= fb[0]]
-            ta = int(before[-1]) if len(before) else int(fa[-1])
-            g = max(1, int(fb[0]) - ta)
-            if g > max_gap:
-                continue
-            d = float(np.linalg.norm(centre_of(persons[b])[fb[0]] - ca[ta]))
-            if d <= max_speed * g / fps + jump_margin:
-                order.append((d, a, b))
+            pb = points_of(persons[b])
+            options = []                       # (frame of a, frame of b): just before b starts, just after a ends
+            before = fa[fa < fb[0]]
+            if len(before):
+                options.append((int(before[-1]), int(fb[0])))
+            after = fb[fb > fa[-1]]
+            if len(after):
+                options.append((int(fa[-1]), int(after[0])))
+            for ta, tb in options:
+                g = tb - ta
+                if g > max_gap:
+                    continue
+                d = float(_move(pb[tb], pa[ta], perm=perm))
+                if d <= max_speed * g / fps + jump_margin:
+                    order.append((d, a, b))
+                    break
     nxt, prv = {}, {}
     for d, a, b in sorted(order):
         if a in nxt or b in prv:
@@ -336,12 +383,11 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
     if keep:
         people = select_people(cand, _identity_sources(sources, keep))
     else:
-        people = select_people(assoc, np.full((0, T), -1)) if assoc.n_people else None
+        people = None
     # 4. fill views from unassigned detections
     used = np.zeros((C, T, P), bool)
     if people is not None and people.n_people:
         tau = 0.5 * threshold_px if assign_px is None else assign_px
-        perm = mirror_permutation(layout) if layout is not None else None
         filled = flipped = 0
 
         def unmirror(people):

@@ -197,11 +197,12 @@ def run_detections(raw, calibration, out_dir, options: RunOptions | None = None,
         first, _ = st.run("associate (no camera poses)", associate_uncalibrated, raw)
         _, selfcal = st.run("self_calibrate", _selfcal_session, first, model, False)
         raw = dataclasses.replace(raw, cameras=_with_poses(raw.cameras, selfcal.w_T_c))
-    session, people = st.run("associate", session_from_detections, raw, "people", people_options=popts)
-    if not session.people or people is None or people.n_people == 0:
-        warn = "; ".join(people.warnings) if people is not None else ""
-        raise InputError(f"{out / 'detections.npz'}: nobody is seen consistently by two or more cameras, so there "
-                         f"is no one to reconstruct ({warn or 'no participant'}); the detections are saved there")
+    from trophies_graph.detect.people import NobodyFound
+
+    try:
+        session, people = st.run("associate", session_from_detections, raw, "people", people_options=popts)
+    except NobodyFound as exc:
+        raise NobodyFound(f"{exc}; every detection is saved in {out / 'detections.npz'}") from None
     session.save(out / "session")
     src = camera_source(session)
     frozen = not opts.cameras_from_people
