@@ -248,3 +248,16 @@ def test_nobody_to_reconstruct_is_an_error_after_the_detections_are_saved(tmp_pa
                  RunOptions(detector=BlobDetector, progress=False, figure=False))
     assert (tmp_path / "o" / "detections.npz").is_file()
     assert FPS == 30.0
+
+
+def test_vendored_demo_matches_its_manifest():
+    import hashlib
+
+    from trophies_graph.pipeline.run import DEMO_DIR
+
+    lines = (DEMO_DIR / "MANIFEST.sha256").read_text().splitlines()
+    assert len(lines) == 6
+    for ln in lines:
+        digest, name = ln.split("  ", 1)
+        assert hashlib.sha256((DEMO_DIR / name).read_bytes()).hexdigest() == digest, name
+    assert (DEMO_DIR / "LICENSE_pose2sim_BSD-3-Clause.txt").is_file() and (DEMO_DIR / "README_source.txt").is_file()

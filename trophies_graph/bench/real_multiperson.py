@@ -4,11 +4,13 @@ Rows (each through :func:`trophies_graph.pipeline.run.run_take` / ``run_detectio
 ``trophies-graph run`` runs):
 
 - ``multi``: the vendored two-person demo (Pose2Sim's Demo_MultiPerson, 4 cameras, Calib.qca.txt,
-  cameras frozen at it): people, each person's coverage and per-camera median reprojection,
-  ``assigned_fraction`` / ``bystander_fraction``, wall time of every stage;
+  cameras solved under its stated error, ``run``'s default): people, each person's coverage and
+  per-camera median reprojection, ``assigned_fraction`` / ``bystander_fraction``, wall time of
+  every stage; ``multi_frozen``: the same with the cameras frozen at Calib.qca.txt;
 - ``multi_selfcal``: the same detections with ``cameras_from_people`` (intrinsics only): per-camera
   reprojection, and the solved cameras against Calib.qca.txt after a Sim(3);
-- ``single``: the single-person balancing videos (``fit="letterbox"``, Calib_scene.toml), beside
+- ``single`` / ``single_frozen``: the single-person balancing videos (``fit="letterbox"``,
+  Calib_scene.toml), beside
   ``single_today``: the same videos through the single-person path
   (:func:`trophies_graph.detect.run_video_pipeline`, legacy MediaPipe Pose);
 - ``openpose_2p``: the semi-synthetic two-person OpenPose take ``S00_P01_T02`` (detections given,
@@ -17,7 +19,9 @@ Rows (each through :func:`trophies_graph.pipeline.run.run_take` / ``run_detectio
   (one machine load for both): ms per frame and camera on two-person frames (demo cam01) and on
   one-person frames (balancing cam01), and their ratios.
 
-``quick``: the first 20 frames of each video, no ``single_today`` row, 8 speed frames.
+``quick``: the first 20 frames of each video, no ``single_today`` row, 8 speed frames. Each
+video set is detected once and its rows share those detections (``run_take`` is
+``run_detectors`` + ``run_detections``; the detection wall time is counted in each row).
 Wall times are of this machine at this moment (shared cores): the ratios are the portable figures.
 """
 
@@ -48,8 +52,9 @@ def _row(rep: dict) -> dict:
         out[pid] = {"coverage": p["coverage"], "reproj_median_px": p["reproj_median_px"],
                     "per_camera_px": p["per_camera_px"],
                     "max_camera_px": max((v for v in p["per_camera_px"].values() if v is not None), default=None)}
-    if "selfcal" in rep:
-        out["selfcal"] = rep["selfcal"]
+    for k in ("selfcal", "cameras_vs_calibration"):
+        if k in rep:
+            out[k] = rep[k]
     out["third_person_candidates"] = [c for c in rep["people_info"].get("candidates", [])]
     return out
 
@@ -93,7 +98,7 @@ def _speed(frames: int) -> dict:
 def run(quick: bool = False) -> dict:
     from trophies_graph.detect.frontend import raw_from_openpose, run_detectors
     from trophies_graph.io import read_openpose_folders
-    from trophies_graph.pipeline.run import RunOptions, demo_data, run_detections, run_take
+    from trophies_graph.pipeline.run import RunOptions, demo_data, run_detections
 
     frames = slice(0, 20) if quick else None
     res: dict = {"quick": quick, "load_average_start": list(os.getloadavg())}
@@ -108,14 +113,24 @@ def run(quick: bool = False) -> dict:
         rep = run_detections(raw, d["calibration"], tmp / "multi", RunOptions(progress=False, figure=False),
                              detect_s=detect_s)
         res["multi"] = _row(rep)
+        rep = run_detections(raw, d["calibration"], tmp / "frozen",
+                             RunOptions(camera_sigma=None, progress=False, figure=False), detect_s=detect_s)
+        res["multi_frozen"] = _row(rep)
         t0 = time.perf_counter()
         rep = run_detections(raw, d["calibration"], tmp / "selfcal",
                              RunOptions(cameras_from_people=True, progress=False, figure=False), detect_s=detect_s)
         res["multi_selfcal"] = _row(rep)
         res["multi_selfcal"]["wall_s_after_detection"] = time.perf_counter() - t0
-        rep = run_take(SINGLE_VIDEOS, SCENE_CALIBRATION, tmp / "single",
-                       RunOptions(frames=frames, fit="letterbox", progress=False, figure=False))
+        t0 = time.perf_counter()
+        raw1 = run_detectors(SINGLE_VIDEOS, "mediapipe-multi", SCENE_CALIBRATION, frames=frames, fit="letterbox",
+                             progress=False)
+        detect_s = time.perf_counter() - t0
+        rep = run_detections(raw1, SCENE_CALIBRATION, tmp / "single", RunOptions(progress=False, figure=False),
+                             detect_s=detect_s)
         res["single"] = _row(rep)
+        rep = run_detections(raw1, SCENE_CALIBRATION, tmp / "single_frozen",
+                             RunOptions(camera_sigma=None, progress=False, figure=False), detect_s=detect_s)
+        res["single_frozen"] = _row(rep)
         if not quick:
             from trophies_graph.detect import run_video_pipeline
 
@@ -141,9 +156,11 @@ def _f(v, fmt=".1f"):
 def format_table(r: dict) -> str:
     lines = [f"real multi-person (quick={r['quick']}; load average {r['load_average_start'][0]:.1f} → "
              f"{r['load_average_end'][0]:.1f} on {r['speed']['cpus']} cores: wall times carry the load)"]
-    for key, title in (("multi", "two-person demo (Calib.qca.txt frozen)"),
+    for key, title in (("multi", "two-person demo (cameras under a 1.1°/5 cm prior at Calib.qca.txt)"),
+                       ("multi_frozen", "two-person demo, --freeze-cameras"),
                        ("multi_selfcal", "two-person demo, cameras from people"),
                        ("single", "single-person balancing videos, --fit letterbox"),
+                       ("single_frozen", "single-person balancing videos, --fit letterbox --freeze-cameras"),
                        ("openpose_2p", "semi-synthetic two-person OpenPose S00_P01_T02")):
         if key not in r:
             continue
@@ -155,6 +172,10 @@ def format_table(r: dict) -> str:
             cams = ", ".join(f"{n} {_f(v)}" for n, v in p["per_camera_px"].items())
             lines.append(f"    {pid}: coverage {p['coverage']:.2f}, median {_f(p['reproj_median_px'])} px "
                          f"(max camera {_f(p['max_camera_px'])}: {cams})")
+        if "cameras_vs_calibration" in row:
+            s = row["cameras_vs_calibration"]
+            lines.append(f"    cameras moved from the calibration by at most {s['unaligned_max_rotation_deg']:.2f}°, "
+                         f"{s['unaligned_max_centre_cm']:.1f} cm")
         if "selfcal" in row:
             s = row["selfcal"]
             lines.append(f"    cameras vs Calib.qca.txt after Sim(3): max {s['max_rotation_err_deg']:.2f}°, "

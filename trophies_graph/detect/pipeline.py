@@ -1,8 +1,8 @@
 """Videos → detector → batch solve with the calibration given, and its reprojection figure.
 
 :func:`run_video_pipeline` is what the real-data benchmark calls: detect (:func:`.frontend.detect_videos`),
-initialise the bodies in the *given* cameras (no camera refinement), batch-solve with the cameras
-frozen at the calibration (``ProblemConfig(cameras="frozen", camera_source="calibration")``;
+batch-solve through the solver's own initialisation with the cameras frozen at the calibration
+(``ProblemConfig(cameras="frozen", camera_source="calibration")``, ``SolverConfig(refine_cameras=False)``;
 "calibration" is the pose source ``Calibration.camera_infos`` writes), and measure:
 
 - ``video_reproj_median_px``: median over every (camera, frame, keypoint) detection with
@@ -65,7 +65,6 @@ def run_video_pipeline(videos, calibration, frames=None, *, detector="mediapipe"
     from trophies_graph.body.builtin import BuiltinBody
     from trophies_graph.detect.frontend import detect_videos
     from trophies_graph.graph.builder import ProblemConfig
-    from trophies_graph.graph.init import initialize_people
     from trophies_graph.solvers.batch import SolverConfig, solve
 
     if calibration is None:
@@ -75,11 +74,10 @@ def run_video_pipeline(videos, calibration, frames=None, *, detector="mediapipe"
     session = det.session
     model = model or BuiltinBody()
     t0 = time.perf_counter()
-    inits = initialize_people(session, model, pose_source=CALIBRATION_SOURCE, refine_cameras=False)
-    people_init = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
+    # the solver's own initialisation, the cameras kept at the calibration (not refined) and frozen
     cfg = SolverConfig(ProblemConfig(cameras="frozen", camera_source=CALIBRATION_SOURCE, sigma_px=sigma_px),
-                       progress=progress)
-    res = solve(session, model, cfg, people_init=people_init)
+                       progress=progress, refine_cameras=False)
+    res = solve(session, model, cfg)
     solve_s = time.perf_counter() - t0
     err = reprojection_errors(session, res.estimate, model)
     use = (session.conf >= REPROJ_MIN_CONFIDENCE) & np.isfinite(err)

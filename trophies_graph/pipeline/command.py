@@ -9,13 +9,14 @@ __all__ = ["add_parser"]
 
 def _cmd(args) -> None:
     from trophies_graph.detect.command import parse_frames
-    from trophies_graph.pipeline.run import RunOptions, run_take
+    from trophies_graph.pipeline.run import CALIBRATION_SIGMA, RunOptions, run_take
 
     detector, dopts = args.detector, {}
     if args.onnx_model:
         detector, dopts = "onnx", {"model": args.onnx_model, "layout": args.onnx_layout}
     opts = RunOptions(detector=detector, detector_options=dopts, fit=args.fit, frames=parse_frames(args.frames), camera_names=args.names,
-                      max_people=args.max_people, cameras_from_people=args.cameras_from_people, model=args.model,
+                      max_people=args.max_people, cameras_from_people=args.cameras_from_people,
+                      camera_sigma=None if args.freeze_cameras else CALIBRATION_SIGMA, model=args.model,
                       sigma_px=args.sigma_px, progress=not args.no_progress, figure=not args.no_figure)
     rep = run_take(args.videos, args.calibration, args.out, opts)
     for pid, p in rep["per_person"].items():
@@ -44,6 +45,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="writes DIR/detections.npz, DIR/session/, DIR/estimate.npz, DIR/report.json, DIR/report.png")
     p.add_argument("--cameras-from-people", action="store_true",
                    help="keep only the calibration's intrinsics; camera poses, floor and scale from the people")
+    p.add_argument("--freeze-cameras", action="store_true",
+                   help="keep the cameras at the calibration (default: solved under a 1.1°, 5 cm prior centred on it)")
     p.add_argument("--fit", choices=list(FITS), default="exact",
                    help="video vs calibrated image size: exact, or letterbox (scaled to fit, black bars)")
     p.add_argument("--max-people", type=int, metavar="N", help="reconstruct at most N participants")

@@ -20,8 +20,10 @@ estimate's camera (:func:`trophies_graph.detect.pipeline.reprojection_errors`). 
   fraction reported as bystanders; ``bystanders``: list of {camera, frames, box, reason, …};
 - ``wall_s``: seconds per stage (and ``total``);
 - also ``warnings`` (cameras and frames named), ``detector`` (name, ms per frame and camera),
-  ``camera_source``, ``solve`` (iterations, residuals), ``selfcal`` (with
-  ``cameras_from_people``: the solved cameras against the calibration file after a Sim(3)).
+  ``camera_source``, ``solve`` (iterations, residuals), ``cameras_vs_calibration`` (the solved
+  cameras against the calibration file, :func:`compare_cameras`) or, with
+  ``cameras_from_people``, ``selfcal`` (the same comparison after a Sim(3): the figure that
+  counts there).
 """
 
 from __future__ import annotations
@@ -160,6 +162,8 @@ def build_report(session, estimate, model, raw, people, *, wall_s: dict, selfcal
                         "final_error": float(solve.final_error), "wall_s": float(solve.wall_s),
                         "residual_median_px": _num(solve.residuals["median_px"]),
                         "rejected_fraction": float(solve.residuals["rejected_fraction"])}
+    if calibration is not None and selfcal is None:
+        rep["cameras_vs_calibration"] = compare_cameras(estimate, calibration, session.camera_names)
     if selfcal is not None and calibration is not None:
         rep["selfcal"] = compare_cameras(estimate, calibration, session.camera_names)
         rep["selfcal"]["scale_source"] = selfcal.scale_source
@@ -170,7 +174,9 @@ def build_report(session, estimate, model, raw, people, *, wall_s: dict, selfcal
 def compare_cameras(estimate, calibration, names) -> dict:
     """The estimate's static cameras against a calibration file's, after the Sim(3) that best maps
     our camera centres onto the file's (``metrics.align_cameras(..., with_scale=True)``): rotation
-    error (deg) and centre error (cm) per camera, their maxima, and the scale of the alignment."""
+    error (deg) and centre error (cm) per camera, their maxima, and the scale of the alignment;
+    also the largest differences without any alignment (``unaligned_*``: how far a solve moved
+    the cameras from the file)."""
     from trophies_graph.io.calibration import Calibration, match_cameras, read_calibration
     from trophies_graph.metrics import align_cameras, rotation_angle_deg
 
@@ -182,7 +188,10 @@ def compare_cameras(estimate, calibration, names) -> dict:
     R = S.R @ ours[:, :3, :3]
     rot = np.array([rotation_angle_deg(R[i], ref[i, :3, :3]) for i in range(len(names))])
     cen = np.linalg.norm(S.s * ours[:, :3, 3] @ S.R.T + S.t - ref[:, :3, 3], axis=1)
-    return {"rotation_err_deg": {n: float(r) for n, r in zip(names, rot)},
+    direct_rot = np.array([rotation_angle_deg(ours[i, :3, :3], ref[i, :3, :3]) for i in range(len(names))])
+    direct_cen = np.linalg.norm(ours[:, :3, 3] - ref[:, :3, 3], axis=1)
+    return {"unaligned_max_rotation_deg": float(direct_rot.max()), "unaligned_max_centre_cm": float(100 * direct_cen.max()),
+            "rotation_err_deg": {n: float(r) for n, r in zip(names, rot)},
             "centre_err_cm": {n: float(100 * c) for n, c in zip(names, cen)},
             "max_rotation_err_deg": float(rot.max()), "max_centre_err_cm": float(100 * cen.max()),
             "sim3_scale": float(S.s)}

@@ -8,8 +8,9 @@
   ``trophies-graph solve`` reads; its camera pose source is ``calibration`` or, with
   ``cameras_from_people``, ``selfcal``);
 - ``estimate.npz``: the batch solve (:func:`trophies_graph.solvers.batch.solve`, through its own
-  initialisation), cameras frozen at the calibration (``SolverConfig.refine_cameras=False``) or,
-  self-calibrated, solved as variables under the self-calibration's prior;
+  initialisation): the cameras solved as variables under a prior centred on the calibration with
+  its stated error (``camera_sigma``), or frozen at it (``camera_sigma=None``,
+  ``SolverConfig.refine_cameras=False``), or, self-calibrated, under the self-calibration's prior;
 - ``report.json`` and ``report.png`` (:mod:`.report`).
 
 Stages (each with a progress bar on stderr, and its wall time in the report): ``detect``
@@ -34,6 +35,10 @@ from trophies_graph.errors import InputError
 
 __all__ = ["RunOptions", "camera_source", "demo_data", "run_detections", "run_take"]
 
+#: Stated one-sigma error of a calibration file's camera poses (rad, m): video cameras calibrated
+#: with a motion-capture system disagree with a scene calibration by 1–3° and 5–14 cm (Pose2Sim demo).
+CALIBRATION_SIGMA = (0.02, 0.05)
+
 #: The vendored two-person demo (Pose2Sim's Demo_MultiPerson: 4 cameras × 100 frames, 60 fps).
 DEMO_DIR = Path(__file__).resolve().parents[1] / "data" / "pose2sim_multiperson"
 
@@ -56,6 +61,10 @@ class RunOptions:
       detector; ``detector_options`` go to its constructor.
     - ``fit``: video vs calibrated image size (``exact`` or ``letterbox``); ``frames``: None, a
       slice or video frame indices; ``camera_names``: default the video file stems.
+    - ``camera_sigma``: (σ_rot rad, σ_trans m), the calibration's stated error: the cameras are
+      solved as variables under that prior centred on the calibration (default
+      :data:`CALIBRATION_SIGMA`); None keeps them frozen at the calibration (ignored with
+      ``cameras_from_people``, whose cameras are always solved).
     - ``max_people``: at most this many participants (the most observed; others are listed in the
       report's warnings); None: every participant found.
     - ``cameras_from_people``: keep only the calibration's intrinsics and estimate the camera poses,
@@ -73,6 +82,7 @@ class RunOptions:
     frames: object = None
     camera_names: Sequence[str] | None = None
     max_people: int | None = None
+    camera_sigma: tuple[float, float] | None = CALIBRATION_SIGMA
     cameras_from_people: bool = False
     model: str = "builtin"
     sigma_px: float = 5.0
@@ -197,6 +207,13 @@ def run_detections(raw, calibration, out_dir, options: RunOptions | None = None,
         first, _ = st.run("associate (no camera poses)", associate_uncalibrated, raw)
         _, selfcal = st.run("self_calibrate", _selfcal_session, first, model, False)
         raw = dataclasses.replace(raw, cameras=_with_poses(raw.cameras, selfcal.w_T_c))
+    elif opts.camera_sigma is not None:
+        sr, stt = (float(x) for x in opts.camera_sigma)
+        if not (sr > 0 and stt > 0):
+            raise InputError(f"camera_sigma: positive (σ_rot rad, σ_trans m), got {opts.camera_sigma!r}")
+        src = raw.cameras[0].pose_source or "calibration"
+        raw = dataclasses.replace(raw, cameras=_with_poses(raw.cameras, np.stack([c.w_T_c for c in raw.cameras]),
+                                                           source=src, sigma=(sr, stt)))
     from trophies_graph.detect.people import NobodyFound
 
     try:
@@ -205,7 +222,7 @@ def run_detections(raw, calibration, out_dir, options: RunOptions | None = None,
         raise NobodyFound(f"{exc}; every detection is saved in {out / 'detections.npz'}") from None
     session.save(out / "session")
     src = camera_source(session)
-    frozen = not opts.cameras_from_people
+    frozen = not opts.cameras_from_people and opts.camera_sigma is None
     cfg = SolverConfig(ProblemConfig(cameras="frozen" if frozen else "variable", camera_source=src,
                                      sigma_px=float(opts.sigma_px)),
                        max_iterations=int(opts.max_iterations), progress=False, refine_cameras=not frozen)
