@@ -15,7 +15,7 @@ def test_synth_solve_eval_round_trip(tmp_path, capsys):
                  "--png", str(tmp_path / "scene.png")]) == 0
     assert (scene / "session" / "manifest.json").is_file() and (tmp_path / "scene.png").stat().st_size > 10_000
     out = tmp_path / "solved"
-    assert main(["solve", str(scene / "session"), "--out", str(out)]) == 0
+    assert main(["solve", str(scene / "session"), "--out", str(out), "--camera-source", "rig"]) == 0
     assert main(["eval", str(out / "estimate.npz"), str(scene / "truth.npz"), "--json", str(tmp_path / "m.json")]) == 0
     m = json.loads((tmp_path / "m.json").read_text())
     assert m["w_mpjpe_se3_mm"] < 30.0 and m["rra_5"] == 1.0

@@ -29,11 +29,17 @@ def _cmd(args) -> None:
     from trophies_graph.detect.frontend import detect_videos
     from trophies_graph.detect.pipeline import REPROJ_MIN_CONFIDENCE
 
+    multi = args.detector in ("mediapipe-multi", "onnx")
+    person = args.person or ("people" if multi and args.calibration else "best")
     res = detect_videos(args.videos, args.detector, args.calibration, camera_names=args.names,
                         frames=parse_frames(args.frames), fit=args.fit, mask_stride=args.mask_stride,
-                        min_confidence=args.min_confidence, progress=not args.no_progress)
+                        min_confidence=args.min_confidence, progress=not args.no_progress, person=person)
     s = res.session
     out = s.save(args.out)
+    if res.people is not None:
+        print(f"{len(s.people)} participants ({', '.join(s.people)}); {len(res.people.bystanders)} bystander tracks")
+        for w in res.people.warnings:
+            print(f"warning: {w}")
     seen = float((s.conf >= REPROJ_MIN_CONFIDENCE).mean())
     print(f"wrote {out}: {s.n_cameras} cameras × {s.n_frames} frames, layout {s.layout}, "
           f"{100 * seen:.0f} % of keypoints with confidence ≥ {REPROJ_MIN_CONFIDENCE}, "
@@ -50,7 +56,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("videos", nargs="+", metavar="VIDEO", help="one video per camera, synchronized by frame")
     p.add_argument("--out", required=True, metavar="SESSION", help="session folder to write")
     p.add_argument("--calibration", metavar="TOML", help="Pose2Sim / anipose TOML or Qualisys .qca.txt")
-    p.add_argument("--detector", choices=list(DETECTORS), default="mediapipe")
+    p.add_argument("--detector", choices=list(DETECTORS), default="mediapipe",
+                   help="mediapipe (one person), mediapipe-multi (every person), onnx (see trophies-graph run)")
+    p.add_argument("--person", choices=["best", "associate", "people"],
+                   help="which detections the session keeps: best (one per camera and frame), associate (one person "
+                        "across views), people (every participant; default for multi-person detectors with a calibration)")
     p.add_argument("--fit", choices=list(FITS), default="exact",
                    help="video vs calibrated image size: exact, or letterbox (scaled to fit, black bars)")
     p.add_argument("--frames", metavar="START:STOP[:STEP]", help="video frames to read (default all)")

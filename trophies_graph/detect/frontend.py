@@ -1,17 +1,20 @@
 """The video front-end: synchronized videos → a detector per camera → a :class:`Session`.
 
-:func:`detect_videos` reads the videos in lock-step (:mod:`.video`), runs one detector per camera
-(:mod:`.protocol`; a name of :data:`DETECTORS` or any callable returning a detector), maps the
-keypoints from video pixels to the calibrated image's pixels (``fit``, :func:`.video.image_map`),
-and builds the session with :func:`trophies_graph.io.openpose.to_session` (the same person policy,
-confidence threshold and camera pairing as for OpenPose JSON), adding the person masks.
+:func:`run_detectors` reads the videos in lock-step (:mod:`.video`), runs one detector per camera
+(:mod:`.protocol`; a name of :data:`DETECTORS` or any callable returning a detector) and maps
+every detection (keypoints and box) from video pixels to the calibrated image's pixels (``fit``,
+:func:`.video.image_map`): :class:`RawDetections`, which can be saved before anything else runs.
+:func:`session_from_detections` picks the people (one per camera and frame, one across views, or
+every participant: :mod:`.people`) and builds the session with
+:func:`trophies_graph.io.openpose.to_session` (the same confidence threshold and camera pairing as
+for OpenPose JSON), adding the person masks. :func:`detect_videos` does both.
 
 - Keypoints outside the picture (the video frame, or after mapping the calibrated image) become
   missing: a detector's guess outside the image is not a measurement.
 - Masks: each detector's label image is reduced to a grid of ``mask_stride`` × ``mask_stride``
   pixel cells (a cell takes the label covering most of it) and stored as
   :class:`~trophies_graph.session.PersonMasks` with the ``to_image`` affine from grid pixels to
-  calibrated image pixels; label 1 = the session's person (the detection the policy picked).
+  calibrated image pixels; label h + 1 = the session's person h (the detection picked for it).
 - Times: ``video frame index / fps`` (s). Session frame t is the t-th selected video frame.
 - Without a calibration the cameras get nominal intrinsics (f = max(w, h) px, principal point
   at the image centre, no distortion, no poses), stated in ``session.info["intrinsics"]``.
