@@ -196,8 +196,9 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
 
     ``detections``: an ``OpenPoseDetections`` (or (C, T, P, K, 3) keypoints) in calibrated
     pixels; ``cameras``: C ``CameraInfo`` with static poses (their first pose source), in the
-    detections' order. ``boxes`` (C, T, P, 4) or None (the keypoints' boxes). ``fps``: frame
-    rate (default: from the detections' times if any, else 30). ``min_confidence``,
+    detections' order. ``layout``: the keypoints' layout (default the detections'; needed to put
+    left/right swaps right). ``boxes`` (C, T, P, 4) or None (the keypoints' boxes). ``fps``: frame
+    rate (default 30). ``min_frames``: frames with ≥ 2 views a participant needs (at most T). ``min_confidence``,
     ``threshold_px``, ``min_keypoints``: as :func:`~trophies_graph.graph.association.associate`
     (``association_options`` adds others). Speeds in m/s, distances in m, times in s.
     """
@@ -360,7 +361,7 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
                "frames_two_views": multi, "in_volume_fraction": in_volume, "cameras": cams_seen,
                "centre_m": np.nanmedian(c[pres], axis=0).tolist() if len(pres) else [np.nan] * 3}
         info_people.append(rec)
-        rec["status"] = ("participant" if multi >= min_frames and in_volume >= 0.5 else
+        rec["status"] = ("participant" if multi >= min(min_frames, T) and in_volume >= 0.5 else
                          "outside the capture volume" if in_volume < 0.5 else
                          f"seen by two or more cameras in fewer than {min_frames} frames")
         if rec["status"] == "participant":
@@ -384,7 +385,7 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
         people = select_people(cand, _identity_sources(sources, keep))
     else:
         people = None
-    # 4. fill views from unassigned detections
+    # 4–5. each view's detections assigned jointly, sides put right, outlier keypoints dropped
     used = np.zeros((C, T, P), bool)
     if people is not None and people.n_people:
         tau = 0.5 * threshold_px if assign_px is None else assign_px
