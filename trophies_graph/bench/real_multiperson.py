@@ -95,6 +95,15 @@ def _speed(frames: int) -> dict:
     return out
 
 
+def _guarded(res: dict, key: str, fn):
+    """res[key] = fn(), or None with a note: one failing row does not lose the others."""
+    try:
+        res[key] = fn()
+    except Exception as exc:  # reported in the result, the benchmark goes on
+        res[key] = None
+        res.setdefault("notes", []).append(f"{key}: {type(exc).__name__}: {exc}")
+
+
 def run(quick: bool = False) -> dict:
     from trophies_graph.detect.frontend import raw_from_openpose, run_detectors
     from trophies_graph.io import read_openpose_folders
@@ -116,11 +125,15 @@ def run(quick: bool = False) -> dict:
         rep = run_detections(raw, d["calibration"], tmp / "frozen",
                              RunOptions(camera_sigma=None, progress=False, figure=False), detect_s=detect_s)
         res["multi_frozen"] = _row(rep)
-        t0 = time.perf_counter()
-        rep = run_detections(raw, d["calibration"], tmp / "selfcal",
-                             RunOptions(cameras_from_people=True, progress=False, figure=False), detect_s=detect_s)
-        res["multi_selfcal"] = _row(rep)
-        res["multi_selfcal"]["wall_s_after_detection"] = time.perf_counter() - t0
+        def selfcal():
+            t0 = time.perf_counter()
+            row = _row(run_detections(raw, d["calibration"], tmp / "selfcal",
+                                      RunOptions(cameras_from_people=True, progress=False, figure=False),
+                                      detect_s=detect_s))
+            row["wall_s_after_detection"] = time.perf_counter() - t0
+            return row
+
+        _guarded(res, "multi_selfcal", selfcal)
         t0 = time.perf_counter()
         raw1 = run_detectors(SINGLE_VIDEOS, "mediapipe-multi", SCENE_CALIBRATION, frames=frames, fit="letterbox",
                              progress=False)
@@ -134,17 +147,20 @@ def run(quick: bool = False) -> dict:
         if not quick:
             from trophies_graph.detect import run_video_pipeline
 
-            r = run_video_pipeline(SINGLE_VIDEOS, SCENE_CALIBRATION, frames=frames)
-            res["single_today"] = {"reproj_median_px": r["video_reproj_median_px"],
-                                   "per_camera_px": r["video_reproj_per_camera_px"],
-                                   "ms_per_frame_per_camera": r["video_frontend_ms_per_frame"]}
-        if OPENPOSE_2P.is_dir():
+            def today():
+                r = run_video_pipeline(SINGLE_VIDEOS, SCENE_CALIBRATION, frames=frames)
+                return {"reproj_median_px": r["video_reproj_median_px"], "per_camera_px": r["video_reproj_per_camera_px"],
+                        "ms_per_frame_per_camera": r["video_frontend_ms_per_frame"]}
+
+            _guarded(res, "single_today", today)
+        def openpose_2p():
             dets = read_openpose_folders([OPENPOSE_2P / f"cam0{i}_json" for i in range(1, 5)], "body25b",
                                          frames=frames)
-            rep = run_detections(raw_from_openpose(dets, SCENE_CALIBRATION, fps=60.0), SCENE_CALIBRATION,
-                                 tmp / "openpose", RunOptions(progress=False, figure=False, sigma_px=2.0))
-            res["openpose_2p"] = _row(rep)
-        res["speed"] = _speed(8 if quick else 30)
+            return _row(run_detections(raw_from_openpose(dets, SCENE_CALIBRATION, fps=60.0), SCENE_CALIBRATION,
+                                       tmp / "openpose", RunOptions(progress=False, figure=False, sigma_px=2.0)))
+
+        _guarded(res, "openpose_2p", openpose_2p)
+        _guarded(res, "speed", lambda: _speed(8 if quick else 30))
     res["load_average_end"] = list(os.getloadavg())
     return res
 
@@ -155,14 +171,16 @@ def _f(v, fmt=".1f"):
 
 def format_table(r: dict) -> str:
     lines = [f"real multi-person (quick={r['quick']}; load average {r['load_average_start'][0]:.1f} → "
-             f"{r['load_average_end'][0]:.1f} on {r['speed']['cpus']} cores: wall times carry the load)"]
+             f"{r['load_average_end'][0]:.1f} on {os.cpu_count()} cores: wall times carry the load)"]
+    for note in r.get("notes", []):
+        lines.append(f"  note: {note}")
     for key, title in (("multi", "two-person demo (cameras under a 1.1°/5 cm prior at Calib.qca.txt)"),
                        ("multi_frozen", "two-person demo, --freeze-cameras"),
                        ("multi_selfcal", "two-person demo, cameras from people"),
                        ("single", "single-person balancing videos, --fit letterbox"),
                        ("single_frozen", "single-person balancing videos, --fit letterbox --freeze-cameras"),
                        ("openpose_2p", "semi-synthetic two-person OpenPose S00_P01_T02")):
-        if key not in r:
+        if not r.get(key):
             continue
         row = r[key]
         lines.append(f"  {title}: people {row['people']}, assigned {_f(row['assigned_fraction'], '.3f')}, "
@@ -184,7 +202,7 @@ def format_table(r: dict) -> str:
         t = r["single_today"]
         lines.append(f"  today's single-person path on the balancing videos: median {t['reproj_median_px']:.2f} px "
                      f"({', '.join(f'{n} {v:.1f}' for n, v in t['per_camera_px'].items())})")
-    for k, v in r["speed"].items():
+    for k, v in (r.get("speed") or {}).items():
         if isinstance(v, dict):
             lines.append(f"  speed {k}: multi {v['multi_ms']:.0f} ms vs single {v['single_ms']:.0f} ms per frame and "
                          f"camera (×{v['ratio']:.2f}; at 36 ms single on a quiet machine ≈ "

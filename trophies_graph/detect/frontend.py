@@ -469,13 +469,19 @@ def raw_from_openpose(dets, calibration, *, fps: float = 30.0) -> RawDetections:
     :class:`~trophies_graph.io.openpose.OpenPoseDetections`, e.g. OpenPose JSON folders) and a
     calibration (path or :class:`~trophies_graph.io.calibration.Calibration`, paired by camera
     name or number), so that :func:`trophies_graph.pipeline.run.run_detections` can take them:
-    no videos, no masks, boxes from the keypoints."""
+    no videos, no masks, boxes from the keypoints; keypoints outside the calibrated image become
+    missing (as for video detections)."""
     from trophies_graph.detect.protocol import boxes_from_keypoints
     from trophies_graph.io.calibration import Calibration, match_cameras, read_calibration
 
     calib = calibration if isinstance(calibration, Calibration) else read_calibration(calibration)
     calib = match_cameras(calib, dets.camera_names, "detections")
     C, T = dets.keypoints.shape[:2]
+    kp = dets.keypoints.copy()
+    for c, k in enumerate(calib.intrinsics):   # a keypoint outside the image is a guess, not a measurement
+        out = ~_in_image(kp[c, ..., :2], (k.width, k.height)) & np.isfinite(kp[c, ..., 0])
+        kp[c][out] = np.nan
+    dets = dataclasses.replace(dets, keypoints=kp)
     boxes = np.stack([np.stack([boxes_from_keypoints(dets.uv[c, t]) for t in range(T)]) for c in range(C)])
     eye = np.repeat(np.array([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]]), C, axis=0)
     return RawDetections(tuple(dets.camera_names), tuple("" for _ in range(C)), np.asarray(dets.frame_numbers),
