@@ -261,3 +261,23 @@ def test_vendored_demo_matches_its_manifest():
         digest, name = ln.split("  ", 1)
         assert hashlib.sha256((DEMO_DIR / name).read_bytes()).hexdigest() == digest, name
     assert (DEMO_DIR / "LICENSE_pose2sim_BSD-3-Clause.txt").is_file() and (DEMO_DIR / "README_source.txt").is_file()
+
+
+def test_openpose_detections_given(tmp_path):
+    """The semi-synthetic two-person OpenPose take through the stages after detection: both
+    people, keypoints OpenPose put outside the image dropped, a report with its keys."""
+    from trophies_graph.detect.frontend import raw_from_openpose
+    from trophies_graph.io import read_openpose_folders
+    from trophies_graph.pipeline import RunOptions, run_detections
+
+    demo = Path(__file__).parent / "data" / "pose2sim_demo"
+    pose = demo / "S00_P01_MultiParticipants" / "S00_P01_T02_Participants1-2" / "pose"
+    calib = demo / "calibration" / "Calib_scene.toml"
+    dets = read_openpose_folders([pose / f"cam0{i}_json" for i in range(1, 5)], "body25b", frames=slice(0, 6))
+    assert (dets.uv[..., 0] < -1).any()                             # the added person leaves the image
+    raw = raw_from_openpose(dets, calib, fps=60.0)
+    assert not (raw.detections.uv[..., 0] < -0.5).any()
+    rep = run_detections(raw, calib, tmp_path / "o", RunOptions(progress=False, figure=False, sigma_px=2.0))
+    assert REPORT_KEYS <= set(rep) and rep["people"] == ["p0", "p1"]
+    assert all(p["coverage"] == 1.0 for p in rep["per_person"].values())
+    assert json.loads((tmp_path / "o" / "report.json").read_text())["people"] == ["p0", "p1"]
