@@ -55,4 +55,18 @@ def non_negative_int(text: str) -> int:
     return v
 
 
-__all__ = ["non_negative_float", "non_negative_int", "positive_float", "positive_int", "probability"]
+def frame_slice(text: str) -> slice:
+    """``START:STOP[:STEP]`` (Python slice syntax, parts optional; video frame indices) → slice."""
+    parts = text.split(":")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        vals = [int(p) if p.strip() else None for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:STOP[:STEP] (video frame indices), got {text!r}") from None
+    if vals[2:] and vals[2] is not None and vals[2] < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive STEP in START:STOP[:STEP], got {text!r}")
+    return slice(*vals)
+
+
+__all__ = ["frame_slice", "non_negative_float", "non_negative_int", "positive_float", "positive_int", "probability"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -188,3 +189,24 @@ def _json_default(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def jsonable(x):
+    """Plain JSON types: dict keys as strings, numpy scalars and arrays unwrapped, NaN/inf → None,
+    anything else (paths, …) as its string."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if hasattr(x, "tolist") and not isinstance(x, (str, bytes)):
+        return jsonable(x.tolist())
+    if isinstance(x, bool) or x is None or isinstance(x, (str, int)):
+        return x
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    return str(x)
+
+
+def write_json(path, data) -> Path:
+    """``data`` as indented JSON at ``path``, atomically (:func:`write_text`); NaN → null."""
+    return write_text(path, json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")

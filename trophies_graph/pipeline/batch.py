@@ -37,14 +37,13 @@ from pathlib import Path
 from trophies_graph.body.anny import AnnyBody, anny_cache_dir  # imports neither torch nor anny
 from trophies_graph.errors import InputError
 from trophies_graph.pipeline import takes as TK
-from trophies_graph.pipeline.config import RUN_MODULE, ConfigResolver, run_available
+from trophies_graph.pipeline.config import ConfigResolver
 from trophies_graph.pipeline.engines import DaskEngine, LocalPool
-from trophies_graph.pipeline.task import clear_markers, write_json
+from trophies_graph.pipeline.task import clear_markers
+from trophies_graph.storage import write_json
 
 REPORT_NAME = "batch_report.json"
 ENTRY_KEYS = ("path", "status", "error", "wall_s", "retries", "people", "frames", "reproj_median_px", "metrics")
-NO_RUN = (f"video take: needs `trophies-graph run` ({RUN_MODULE}.run_take), which this installation "
-          "does not have yet; only session takes are solved")
 
 
 @dataclass
@@ -83,13 +82,9 @@ def plan(root, overwrite: bool = False, run_id: str | None = None):
     if errors:
         raise InputError("Config.toml: " + "; ".join(errors))
     run_id = run_id or uuid.uuid4().hex[:12]
-    has_run = run_available()
     entries, tasks = [None] * len(takes), []
     for i, (t, (cfg, sources)) in enumerate(zip(takes, configs)):
         t0 = time.perf_counter()
-        if t.kind == "video" and not has_run:
-            entries[i] = _entry(t, "skipped", NO_RUN, 0.0)
-            continue
         if t.kind == "video" and t.problem:
             entries[i] = _entry(t, "failed", f"video take: {t.problem}", 0.0)
             continue

@@ -17,7 +17,15 @@ holds sections::
     frame = 50              # frame of the gltf-scene export (default: the middle)
     units = "m"             # TRC units: m | mm
 
-    [run]                   # the options of `trophies-graph run` (when that command exists)
+    [run]                   # the options of `trophies-graph run` (a take of videos + calibration)
+    detector = "mediapipe-multi"
+    fit = "exact"           # exact | letterbox
+    max_people = 2
+    cameras_from_people = false
+    freeze_cameras = false
+    model = "builtin"
+    sigma_px = 5.0
+    export = ["trc"]
 
 ``solve --out`` and ``--overwrite`` have no key: a take's outputs (exports included) live in its
 own output folder, which every run of the take replaces. An unknown section or key, a wrong
@@ -28,8 +36,6 @@ file, the section and the key.
 from __future__ import annotations
 
 import copy
-import importlib
-import importlib.util
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,15 +46,15 @@ except ModuleNotFoundError:  # Python 3.10: the same parser, from PyPI
     import tomli as tomllib
 
 from trophies_graph.config import ProblemConfig
+from trophies_graph.detect.frontend import DETECTORS
 from trophies_graph.errors import InputError
 from trophies_graph.io.exports import FORMATS
+from trophies_graph.io.video import FITS
 from trophies_graph.solvers.batch import SolverConfig
 
 CONFIG_NAME = "Config.toml"
 #: body models known by name (anything else is a model file)
 MODEL_NAMES = ("builtin", "anny")
-#: the module that runs a video take (``run_take``, ``OPTIONS``), once it exists
-RUN_MODULE = "trophies_graph.pipeline.run"
 
 _TYPE_NAMES = {str: "a string", bool: "true or false", float: "a number", int: "an integer",
                list: "a list of strings"}
@@ -110,40 +116,33 @@ SOLVE_OPTIONS: dict[str, Option] = {o.name: o for o in (
 )}
 
 
+#: the options of ``trophies-graph run`` (named as its flags; a test checks them)
+RUN_OPTIONS: dict[str, Option] = {o.name: o for o in (
+    Option("detector", str, "mediapipe-multi", tuple(DETECTORS)),
+    Option("fit", str, "exact", tuple(FITS), "video vs calibrated image size"),
+    Option("max_people", int, None, help="reconstruct at most N participants", positive=True),
+    Option("cameras_from_people", bool, False, help="camera poses, floor and scale from the people"),
+    Option("freeze_cameras", bool, False, help="keep the cameras at the calibration"),
+    Option("model", str, "builtin", help="builtin, anny, or a SMPL/SMPL-X file (relative to its Config.toml)"),
+    Option("sigma_px", float, 5.0, help="keypoint noise of the detector (px)", positive=True),
+    Option("export", list, [], tuple(FORMATS), "export formats written beside the estimate"),
+)}
+
+
 def path_options(section: str) -> tuple[str, ...]:
     """The keys of ``section`` whose values are files (a model file is one too)."""
     opts = sections().get(section) or {}
     return tuple(k for k, o in opts.items() if o.paths or k == "model")
 
 
-def run_available() -> bool:
-    """True when this installation has the video pipeline (``trophies-graph run``)."""
-    try:
-        return importlib.util.find_spec(RUN_MODULE) is not None
-    except ModuleNotFoundError:
-        return False
-
-
-def run_options() -> dict[str, Option] | None:
-    """The ``[run]`` options from the run module's ``OPTIONS`` (name → default or Option), or
-    None when there is no run module."""
-    if not run_available():
-        return None
-    declared = getattr(importlib.import_module(RUN_MODULE), "OPTIONS", {})
-    out = {}
-    for name, spec in declared.items():
-        out[name] = spec if isinstance(spec, Option) else Option(name, type(spec), spec)
-    return out
-
-
-def sections() -> dict[str, dict[str, Option] | None]:
-    """Section name → its options (None: the section's command is not installed)."""
-    return {"solve": SOLVE_OPTIONS, "run": run_options()}
+def sections() -> dict[str, dict[str, Option]]:
+    """Section name → its options."""
+    return {"solve": SOLVE_OPTIONS, "run": RUN_OPTIONS}
 
 
 def defaults() -> dict[str, dict]:
     """Every option of every available section at its default."""
-    return {s: {k: copy.copy(o.default) for k, o in opts.items()} for s, opts in sections().items() if opts is not None}
+    return {s: {k: copy.copy(o.default) for k, o in opts.items()} for s, opts in sections().items()}
 
 
 def _model_value(value: str, base: Path, where: str) -> str:
@@ -184,9 +183,6 @@ def read_config(path) -> dict[str, dict]:
         if not isinstance(table, dict):
             raise InputError(f"{path}: {section!r} must be a section ([{section}]), got {table!r}")
         options = known[section]
-        if options is None:
-            raise InputError(f"{path}: section [{section}] configures `trophies-graph {section}`, which this "
-                             f"installation does not have ({RUN_MODULE} is missing)")
         checked = {}
         for key, value in table.items():
             where = f"{path}: [{section}] {key}"

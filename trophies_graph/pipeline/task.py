@@ -21,9 +21,7 @@ it, but throughput does); :func:`limit_threads` does the same at run time for nu
 from __future__ import annotations
 
 import contextlib
-import importlib
 import json
-import math
 import os
 import resource
 import socket
@@ -37,11 +35,12 @@ from trophies_graph.errors import TrophiesGraphError
 from trophies_graph.estimate import Estimate
 from trophies_graph.evaluate import METRIC_INFO, evaluate
 from trophies_graph.io.exports import check_exports, write_exports
-from trophies_graph.pipeline.config import RUN_MODULE, solver_settings
+from trophies_graph.pipeline.config import solver_settings
+from trophies_graph.pipeline.run import run_take
 from trophies_graph.pipeline.takes import RECORD_NAME, file_digest
 from trophies_graph.session import Session
 from trophies_graph.solvers.batch import solve
-from trophies_graph.storage import write_text
+from trophies_graph.storage import jsonable, write_json
 
 #: environment of a worker process: one thread per worker for every numeric library
 THREAD_ENV = {
@@ -51,26 +50,6 @@ THREAD_ENV = {
 ATTEMPTS_DIR = ".attempts"
 RECORD_FORMAT = "trophies_graph.batch_take"
 RECORD_VERSION = 1
-
-
-def write_json(path, data) -> Path:
-    """``data`` as JSON at ``path``, atomically (``storage.write_text``); NaN → null."""
-    return write_text(path, json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")
-
-
-def jsonable(x):
-    """Plain JSON types: dict keys as strings, numpy scalars and arrays unwrapped, NaN/inf → None."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if hasattr(x, "tolist") and not isinstance(x, (str, bytes)):
-        return jsonable(x.tolist())
-    if isinstance(x, bool) or x is None or isinstance(x, (str, int)):
-        return x
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    return str(x)
 
 
 def limit_threads() -> None:
@@ -188,19 +167,17 @@ def _solve_session(task: dict, out: Path) -> dict:
 
 def _run_video(task: dict, out: Path) -> dict:
     """A video take through ``trophies_graph.pipeline.run.run_take(videos, calibration, out,
-    options)`` with the take's effective ``[run]`` options; its report dict gives ``people``,
-    ``frames``, ``reproj_median_px`` and ``metrics`` when it has them, and every file it wrote
-    under ``out`` is an output the record vouches for."""
-    run_take = importlib.import_module(RUN_MODULE).run_take
+    options)`` with the take's effective ``[run]`` options; its report gives ``people``,
+    ``frames`` and ``reproj_median_px``, and every file it wrote under ``out`` is an output the
+    record vouches for."""
     report = run_take([Path(v) for v in task["videos"]], Path(task["calibration"]), out,
                       dict(task["config"].get("run", {})))
-    report = report or {}
     written = sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
                      if p.is_file() and not p.name.startswith(".") and p.name not in (RECORD_NAME, "log.txt")
                      and ATTEMPTS_DIR not in p.parts)
-    return {"people": report.get("people"), "frames": report.get("frames"),
-            "reproj_median_px": jsonable(report.get("reproj_median_px")),
-            "metrics": jsonable(report.get("metrics")), "solve_s": None, "outputs": written}
+    return {"people": len(report["people"]), "frames": report["frames"],
+            "reproj_median_px": jsonable(report["reproj_median_px"]), "metrics": None,
+            "solve_s": report["wall_s"].get("solve"), "outputs": written}
 
 
 def run_task(task: dict) -> dict:

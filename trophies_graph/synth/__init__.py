@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from trophies_graph.body import BodyModel, load_model
 from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.layouts import mirror_index
@@ -215,8 +216,6 @@ def sample_betas(model, rng) -> np.ndarray:
 
 
 def _body_model(model):
-    from trophies_graph.body import BodyModel, load_model
-
     if isinstance(model, BodyModel):
         return model
     if not isinstance(model, (str, Path)):

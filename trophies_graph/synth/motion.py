@@ -27,6 +27,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d, minimum_filter1d, uniform_filter1d
 from scipy.spatial.transform import Rotation
 
+from trophies_graph.body.builtin import BuiltinBody
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.body.model import SMPL24_JOINTS, SMPL24_PARENTS, BodyModel, upright_rotation
 from trophies_graph.errors import InputError
@@ -508,8 +509,6 @@ def arm_rest_alignment(model: BodyModel, betas) -> np.ndarray:
     arms hang ≈ 46° lower); every other A_j is the identity, and all are exactly the identity
     for a model whose rest arms point like the built-in body's (the built-in body itself, any β).
     """
-    from trophies_graph.body.builtin import BuiltinBody
-
     J, _ = model.rest_joints(betas)
     ref = _reference_rest_joints(BuiltinBody)
     A = np.tile(np.eye(3), (len(SMPL24_JOINTS), 1, 1))
