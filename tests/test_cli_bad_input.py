@@ -69,6 +69,10 @@ def files(tmp_path_factory):
     np.save(tmp / "depth.npy", np.ones((4, 5)))
     (tmp / "keypoints.json").write_text(json.dumps([{"image_id": 1, "keypoints": [1, 2]}]))
     (tmp / "alphapose.json").write_text(json.dumps([{"image_id": None, "keypoints": [0] * 78}]))
+    (tmp / "no_takes" / "empty").mkdir(parents=True)
+    for name, text in (("bad_config", "[solve\n"), ("bad_run_key", "[run]\nfps = 30\n")):
+        shutil.copytree(tmp / "session", tmp / name / "take" / "session")
+        (tmp / name / "Config.toml").write_text(text)
     return tmp
 
 
@@ -145,6 +149,39 @@ CASES = [
          r"--frames: expected START:STOP", ("d3",)),
     Case("detect: calibration of other cameras", ("detect", "{video}", "--out", "{tmp}/d4", "--calibration",
                                                   "{tmp}/calib.xml.qca.txt"), r"qca", ("d4",)),
+    Case("detect: every participant needs a calibration", ("detect", "{video}", "--out", "{tmp}/d5", "--person", "people"),
+         r"--person people: .*needs --calibration", ("d5",)),
+    Case("detect: zero mask stride", ("detect", "{video}", "--out", "{tmp}/d6", "--mask-stride", "0"),
+         r"--mask-stride: expected a positive integer", ("d6",)),
+    Case("detect: frame step zero", ("detect", "{video}", "--out", "{tmp}/d7", "--frames", "0:10:0"),
+         r"--frames: expected a positive STEP", ("d7",)),
+    # ----------------------------------------------------------------- run
+    Case("run: no calibration", ("run", "{video}", "--out", "{tmp}/r1"),
+         r"the following arguments are required: --calibration", ("r1",)),
+    Case("run: video missing", ("run", "{tmp}/none.mp4", "--calibration", "{calib}", "--out", "{tmp}/r2"), r"none.mp4",
+         ("r2",)),
+    Case("run: not a video", ("run", "{tmp}/video.mp4", "{tmp}/video2.mp4", "--calibration", "{calib}", "--out",
+                              "{tmp}/r3"), r"video2?.mp4: cannot be opened as a video", ("r3",)),
+    Case("run: calibration garbage", ("run", "{video}", "--calibration", "{tmp}/calib_garbage.toml", "--out", "{tmp}/r4"),
+         r"calib_garbage.toml", ("r4",)),
+    Case("run: calibration without cameras", ("run", "{video}", "--calibration", "{tmp}/calib.xml.qca.txt", "--out",
+                                              "{tmp}/r5"), r"qca", ("r5",)),
+    Case("run: zero people", ("run", "{video}", "--calibration", "{calib}", "--out", "{tmp}/r6", "--max-people", "0"),
+         r"--max-people: expected a positive integer, got '0'", ("r6",)),
+    Case("run: unknown detector", ("run", "{video}", "--calibration", "{calib}", "--out", "{tmp}/r7", "--detector", "yolo"),
+         r"--detector: invalid choice: 'yolo'", ("r7",)),
+    Case("run: unknown export format", ("run", "{video}", "--calibration", "{calib}", "--out", "{tmp}/r8", "--export",
+                                        "fbx"), r"--export: invalid choice: 'fbx'", ("r8",)),
+    Case("run: negative sigma", ("run", "{video}", "--calibration", "{calib}", "--out", "{tmp}/r9", "--sigma-px", "-2"),
+         r"--sigma-px: expected a positive number", ("r9",)),
+    Case("run: bad frame range", ("run", "{video}", "--calibration", "{calib}", "--out", "{tmp}/r10", "--frames", "5"),
+         r"--frames: expected START:STOP", ("r10",)),
+    # ----------------------------------------------------------------- batch
+    Case("batch: missing root", ("batch", "{tmp}/nowhere"), r"nowhere: no such folder"),
+    Case("batch: no takes", ("batch", "{tmp}/no_takes"), r"no takes found"),
+    Case("batch: bad Config.toml", ("batch", "{tmp}/bad_config"), r"Config.toml: not valid TOML"),
+    Case("batch: unknown [run] key", ("batch", "{tmp}/bad_run_key"), r"\[run\] fps: unknown key"),
+    Case("batch: zero jobs", ("batch", "{tmp}/bad_config", "--jobs", "0"), r"--jobs: expected a positive integer"),
     # ----------------------------------------------------------------- export / view
     Case("export: unknown format", ("export", "{estimate}", "--format", "fbx", "--out", "{tmp}/e1"),
          r"invalid choice: 'fbx'", ("e1",)),
@@ -183,7 +220,7 @@ def results(files):
 
 
 def test_the_corpus_is_large():
-    assert len(CASES) >= 45 and len({c.name for c in CASES}) == len(CASES)
+    assert len(CASES) >= 60 and len({c.name for c in CASES}) == len(CASES)
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])

@@ -163,8 +163,7 @@ def run_take(videos: Sequence, calibration, out_dir, options: RunOptions | dict 
         raise InputError("run: a calibration file is required (--calibration): the people are matched across "
                          "views by the cameras' geometry (with --cameras-from-people only its intrinsics are used)")
     _check_max_people(opts.max_people)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out_dir)  # created by the first file written: nothing is left behind by input refused earlier
     t0 = time.perf_counter()
     raw = run_detectors(videos, opts.detector, calibration, camera_names=opts.camera_names, frames=opts.frames,
                         fit=opts.fit, mask_stride=opts.mask_stride, progress=opts.progress,
