@@ -29,7 +29,7 @@ Methods, on the same pixels:
   coordinates, every view that sees the keypoint, unweighted, SVD), ≥ 2 views;
 - ``anipose``: aniposelib's ``CameraGroup.triangulate_optim`` with its defaults (extra ``peers``);
 - ``ours``: our batch solve with the estimator's body, **rig frozen at the calibration**:
-  :func:`~trophies_graph.graph.init.initialize_people` in the given cameras
+  :func:`~trophies_graph.init.people.initialize_people` in the given cameras
   (``refine_cameras=False``), then :func:`~trophies_graph.solvers.batch.solve` with
   ``people_init`` and ``ProblemConfig(cameras="frozen", sigma_px=σ)`` (the true noise), the
   other options at their defaults; its keypoints are the body's keypoints of the layout (or
@@ -40,7 +40,7 @@ Methods, on the same pixels:
   does (``solve`` initialising itself: static cameras are refined in the initialisation, then
   frozen); σ = 2 px only;
 - ``floor``: inverse kinematics of the estimator's body straight to the noise-free truth
-  keypoints (:func:`~trophies_graph.graph.init.fit_body`, every frame, one shape, its robust
+  keypoints (:func:`~trophies_graph.init.bodyfit.fit_body`, every frame, one shape, its robust
   schedule with more iterations; about 1 mm for the model's own people, from fit_body's pose
   priors): the model's own error, the floor of any estimate that is a body of this model
   (seed-independent for ``pose2sim``).
@@ -72,7 +72,7 @@ from trophies_graph.body.layouts import layout_names, mirror_index
 from trophies_graph.camera import undistort_pixels
 from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError, check_array
-from trophies_graph.graph.init import fit_body, initialize_people
+from trophies_graph.init.bodyfit import fit_body
 from trophies_graph.io.calibration import read_calibration
 from trophies_graph.io.trc import read_trc
 from trophies_graph.metrics import rotation_angle_deg
@@ -291,16 +291,14 @@ def _keypoints(model, people, layout) -> np.ndarray:
     return forward_kinematics(model, p.w_T_root, p.theta, p.betas, layout=layout).points
 
 
-def solve_ours(session, model, w_T_c, sigma_px: float) -> dict:
-    """Ours with the rig frozen at the calibration ``w_T_c`` (see the module docstring):
-    ``points`` (T, K, 3), ``rejected``, ``rejected_per_keypoint``, ``iterations``, ``wall_s``."""
+def solve_ours(session, model, w_T_c, sigma_px: float, **problem) -> dict:
+    """Ours with the rig frozen at the calibration ``w_T_c`` (see the module docstring; further
+    :class:`~trophies_graph.config.ProblemConfig` fields in ``problem``): ``points`` (T, K, 3),
+    ``rejected``, ``rejected_per_keypoint``, ``iterations``, ``wall_s``."""
     t0 = time.perf_counter()
-    intr = [c.intrinsics for c in session.cameras]
-    inits = initialize_people(session, model, w_T_c, intr, refine_cameras=False)
-    people = {h: {"w_T_root": r.w_T_root, "theta": r.theta, "betas": r.betas} for h, r in enumerate(inits)}
-    cfg = SolverConfig(ProblemConfig(cameras="frozen", camera_source="calibration", sigma_px=float(sigma_px)),
-                       progress=False)
-    res = solve(session, model, cfg, people_init=people)
+    cfg = SolverConfig(ProblemConfig(cameras="frozen", camera_source="calibration", sigma_px=float(sigma_px),
+                                     **problem), progress=False)
+    res = solve(session, model, cfg)
     return _ours_result(res, model, session, t0, w_T_c)
 
 
