@@ -25,17 +25,14 @@ Conventions (array-level definitions in :mod:`trophies_graph.metrics`):
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
 from trophies_graph import metrics as M
 from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack
+from trophies_graph.storage import write_json
 
 __all__ = ["evaluate", "format_table", "main", "METRIC_INFO", "PERSON_METRICS"]
 
@@ -294,33 +291,11 @@ def format_table(metrics: dict) -> str:
     return "\n".join(lines)
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return None if not math.isfinite(float(x)) else float(x)
-    return x
-
-
 def main(estimate_path, truth_path, json_path=None) -> dict:
     """Load two Estimate ``.npz`` files, print :func:`format_table`, write the metrics as JSON to
     ``json_path`` (atomically; NaN → null) if given, and return the metrics dict."""
     result = evaluate(Estimate.load(estimate_path), Estimate.load(truth_path))
     print(format_table(result))
     if json_path is not None:
-        path = Path(json_path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(_jsonable(result), f, indent=2, allow_nan=False)
-                f.write("\n")
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_json(json_path, result)
     return result

@@ -8,7 +8,6 @@ cameras refined). Writes ``estimate.npz`` (the full estimate), ``truth.npz``, ``
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from trophies_graph.config import ProblemConfig
 from trophies_graph.evaluate import evaluate
 from trophies_graph.init import initial_estimate
 from trophies_graph.solvers.batch import SolverConfig, solve
+from trophies_graph.storage import write_json
 from trophies_graph.viz.plots import trajectories_and_errors
 
 ROWS = ("w_mpjpe_mm", "w_mpjpe_se3_mm", "wa_mpjpe_mm", "pa_mpjpe_mm", "accel_mm", "te_m", "rot_err_deg", "rra_5")
@@ -47,8 +47,7 @@ def main(out="out/demo", seed: int = 0, frames: int = 300) -> dict:
           f"{100 * full.residuals['rejected_fraction']:.1f} % rejected by the robust loss")
     full.estimate.save(out / "estimate.npz")
     scene.truth.save(out / "truth.npz")
-    (out / "metrics.json").write_text(json.dumps({k: {kk: vv for kk, vv in v.items() if kk != "people"}
-                                                  for k, v in metrics.items()}, indent=2, default=float))
+    write_json(out / "metrics.json", {k: {kk: vv for kk, vv in v.items() if kk != "people"} for k, v in metrics.items()})
     png = trajectories_and_errors(estimates, scene.truth, out / "demo.png", f"static4 seed {seed}")
     print(f"wrote {out / 'estimate.npz'}, {out / 'metrics.json'}, {png}  ({time.perf_counter() - t0:.1f} s)")
     return metrics

@@ -16,13 +16,14 @@ from trophies_graph.errors import InputError, check_array  # noqa: E402
 from trophies_graph.estimate import Estimate
 from trophies_graph.evaluate import evaluate
 from trophies_graph.metrics import align_cameras
+from trophies_graph.storage import atomic_path
 
 
 def _save(fig, path, rect=None) -> Path:
     fig.tight_layout(rect=rect)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    with atomic_path(path) as tmp:  # an interrupted write leaves no half picture
+        fig.savefig(tmp, dpi=90)
     plt.close(fig)
     return path
 
