@@ -45,12 +45,15 @@ def scale(loss: str, c: float, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"unknown robust loss {loss!r}; available: {', '.join(LOSSES)}")
 
 
-def robustify(e: np.ndarray, loss: str, c: float) -> tuple[np.ndarray, np.ndarray]:
-    """Transform whitened blocks ``e`` (M, 2) → r (M, 2) and ∂r/∂e (M, 2, 2)."""
-    n = np.sqrt(np.einsum("mi,mi->m", e, e))
+def robustify(e: np.ndarray, loss: str, c: float, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """Transform whitened blocks ``e`` (…, 2) → r (…, 2) and ∂r/∂e (…, 2, 2) (None without
+    ``jacobian``)."""
+    n = np.sqrt(np.einsum("...i,...i->...", e, e))
     s, ds = scale(loss, c, n)
-    r = s[:, None] * e
-    D = s[:, None, None] * np.eye(2) + ds[:, None, None] * e[:, :, None] * e[:, None, :]
+    r = s[..., None] * e
+    if not jacobian:
+        return r, None
+    D = s[..., None, None] * np.eye(2) + ds[..., None, None] * e[..., :, None] * e[..., None, :]
     return r, D
 
 

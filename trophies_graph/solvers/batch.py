@@ -22,7 +22,7 @@ from trophies_graph.errors import InputError
 from trophies_graph.estimate import Estimate, PersonTrack
 from trophies_graph.graph import keys as K
 from trophies_graph.graph.builder import Problem, ProblemConfig, build_problem
-from trophies_graph.solvers.lm import levenberg_marquardt
+from trophies_graph.solvers.lm import dogleg, levenberg_marquardt
 from factors.plane import plane_to_nd
 
 
@@ -65,22 +65,29 @@ def initial_cameras(cameras, source: str = "rig") -> tuple[np.ndarray, tuple[flo
 
 
 def elimination_ordering(problem: Problem) -> gtsam.Ordering:
-    """Scene points, then frames in time order (each person's root and θ, moving cameras), then
-    the global variables (shapes, static cameras, Sim(3)s, plane): the chain is banded, so
-    eliminating along it keeps cliques small (measured ~15 % faster than COLAMD on static4)."""
-    ordering, seen = gtsam.Ordering(), set()
+    """The elimination order of the problem's linear systems.
+
+    Static cameras: scene points, then frames in time order (each person's root and θ), then the
+    global variables (shapes, static cameras, Sim(3)s, plane): the chain is banded, so eliminating
+    along it keeps cliques small (measured ~15 % faster than COLAMD on static4).
+
+    Moving cameras: COLAMD. Scene points seen from moving cameras tie the cameras of all their
+    keyframes together, so the time order carries every keyframe camera and depth scale in its
+    separators (ego4, 300 frames: 102 GFLOP per factorisation against COLAMD's 56; see
+    docs/PERFORMANCE.md).
+    """
     values = problem.values
     n_cams = problem.w_T_c_fixed.shape[-3]
-    # scene points first (each touches a few cameras), then frame by frame (people and the
-    # frame's moving cameras), then the global variables
+    moving = any(values.exists(K.camera(i, 1)) for i in range(n_cams))
+    if moving:
+        return gtsam.Ordering.ColamdNonlinearFactorGraph(problem.graph)
+    ordering, seen = gtsam.Ordering(), set()
     frame_keys = [k for k in values.keys() if K.describe(k)[0] == "point"]
     for t in problem.frames:
         for h in problem.people:
             frame_keys += [K.root(h, int(t)), K.theta(h, int(t))]
             if problem.config.per_frame:
                 frame_keys.append(K.shape(h, int(t)))
-        if t > 0:
-            frame_keys += [k for k in (K.camera(i, int(t)) for i in range(n_cams)) if values.exists(k)]
     for k in frame_keys:
         ordering.push_back(k)
         seen.add(k)
@@ -90,19 +97,33 @@ def elimination_ordering(problem: Problem) -> gtsam.Ordering:
     return ordering
 
 
+#: ``SolverConfig.optimizer`` values: our loops (:mod:`trophies_graph.solvers.lm`) and gtsam's dogleg.
+OPTIMIZERS = ("lm", "dogleg", "lm_x10", "gtsam_dogleg")
+
+
 def optimize(problem: Problem, cfg: SolverConfig) -> tuple[gtsam.Values, int, float, float]:
     """Run the optimiser (one line of progress per iteration on stderr when ``cfg.progress``).
 
-    ``lm``: :func:`trophies_graph.solvers.lm.levenberg_marquardt` (linear cost per iteration);
-    ``dogleg``: gtsam's ``DoglegOptimizer``.
+    ``lm``: :func:`trophies_graph.solvers.lm.levenberg_marquardt` with Nielsen's gain-ratio
+    damping; ``dogleg``: :func:`trophies_graph.solvers.lm.dogleg` (Powell's trust region, one
+    elimination per iteration); ``lm_x10``: the classic λ ÷ 10 / × 10 schedule; ``gtsam_dogleg``:
+    gtsam's ``DoglegOptimizer``. The report of our loops (timings per phase, message when the solve
+    stopped early — also a :class:`~trophies_graph.solvers.lm.SolverWarning`) is kept as
+    ``problem.solver_report``.
     """
+    if cfg.optimizer not in OPTIMIZERS:
+        raise InputError(f"optimizer: one of {', '.join(OPTIMIZERS)}, got {cfg.optimizer!r}")
     ordering = elimination_ordering(problem)
-    if cfg.optimizer == "lm":
-        values, rep = levenberg_marquardt(problem.graph, problem.values, ordering, cfg.max_iterations,
-                                          cfg.relative_tol, progress=cfg.progress)
+    if cfg.optimizer in ("lm", "lm_x10", "dogleg"):
+        if cfg.optimizer == "dogleg":
+            values, rep = dogleg(problem.graph, problem.values, ordering, cfg.max_iterations, cfg.relative_tol,
+                                 progress=cfg.progress)
+        else:
+            values, rep = levenberg_marquardt(problem.graph, problem.values, ordering, cfg.max_iterations,
+                                              cfg.relative_tol, progress=cfg.progress,
+                                              schedule="nielsen" if cfg.optimizer == "lm" else "x10")
+        problem.solver_report = rep
         return values, rep.iterations, rep.initial_error, rep.final_error
-    if cfg.optimizer != "dogleg":
-        raise InputError(f"optimizer: 'lm' or 'dogleg', got {cfg.optimizer!r}")
     params = gtsam.DoglegParams()
     params.setOrdering(ordering)
     params.setMaxIterations(cfg.max_iterations)
