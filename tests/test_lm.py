@@ -171,3 +171,18 @@ def test_moving_cameras_are_ordered_by_colamd(ego_problem, static_problem):
     _, _, st = static_problem
     o = elimination_ordering(st)
     assert o.size() == st.values.size() and o.at(0) == K.root(0, 0)
+
+
+def test_elimination_cost_counts_a_chain_exactly():
+    from trophies_graph.solvers.profile import elimination_cost
+
+    g, v, o = gtsam.NonlinearFactorGraph(), gtsam.Values(), gtsam.Ordering()
+    noise = gtsam.noiseModel.Unit.Create(2)
+    for j in range(3):
+        v.insert(j, np.zeros(2))
+        o.push_back(j)
+    g.add(gtsam.BetweenFactorVector(0, 1, np.zeros(2), noise))
+    g.add(gtsam.BetweenFactorVector(1, 2, np.zeros(2), noise))
+    # 0: d=2, s=2 → 8/3 + 8 + 8; 1: s=2 (only 2 left) → same; 2: s=0 → 8/3
+    assert elimination_cost(g, v, o)["gflop"] == pytest.approx((3 * 8 / 3 + 32) / 1e9)
+    assert elimination_cost(g, v, o)["max_separator"] == 2

@@ -17,7 +17,7 @@ L(δ) = ½‖J δ + b‖² (``GaussianFactorGraph.error``), F the nonlinear cost
   δ_gn; the gradient g = Jᵀb and the Cauchy step δ_sd = −(‖g‖²/‖J g‖²)·g come from the linear
   graph without another elimination; the step is δ_gn inside the radius Δ, else the dogleg path
   cut at Δ. A rejected step (ρ ≤ 0) only shrinks Δ and costs one evaluation of F, not a solve.
-  Δ: ×2 (at least 2‖δ‖) when ρ > 0.75, ×¼ when ρ < 0.25.
+  Δ starts at ‖δ_gn‖ (the full step first); at least 3‖δ‖ when ρ > 0.75, ¼‖δ‖ when ρ < 0.25.
 
 Stopping: an accepted step lowers F by less than ``relative_tol`` (relative) → converged; after
 ``max_iterations``; or when no step lowers F (λ above ``lambda_max``, Δ below 1e-12·‖x‖ scale).
@@ -213,10 +213,11 @@ def _as_vector_values(x: np.ndarray, layout) -> gtsam.VectorValues:
 
 
 def dogleg(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ordering: gtsam.Ordering,
-           max_iterations: int = 30, relative_tol: float = 1e-3, radius_initial: float = 1.0,
+           max_iterations: int = 30, relative_tol: float = 1e-3, radius_initial: float | None = None,
            progress: bool = False) -> tuple[gtsam.Values, LMReport]:
     """Powell's dogleg (module docstring): one elimination per iteration. Returns the best values
-    and the :class:`LMReport` (``lambdas`` holds the trust radius of each accepted step)."""
+    and the :class:`LMReport` (``lambdas`` holds the trust radius of each accepted step).
+    ``radius_initial`` None: the first Gauss–Newton step's length (the full step is tried first)."""
     clock = _Clock()
     err = clock("error", graph.error, values)
     rep = LMReport(0, err, err, [], False)
@@ -263,6 +264,8 @@ def dogleg(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ordering: gt
         # ½‖J g‖² = L(g) − L(0) − gᵀg  (L(x) = ½‖Jx + b‖², ∇L(0) = g)
         Jg2 = 2.0 * (clock("model", lin.error, _as_vector_values(g, layout)) - model0 - gg)
         h_sd = -(gg / Jg2) * g if Jg2 > 0 else -g
+        if radius is None:
+            radius = float(np.linalg.norm(h_gn))
         nan_family = None
         while True:
             h = _dogleg_step(h_gn, h_sd, radius)
@@ -277,7 +280,7 @@ def dogleg(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ordering: gt
                 rho = (err - e_new) / predicted if predicted > 0 else -1.0
             nh = float(np.linalg.norm(h))
             if rho > 0.75:
-                radius = max(radius, 2.0 * nh)
+                radius = max(radius, 3.0 * nh)
             elif rho < 0.25:
                 radius = 0.25 * min(radius, nh)
             if rho > 0 and e_new < err:

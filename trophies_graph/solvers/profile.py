@@ -117,3 +117,31 @@ def first_nonfinite_factor(graph: gtsam.NonlinearFactorGraph, values: gtsam.Valu
         if not math.isfinite(e):
             return i, f
     return None
+
+
+def elimination_cost(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ordering: gtsam.Ordering) -> dict:
+    """Dense-block cost of eliminating ``graph`` along ``ordering`` (symbolic, no numbers):
+    eliminating variable v of dimension d with separator dimension s (the variables it is tied to
+    when its turn comes) costs d³/3 + d²·s + d·s² flops and ties its separator together.
+    Returns {"gflop", "max_separator"}: a load-independent measure to compare orderings."""
+    zero = values.zeroVectors()
+    dims = {k: zero.at(k).size for k in values.keys()}
+    adj: dict[int, set] = defaultdict(set)
+    for i in range(graph.size()):
+        f = graph.at(i)
+        if f is None:
+            continue
+        ks = list(f.keys())
+        for a in ks:
+            adj[a].update(b for b in ks if b != a)
+    gone, flops, worst = set(), 0.0, 0
+    for i in range(ordering.size()):
+        v = ordering.at(i)
+        nb = adj[v] - gone
+        s, d = sum(dims[u] for u in nb), dims[v]
+        flops += d ** 3 / 3.0 + d * d * s + d * s * s
+        worst = max(worst, s)
+        for u in nb:
+            adj[u] |= nb - {u}
+        gone.add(v)
+    return {"gflop": flops / 1e9, "max_separator": int(worst)}
