@@ -124,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="builtin", help="builtin, anny, or a SMPL/SMPL-X file")
     p.add_argument("--cameras", choices=["variable", "frozen"], default="variable")
     p.add_argument("--per-frame", action="store_true", help="frames independent (baseline)")
-    p.add_argument("--optimizer", choices=["lm", "dogleg"], default="lm")
+    p.add_argument("--optimizer", choices=["dogleg", "lm", "lm_x10", "gtsam_dogleg"], default="dogleg",
+                   help="dogleg: trust region, one elimination per iteration; lm: Levenberg-Marquardt (Nielsen)")
     p.add_argument("--sigma-px", type=float, default=2.0, help="keypoint noise (px)")
     p.set_defaults(func=_cmd_solve)
 

@@ -29,7 +29,7 @@ from factors.plane import plane_to_nd
 @dataclass
 class SolverConfig:
     problem: ProblemConfig = field(default_factory=ProblemConfig)
-    optimizer: str = "lm"          # "lm" | "dogleg"
+    optimizer: str = "dogleg"      # one of OPTIMIZERS (see optimize)
     max_iterations: int = 30
     relative_tol: float = 1e-3      # stop when an iteration lowers the cost by less than 0.1 %
     progress: bool = True
