@@ -95,9 +95,9 @@ def family_costs(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, other:
         t0 = time.perf_counter()
         g.error(other)
         t1 = time.perf_counter()
-        lin = g.linearize(values)
+        g.linearize(values)
         t2 = time.perf_counter()
-        rows = sum(lin.at(i).rows() for i in range(lin.size()) if lin.at(i) is not None and hasattr(lin.at(i), "rows"))
+        rows = sum(g.at(i).dim() for i in range(g.size()))
         out[fam] = {"factors": g.size(), "rows": int(rows), "error_s": t1 - t0, "linearize_s": t2 - t1}
     return out
 
