@@ -16,11 +16,11 @@ The geometry is injected: ``projector(values, frame, jacobians) -> (uv (M, 2), v
 order, with respect to gtsam's local coordinates (right perturbation for poses). A projector may batch many
 frames behind one call and cache them; the factor only asks for its own frame.
 
-Batched evaluation: a projector that also offers ``batch(values, frame, jacobians) -> (version,
-slot, uv (N, M, 2), valid (N, M), parts)`` — every slot (frame) of the projector at once, ``version``
-changing whenever it recomputed, ``parts`` one ``(rows, J (N, R, 2, d_k))`` per key (the
-observations ``rows`` (a slice, R of them) outside which ∂uv/∂x_k is zero) or None without
-Jacobians — lets every block of that projector (same loss and dimensions) share one
+Batched evaluation: a projector that also offers ``batch(values, frame, jacobians, parts=True) ->
+(version, slot, uv (N, M, 2), valid (N, M), parts)`` — every slot (frame) of the projector at once,
+``version`` changing whenever it recomputed, ``parts`` one ``(rows, J (N, R, 2, d_k))`` per key
+(the observations ``rows`` (a slice, R of them) outside which ∂uv/∂x_k is zero), or None without
+Jacobians or with ``parts=False`` — and ``batch_slot(frame)`` lets every block of that projector (same loss and dimensions) share one
 :class:`BlockSet`: the residuals and Jacobians of all its blocks are computed in one vectorised
 pass (the same arithmetic as :meth:`ReprojectionBlock.evaluate`), each factor then takes its slice.
 """
@@ -141,8 +141,9 @@ class BlockSet:
         self._z, self._sw = z, sw
 
     def evaluate(self, block: "ReprojectionBlock", values: gtsam.Values, jacobians: bool):
-        version, n, uv, valid, parts = self.projector.batch(values, block.frame, jacobians)
+        version, n, uv, valid, _ = self.projector.batch(values, block.frame, jacobians, parts=False)
         if self._version != version or (jacobians and not self._jac):
+            parts = self.projector.batch(values, block.frame, jacobians)[4] if jacobians else None
             if self._z is None or len(self._z) != len(uv):
                 self._members(len(uv), lambda t: self.projector.batch_slot(t))
             sw = self._sw * np.asarray(valid, dtype=np.float64)

@@ -60,7 +60,6 @@ class PersonProjector:
         self._has_jac = False
         self.kernel_calls = 0
         self.version = 0       # increments at every recomputation (``batch`` consumers key on it)
-        self._parts = None     # (version, Jacobian parts of ``batch``)
 
     # ------------------------------------------------------------------ reading Values
     def _read_frame(self, values: gtsam.Values, n: int):
@@ -127,27 +126,26 @@ class PersonProjector:
         """The slot (row of the batched arrays) of frame t."""
         return self.slot[int(t)]
 
-    def batch(self, values: gtsam.Values, t: int, jacobians: bool):
+    def batch(self, values: gtsam.Values, t: int, jacobians: bool, parts: bool = True):
         """Every frame at once, for :class:`factors.reprojection.BlockSet`: (version, slot of frame t,
         uv (N, C·K, 2), valid (N, C·K), parts) with parts, in factor key order, (rows, ∂uv/∂x
         (N, R, 2, d)): root, θ, β over all rows, then camera i over its rows i·K … (i+1)·K − 1
-        (variable cameras); None without ``jacobians``. Recomputed (all frames) only if frame t's
-        inputs differ from the cached ones, as in :meth:`__call__`."""
+        (variable cameras); None without ``jacobians`` or ``parts`` (a caller that only checks the
+        version; the parts are built on request, not kept). Recomputed (all frames) only if frame
+        t's inputs differ from the cached ones, as in :meth:`__call__`."""
         n = self.slot[int(t)]
         self._refresh(values, n, jacobians)
         p = self._proj
         N, C, K = p.uv.shape[0], self.C, p.uv.shape[2]
         uv, valid = p.uv.reshape(N, C * K, 2), p.valid.reshape(N, C * K)
-        if not jacobians:
+        if not (jacobians and parts):
             return self.version, n, uv, valid, None
-        if self._parts is None or self._parts[0] != self.version:
-            parts = [(None, p.d_root.reshape(N, C * K, 2, 6)),
-                     (None, p.d_theta[..., self.active].reshape(N, C * K, 2, len(self.active))),
-                     (None, p.d_beta.reshape(N, C * K, 2, -1))]
-            if self.camera_keys is not None:
-                parts += [(slice(i * K, (i + 1) * K), p.d_cam[:, i]) for i in range(C)]
-            self._parts = (self.version, parts)
-        return self.version, n, uv, valid, self._parts[1]
+        out = [(None, p.d_root.reshape(N, C * K, 2, 6)),
+               (None, p.d_theta[..., self.active].reshape(N, C * K, 2, len(self.active))),
+               (None, p.d_beta.reshape(N, C * K, 2, -1))]
+        if self.camera_keys is not None:
+            out += [(slice(i * K, (i + 1) * K), p.d_cam[:, i]) for i in range(C)]
+        return self.version, n, uv, valid, out
 
     def projection(self, values: gtsam.Values, jacobians: bool = False):
         """The :class:`BodyProjection` of all frames at ``values`` (recomputed if stale)."""
