@@ -107,7 +107,8 @@ class BlockSet:
     Per slot n (the projector's frames) it keeps z (M, 2) and √w/σ (M,) of the block of that slot
     (zeros for slots without one); at a new projector ``version`` it computes r (N, 2M) and, per
     key k, the Jacobians as an (N, d_k, 2M) array whose slot n transposed is block n's (2M × d_k)
-    matrix (Fortran order, handed to gtsam without a copy)."""
+    matrix (Fortran order, handed to gtsam without a copy). Once every block has taken its
+    Jacobians the arrays are dropped (their memory is free again while gtsam eliminates)."""
 
     def __init__(self, projector, loss: str, loss_c: float, rows: int, dims):
         self.projector, self.loss, self.loss_c, self.rows, self.dims = projector, loss, loss_c, rows, list(dims)
@@ -116,6 +117,7 @@ class BlockSet:
         self._version = None
         self._jac = False
         self._r = self._A = None
+        self._served: set[int] = set()  # slots whose Jacobians were handed out at this version
 
     @staticmethod
     def of(block: "ReprojectionBlock") -> "BlockSet":
@@ -175,6 +177,13 @@ class BlockSet:
                             + Gr[None, :, :, a, 1].transpose(1, 0, 2) * Jt[..., 1]
                     self._A.append(A)
             self._version, self._jac = version, jacobians
+            self._served = set()
         if not jacobians:
             return self._r[n], None
-        return self._r[n], [A[n].T for A in self._A]
+        out = [A[n].T for A in self._A]
+        self._served.add(n)
+        if len(self._served) == len(self.blocks):
+            # every block has its Jacobians (one linearisation): free the arrays before gtsam
+            # eliminates; a later request at the same point recomputes them
+            self._A, self._jac = None, False
+        return self._r[n], out
