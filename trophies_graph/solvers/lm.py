@@ -19,8 +19,7 @@ L(δ) = ½‖J δ + b‖² (``GaussianFactorGraph.error``), F the nonlinear cost
   cut at Δ. A rejected step (ρ ≤ 0) only shrinks Δ and costs one evaluation of F, not a solve.
   Δ starts at ‖δ_gn‖ (the full step first); at least 3‖δ‖ when ρ > 0.75, ¼‖δ‖ when ρ < 0.25.
 
-Stopping: an accepted step lowers F by less than ``relative_tol`` (relative) → converged (dogleg:
-only when that step was the full Gauss–Newton step, not one cut by the trust region); after
+Stopping: an accepted step lowers F by less than ``relative_tol`` (relative) → converged; after
 ``max_iterations``; or when no step lowers F (λ above ``lambda_max``, Δ below 1e-12·‖x‖ scale).
 A non-finite cost or step never becomes the estimate: the loop keeps the best values so far and
 stops with :attr:`LMReport.message` naming the iteration and the factor family that produced
@@ -296,14 +295,11 @@ def dogleg(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ordering: gt
                 return values, rep
         rep.lambdas.append(radius)
         decrease = err - e_new
-        full_step = h is h_gn  # not cut by the trust region
         values, err = trial, e_new
         if progress:
             print(f"  iteration {it:2d}  cost {err:14.2f}  Δ {radius:8.1e}  ({time.perf_counter() - t0:5.2f} s)",
                   file=sys.stderr)
-        # a small decrease means convergence only for a full Gauss–Newton step: a step the trust
-        # region cut short says nothing about how far the minimum still is
-        if decrease <= relative_tol * max(err + decrease, 1e-300) and full_step:
+        if decrease <= relative_tol * max(err + decrease, 1e-300):
             rep.converged = True
             break
     rep.iterations, rep.final_error = it, err
