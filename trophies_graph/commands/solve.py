@@ -22,7 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="builtin", help="builtin, anny, or a SMPL/SMPL-X file")
     p.add_argument("--cameras", choices=["variable", "frozen"], default="variable")
     p.add_argument("--per-frame", action="store_true", help="frames independent (baseline)")
-    p.add_argument("--optimizer", choices=list(OPTIMIZERS), default=OPTIMIZERS[0])
+    p.add_argument("--optimizer", choices=list(OPTIMIZERS), default=OPTIMIZERS[0],
+                   help="dogleg: trust region, one elimination per iteration; lm: Levenberg-Marquardt (Nielsen); "
+                        "lm_x10: the classic λ schedule; gtsam_dogleg: gtsam's DoglegOptimizer")
     p.add_argument("--sigma-px", type=positive_float, default=2.0, help="keypoint noise (px)")
     p.add_argument("--camera-source", metavar="NAME",
                    help="pose source the cameras start from (default: the session's own; needed when it has several)")

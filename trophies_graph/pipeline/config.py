@@ -9,7 +9,7 @@ holds sections::
     model = "builtin"       # builtin, anny, or a SMPL/SMPL-X file (relative to this Config.toml)
     cameras = "variable"    # variable | frozen
     per_frame = false
-    optimizer = "lm"        # lm | dogleg
+    optimizer = "dogleg"    # dogleg | lm | lm_x10 | gtsam_dogleg
     sigma_px = 2.0          # keypoint noise (px)
     camera_source = "rig"   # pose source the cameras start from (default: the session's own)
     export = ["trc"]        # export formats written beside the estimate (solve --export)
@@ -50,7 +50,7 @@ from trophies_graph.detect.frontend import DETECTORS
 from trophies_graph.errors import InputError
 from trophies_graph.io.exports import FORMATS
 from trophies_graph.io.video import FITS
-from trophies_graph.solvers.batch import SolverConfig
+from trophies_graph.solvers.batch import OPTIMIZERS, SolverConfig
 
 CONFIG_NAME = "Config.toml"
 #: body models known by name (anything else is a model file)
@@ -106,7 +106,7 @@ SOLVE_OPTIONS: dict[str, Option] = {o.name: o for o in (
     Option("model", str, "builtin", help="builtin, anny, or a SMPL/SMPL-X file (relative to its Config.toml)"),
     Option("cameras", str, "variable", ("variable", "frozen"), "cameras as variables or frozen at the rig"),
     Option("per_frame", bool, False, help="frames independent (baseline)"),
-    Option("optimizer", str, "lm", ("lm", "dogleg")),
+    Option("optimizer", str, OPTIMIZERS[0], OPTIMIZERS),
     Option("sigma_px", float, 2.0, help="keypoint noise (px)", positive=True),
     Option("camera_source", str, None, help="pose source the cameras start from (default: the session's own)"),
     Option("export", list, [], tuple(FORMATS), "export formats written beside the estimate"),
