@@ -25,6 +25,7 @@ BENCHMARKS = {
     "export": "trophies_graph.bench.export",
     "model-error": "trophies_graph.bench.model_error",
     "batch-many": "trophies_graph.bench.batch_many",
+    "long-takes": "trophies_graph.bench.long_takes",
     "real-multiperson": "trophies_graph.bench.real_multiperson",
 }
 
