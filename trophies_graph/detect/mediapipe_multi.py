@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from trophies_graph.detect.mediapipe_pose import INSTALL
-from trophies_graph.detect.protocol import DetectorNotInstalled, boxes_from_keypoints
+from trophies_graph.detect.protocol import DetectorNotInstalled, boxes_from_keypoints, native_start_quietly
 from trophies_graph.errors import InputError
 
 __all__ = ["FRAME_STEP_MS", "MediaPipeMultiPose", "merge_duplicates", "pose_task_bundle"]
@@ -214,8 +214,10 @@ class MediaPipeMultiPose:
                 num_poses=n, min_pose_detection_confidence=float(min_detection_confidence),
                 min_pose_presence_confidence=float(min_presence_confidence), output_segmentation_masks=bool(masks)))
 
-        self._full = task(int(max_people))
-        self._crop = task(2) if int(track_frames) > 0 else None
+        with native_start_quietly():
+            self._full = task(int(max_people))
+            self._crop = task(2) if int(track_frames) > 0 else None
+        self._started: set[int] = set()   # tasks that ran a first image (their calculators log then)
         self._tracks: list[dict] = []      # last uv (K, 2), conf (K,), box (4,), frames since seen
         self.crops_run = 0                 # crops searched so far (a measure of the tracking's cost)
         self._K = 33
@@ -225,7 +227,13 @@ class MediaPipeMultiPose:
         """Landmarks of every person the task finds in ``rgb`` (a frame or a crop whose top-left
         pixel is ``origin`` = (u, v) in the frame): uv (H, K, 2) frame px, conf (H, K), masks
         (H, h_c, w_c) probability in the crop or None."""
-        res = task.detect(self._mp.Image(image_format=self._mp.ImageFormat.SRGB, data=rgb))
+        image = self._mp.Image(image_format=self._mp.ImageFormat.SRGB, data=rgb)
+        if id(task) in self._started:
+            res = task.detect(image)
+        else:
+            self._started.add(id(task))
+            with native_start_quietly():
+                res = task.detect(image)
         h, w = rgb.shape[:2]
         H = len(res.pose_landmarks)
         if H == 0:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trophies_graph.detect.protocol import DetectorNotInstalled
+from trophies_graph.detect.protocol import DetectorNotInstalled, native_start_quietly
 from trophies_graph.errors import InputError
 
 __all__ = ["INSTALL", "MediaPipePose"]
@@ -76,14 +76,22 @@ class MediaPipePose:
                              min_tracking_confidence=float(min_tracking_confidence), static_image_mode=False,
                              **kwargs)
         self.mask_threshold = float(mask_threshold)
-        self._pose = pose.Pose(**self.settings)
+        with native_start_quietly():
+            self._pose = pose.Pose(**self.settings)
         self._K = len(pose.PoseLandmark)
+        self._first = True
 
     def detect(self, frame_bgr: np.ndarray):
         import cv2
 
         h, w = frame_bgr.shape[:2]
-        res = self._pose.process(cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB))
+        rgb = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
+        if self._first:  # the graph's calculators log on their first frame
+            self._first = False
+            with native_start_quietly():
+                res = self._pose.process(rgb)
+        else:
+            res = self._pose.process(rgb)
         if res.pose_landmarks is None:
             return np.zeros((0, self._K, 2)), np.zeros((0, self._K)), None
         lm = np.array([(p.x, p.y, p.visibility) for p in res.pose_landmarks.landmark], dtype=np.float64)

@@ -25,6 +25,9 @@ are two.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -33,6 +36,7 @@ from trophies_graph.body.layouts import LAYOUTS
 from trophies_graph.errors import InputError, check_array, check_name
 
 __all__ = ["Detector", "DetectorNotInstalled", "FrameDetections", "boxes_from_keypoints", "check_detection",
+           "native_start_quietly",
            "check_detections", "detector_name"]
 
 
@@ -136,3 +140,22 @@ def check_detection(out, layout: str, frame_shape: tuple[int, int], where: str):
     ``where`` (detector, video, frame) for a result that breaks the protocol."""
     d = check_detections(out, layout, frame_shape, where)
     return d.uv, d.conf, d.mask
+
+
+@contextlib.contextmanager
+def native_start_quietly():
+    """File descriptor 2 to /dev/null while a native detector starts or runs its first frame.
+
+    MediaPipe's C++ core logs its start-up (no GPU, TFLite delegates, feedback tensors) straight to
+    fd 2, ignoring Python's logging and ``GLOG_minloglevel``; those lines are not the user's
+    business. Python's ``sys.stderr`` is flushed first; errors still raise as exceptions."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)

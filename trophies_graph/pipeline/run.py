@@ -37,7 +37,7 @@ from trophies_graph.detect.frontend import run_detectors
 from trophies_graph.errors import InputError
 from trophies_graph.init.participants import NobodyFound, people_session
 from trophies_graph.init.selfcal import SOURCE, calibrated_session, self_calibrate
-from trophies_graph.io.exports import write_exports
+from trophies_graph.io.exports import check_exports, write_exports
 from trophies_graph.pipeline.report import build_report, report_figure
 from trophies_graph.pipeline.uncalibrated import associate_uncalibrated
 from trophies_graph.session import CameraPoses
@@ -163,6 +163,7 @@ def run_take(videos: Sequence, calibration, out_dir, options: RunOptions | dict 
         raise InputError("run: a calibration file is required (--calibration): the people are matched across "
                          "views by the cameras' geometry (with --cameras-from-people only its intrinsics are used)")
     _check_max_people(opts.max_people)
+    check_exports(opts.export, out_dir, [], [], overwrite=True)  # formats and their packages, before any work
     out = Path(out_dir)  # created by the first file written: nothing is left behind by input refused earlier
     t0 = time.perf_counter()
     raw = run_detectors(videos, opts.detector, calibration, camera_names=opts.camera_names, frames=opts.frames,
@@ -217,7 +218,8 @@ def run_detections(raw, calibration, out_dir, options: RunOptions | None = None,
     res.estimate.save(out / "estimate.npz")
     exported = None
     if opts.export:
-        videos = list(raw.videos) if raw.fit == "exact" and all(raw.videos) else None
+        drawn = {"video", "rerun"} & set(opts.export)
+        videos = list(raw.videos) if drawn and raw.fit == "exact" and all(raw.videos) else None
         exported = st.run("export", write_exports, res.estimate, session, list(opts.export), out, model=model,
                           overwrite=True, videos=videos, units=opts.units)
 
