@@ -163,7 +163,8 @@ def run_take(videos: Sequence, calibration, out_dir, options: RunOptions | dict 
         raise InputError("run: a calibration file is required (--calibration): the people are matched across "
                          "views by the cameras' geometry (with --cameras-from-people only its intrinsics are used)")
     _check_max_people(opts.max_people)
-    check_exports(opts.export, out_dir, [], [], overwrite=True)  # formats and their packages, before any work
+    if opts.export:
+        check_exports(opts.export, out_dir, [], [], overwrite=True)  # formats and their packages, before any work
     out = Path(out_dir)  # created by the first file written: nothing is left behind by input refused earlier
     t0 = time.perf_counter()
     raw = run_detectors(videos, opts.detector, calibration, camera_names=opts.camera_names, frames=opts.frames,
