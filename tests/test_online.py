@@ -61,8 +61,8 @@ def test_online_close_to_batch(scene, model, online):
     m_on = evaluate(est.online_estimate(times), scene.truth)["w_mpjpe_se3_mm"]
     m_smooth = evaluate(est.finalize(times=times), scene.truth)["w_mpjpe_se3_mm"]
     m_lm = evaluate(est.finalize(batch=True, times=times), scene.truth)["w_mpjpe_se3_mm"]
-    # the same measurements: online takes keypoints only, so the batch without regressor priors
-    m_batch = evaluate(solve(scene.session, model, SolverConfig(ProblemConfig(body_prior=False), progress=False)).estimate,
+    # the same measurements: the stream takes every cue of the session (regressor, contact)
+    m_batch = evaluate(solve(scene.session, model, SolverConfig(ProblemConfig(), progress=False)).estimate,
                        scene.truth)["w_mpjpe_se3_mm"]
     # as returned, the 30 warm-up frames (a batch over those frames alone: cameras less accurate
     # than the whole session's) are 3/8 of this short stream; T=1000 is measured by bench online
@@ -118,14 +118,14 @@ def test_linear_factors_are_the_linearised_graph(online):
     ours = gtsam.NonlinearFactorGraph()
     for i in range(factors.size()):
         f = factors.at(i)
-        if f is not None and t in {K.describe(k)[2] for k in f.keys()} and \
+        if f is not None and all(K.describe(k)[0] in ("root", "theta") for k in f.keys()) and \
                 max(K.describe(k)[2] for k in f.keys()) == t:
             ours.add(f)
     assert ours.size() == 3
     prior, _ = est._vars[(0, t)]
     z, w = est.log.meas(t, 0)
     graph = gtsam.NonlinearFactorGraph()
-    for f in est.nonlinear_factors(0, t, prior, est.frame_cameras(t), z, w):
+    for f in est.nonlinear_factors(0, t, prior, est.frame_cameras(t), z, w, hold_past=True):
         graph.add(f)
     L1, e1 = _hessian(ours, point, keys)
     L2, e2 = _hessian(graph, point, keys)
@@ -134,9 +134,14 @@ def test_linear_factors_are_the_linearised_graph(online):
 
 
 def test_graph_is_well_posed(online):
-    """Priors everywhere: a Gauss–Newton step on the whole nonlinear graph and iSAM2 marginals exist."""
+    """Priors everywhere: a Gauss–Newton step on the whole nonlinear graph of the frames (the
+    global variables held) and iSAM2 marginals exist."""
     est, _, _ = online
-    values = est.isam.calculateEstimate()
+    cur = est.current_values()
+    values = gtsam.Values()
+    for (h, t) in est._vars:
+        values.insert(K.root(h, t), gtsam.Pose3(cur["w_T_root"][t - est.first, h]))
+        values.insert(K.theta(h, t), cur["theta"][t - est.first, h])
     params = gtsam.GaussNewtonParams()
     params.setMaxIterations(1)
     gtsam.GaussNewtonOptimizer(est.nonlinear_graph(), values, params).optimize()
@@ -330,10 +335,15 @@ def test_cameras_variable_stay_out_of_the_cliques(scene, model):
     assert np.all(np.linalg.eigvalsh(cov) > 0)
     e_var = evaluate(est.online_estimate(scene.session.times), scene.truth)["w_mpjpe_se3_mm"]
     assert e_var < 40.0
-    frozen = OnlineEstimator.from_session(scene.session, model, OnlineConfig(cameras="frozen"))
+    frozen = OnlineEstimator.from_session(scene.session, model, OnlineConfig(cameras="frozen", shapes="frozen"))
     list(frozen.stream(scene.session))
     cams_f = frozen.online_estimate().w_T_c
     assert frozen.counter["camera_steps"] == 0 and (cams_f == frozen.warm.cams).all()
+    # cameras frozen, shapes variable: the steps refine β only
+    shapes = OnlineEstimator.from_session(scene.session, model, OnlineConfig(cameras="frozen"))
+    list(shapes.stream(scene.session))
+    assert shapes.counter["camera_steps"] == 1 + (T - W) // 10 and (shapes.online_estimate().w_T_c == shapes.warm.cams).all()
+    assert not np.allclose(shapes.roster.betas[0], shapes.warm.betas[0], atol=1e-4)
 
 
 def test_window_restarts_change_nothing_but_the_tree_size(scene, model, online):
@@ -349,8 +359,9 @@ def test_window_restarts_change_nothing_but_the_tree_size(scene, model, online):
             np.testing.assert_allclose(r.joints, q.joints, atol=1e-6, rtol=0)
             sizes.append(est.isam.getLinearizationPoint().size())
     assert est.counter["restarts"] == (T - est.cfg.warmup) // 15
-    assert max(sizes[-30:]) <= 2 * (15 + 2) + est.C          # frames since the restart + boundary + cameras
-    assert ref.isam.getLinearizationPoint().size() == 2 * T + est.C
+    # frames since the restart + boundary + the global component (cameras, shapes)
+    assert max(sizes[-30:]) <= 2 * (15 + 2) + est.C + est.H
+    assert ref.isam.getLinearizationPoint().size() == 2 * T + est.C + est.H
     np.testing.assert_allclose(est.current_values()["theta"][-1], ref.current_values()["theta"][-1], atol=1e-6)
     assert np.all(np.isfinite(est.current_values()["w_T_root"]))
 

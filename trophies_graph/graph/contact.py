@@ -21,7 +21,7 @@ import numpy as np
 
 from factors.displacement import DisplacementBlock
 from trophies_graph.body.kinematics import prepare_body
-from trophies_graph.body.layouts import foot_keypoints
+from trophies_graph.body.layouts import LAYOUTS, foot_keypoints
 
 
 class BodySize:
@@ -89,9 +89,33 @@ class _PairEvaluator:
         return d, J
 
 
+def stationary_weights(p0, p1, threshold: float = 0.5) -> np.ndarray:
+    """Weights (M,) of the foot keypoints planted in two consecutive frames: min(p_t, p_t+1) where
+    both contact probabilities (M,) are ≥ ``threshold`` (NaN = unknown = not planted), else 0."""
+    p0, p1 = np.nan_to_num(np.asarray(p0, dtype=np.float64)), np.nan_to_num(np.asarray(p1, dtype=np.float64))
+    return np.where((p0 >= threshold) & (p1 >= threshold), np.minimum(p0, p1), 0.0)
+
+
+def stationary_contact_block(model, layout: str, h: int, t0: int, keys, active, B: int, weights, sigma=0.005,
+                             evaluator=None):
+    """The :class:`DisplacementBlock` of person h's planted feet between frames t0 and t0 + 1
+    (``keys`` = root_t0, θ_t0, root_t0+1, θ_t0+1, β; ``weights`` (M,) of the layout's foot
+    keypoints, :func:`stationary_weights`), or None when no foot is planted in both.
+    ``evaluator``: the displacements' geometry when not forward kinematics of both frames (the
+    online estimator's, with frame t0 held)."""
+    w = np.asarray(weights, dtype=np.float64)
+    if not np.any(w > 0):
+        return None
+    idx = foot_keypoints(LAYOUTS.get(layout) or ())
+    ev = evaluator or _PairEvaluator(model, layout, list(keys), active, idx)
+    return DisplacementBlock(list(keys), [6, len(active), 6, len(active), B], ev, w, sigma,
+                             name=f"stationary contact person {h} frames {t0}-{t0 + 1}")
+
+
 def stationary_contact_blocks(session, model, h, frames, active, keys_of, B, threshold=0.5, sigma=0.005):
     """One :class:`DisplacementBlock` per pair of consecutive frames with a planted foot
-    (displacement in metres; the caller chooses the ``units`` of its factor).
+    (:func:`stationary_contact_block`; displacement in metres; the caller chooses the ``units``
+    of its factor).
 
     ``keys_of(t)`` → (root key, θ key, shape key) of person ``h`` in frame t."""
     if session.contact is None:
@@ -99,19 +123,15 @@ def stationary_contact_blocks(session, model, h, frames, active, keys_of, B, thr
     idx = foot_keypoints(session.keypoint_names)
     if len(idx) == 0:
         return []
-    p = np.nan_to_num(session.contact[:, h][:, idx], nan=0.0)  # (T, M)
+    p = session.contact[:, h][:, idx]  # (T, M)
     blocks = []
-    A = len(active)
     for t0, t1 in zip(frames[:-1], frames[1:]):
         if t1 != t0 + 1:
             continue
-        w = np.where((p[t0] >= threshold) & (p[t1] >= threshold), np.minimum(p[t0], p[t1]), 0.0)
-        if not np.any(w > 0):
-            continue
         x0, q0, b = keys_of(int(t0))
         x1, q1, _ = keys_of(int(t1))
-        keys = [x0, q0, x1, q1, b]
-        ev = _PairEvaluator(model, session.layout, keys, active, idx)
-        blocks.append(DisplacementBlock(keys, [6, A, 6, A, B], ev, w, sigma,
-                                        name=f"stationary contact person {h} frames {t0}-{t1}"))
+        block = stationary_contact_block(model, session.layout, h, int(t0), [x0, q0, x1, q1, b], active, B,
+                                         stationary_weights(p[t0], p[t1], threshold), sigma)
+        if block is not None:
+            blocks.append(block)
     return blocks

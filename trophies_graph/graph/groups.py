@@ -11,11 +11,13 @@ pixels; smoothness σ per frame².
   ``root_prior_trans``): a frame nobody sees stays determined;
 - :func:`theta_priors` — θ ~ N(0, diag σ_θ²) (keeps unobservable twists well posed: tight on the
   hinge joints' off-axis components) and θ ~ N(θ_reg, σ_reg²) from the session's per-view body
-  regressor (mean over views, stated σ / √views: what keeps a person seen by one or two close
-  views from bending limbs along the rays);
+  regressor (mean over views, stated σ / √views, :func:`view_mean_theta` — per frame for the
+  online estimator: what keeps a person seen by one or two close views from bending limbs along
+  the rays);
 - :func:`joint_limits` — hinge limits against knee and elbow hyperextension;
 - :func:`shape_priors` — β ~ N(0, σ_β² I) and β ~ N(β_reg, σ_reg²) from the regressor when it
-  speaks of this body model (the body's size: a metric scale cue);
+  speaks of this body model (the body's size: a metric scale cue); :func:`shape_prior_from`
+  gives (β_reg, σ_reg) from the views so far (the whole take in batch, the frames streamed online);
 - :func:`root_smoothness`, :func:`theta_smoothness` — constant velocity over (t−1, t, t+1): the
   root's second difference (translation in the world's units when given), θ's native linear one;
 - :func:`keypoint_block` — one :class:`factors.reprojection.ReprojectionBlock` per (person,
@@ -37,25 +39,41 @@ from trophies_graph.body.priors import HINGE_SIGMA, reduced_hinge_spec
 from trophies_graph.config import ProblemConfig
 
 
+def view_mean_theta(theta, sigma, present):
+    """(mean θ (…,69), σ (…) rad; 0 = no estimate) of per-view body-regressor estimates: ``theta``
+    (C,…,69), ``sigma`` (C,…) per-view σ, ``present`` (C,…) bool — the mean over the views that
+    have one, σ = √(Σ σ_v²) / views (independent views). One frame (C,69) or a whole take (C,T,H,69)."""
+    ok = np.asarray(present, bool)
+    n = ok.sum(0)
+    th = np.where(ok[..., None], theta, 0.0).sum(0) / np.maximum(n, 1)[..., None]
+    var = np.where(ok, sigma, 0.0) ** 2
+    sig = np.sqrt(var.sum(0) / np.maximum(n, 1) ** 2)
+    return th, np.where(n > 0, sig, 0.0)
+
+
 def regressed_theta(session):
     """(mean θ (H,T,69), σ (H,T) rad; 0 = no estimate) of the session's per-view body
-    regressor (``session.body_init``): the mean over the views that have one, σ = the stated
-    per-view σ / √views (independent views), or None without body_init."""
+    regressor (``session.body_init``, :func:`view_mean_theta` per frame), or None without body_init."""
     bi = session.body_init
     if bi is None:
         return None
-    ok = bi.present  # (C, T, H)
-    n = ok.sum(0)
-    th = np.where(ok[..., None], bi.theta, 0.0).sum(0) / np.maximum(n, 1)[..., None]
-    var = np.where(ok, bi.theta_sigma, 0.0) ** 2
-    sig = np.sqrt(var.sum(0) / np.maximum(n, 1) ** 2)
-    return np.transpose(th, (1, 0, 2)), np.where(n > 0, sig, 0.0).T
+    th, sig = view_mean_theta(bi.theta, bi.theta_sigma, bi.present)  # (T,H,69), (T,H)
+    return np.transpose(th, (1, 0, 2)), sig.T
+
+
+def shape_prior_from(betas, sigmas, views_per_frame):
+    """(mean β (B,), σ) of a regressor's shape estimates of one person: ``betas`` (N,B) and
+    ``sigmas`` (N,) of every view and frame with one, ``views_per_frame`` (F,) how many views the
+    frames with an estimate had. Mean over all of them, σ = the median per-view σ / √(mean views
+    per frame) — views are independent, frames of one person are not (a regressor's shape error
+    persists over time), so more frames sharpen the mean but not σ."""
+    views = max(1.0, float(np.mean(views_per_frame)))
+    return np.asarray(betas, dtype=np.float64).mean(0), float(np.median(sigmas)) / np.sqrt(views)
 
 
 def regressed_shape(session, model) -> dict | None:
-    """h → (mean β (B,), σ) of the session's body regressor for people of ``model``: the mean
-    over every view and frame, σ = the stated per-view σ / √(views per frame) — views are
-    independent, frames of one person are not (a regressor's shape error persists over time)."""
+    """h → (mean β (B,), σ) of the session's body regressor for people of ``model``
+    (:func:`shape_prior_from` over every view and frame); None when it speaks of another model."""
     bi = session.body_init
     if bi is None or bi.model != model.name or bi.betas.shape[-1] != model.n_betas:
         return None
@@ -64,8 +82,7 @@ def regressed_shape(session, model) -> dict | None:
         ok = bi.present[:, :, h]
         if not ok.any():
             continue
-        views = max(1.0, float(np.mean(ok.sum(0)[ok.any(0)])))
-        out[h] = (bi.betas[:, :, h][ok].mean(0), float(np.median(bi.betas_sigma[:, :, h][ok])) / np.sqrt(views))
+        out[h] = shape_prior_from(bi.betas[:, :, h][ok], bi.betas_sigma[:, :, h][ok], ok.sum(0)[ok.any(0)])
     return out
 
 
@@ -130,4 +147,4 @@ def keypoint_block(h: int, t: int, keys, dims, projector, z: np.ndarray, w: np.n
 
 
 __all__ = ["joint_limits", "keypoint_block", "regressed_shape", "regressed_theta", "root_prior", "root_smoothness",
-           "shape_priors", "theta_priors", "theta_smoothness"]
+           "shape_prior_from", "shape_priors", "theta_priors", "theta_smoothness", "view_mean_theta"]

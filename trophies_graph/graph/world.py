@@ -58,7 +58,7 @@ from factors.jacobians import custom_factor
 from factors.plane import PlaneContactBlock, plane_from_nd, plane_normal_prior
 from trophies_graph import keys as K
 from trophies_graph.body.kinematics import forward_kinematics, prepare_body
-from trophies_graph.body.layouts import foot_keypoints, sole_keypoints
+from trophies_graph.body.layouts import LAYOUTS, foot_keypoints, sole_keypoints
 
 
 class _FrameFeet:
@@ -114,46 +114,81 @@ def add_world(graph, values, session, model, world, config, frames, shape_key, a
     """Add the alignment-stage variables and factors (module docstring) for ``frames``; returns
     their keys (:class:`WorldKeys`) for the estimate. ``units``: the world-scale units of the
     metric contact residuals (``graph.contact.source_units``)."""
-    T = session.n_frames
     cam_key = camera_key_fn(session)
-    A = len(active)
     B = model.n_betas
     out = WorldKeys()
     if config.cameras == "variable":
-        _add_cameras_and_scene(graph, values, session, world, config, frames, cam_key, out)
+        add_sources_and_scene(graph, values, session, world, config, frames, cam_key, out)
         if config.head_camera:
             _add_head_cameras(graph, values, session, model, config, frames, cam_key, shape_key, active, units, out)
     # ---------------------------------------------------------------- floor and contact
     if config.plane and world.floor is not None:
-        gk = K.plane(0)
-        n, d = world.floor
-        values.insert(gk, plane_from_nd(n, d))
+        gk = add_floor_plane(graph, values, world.floor, config)
         out.plane = True
-        if config.gravity:
-            graph.add(plane_normal_prior(gk, np.array([0.0, 0.0, 1.0]), config.floor_normal_sigma))
-        else:  # the normal must stay determined: a weak prior at its initial value
-            graph.add(plane_normal_prior(gk, np.asarray(n), 0.2))
-        # the height stays determined without contact (no planted feet, ``contact`` off): a weak
-        # prior at its initial value (σ 0.5 m), which contact then overrides
-        graph.add(custom_factor([gk], 1, (3,), _plane_height_prior(gk, d, 0.5), "floor height prior"))
         names = session.keypoint_names
-        sole, feet = sole_keypoints(names), foot_keypoints(names)
-        if len(feet):
-            sel = np.concatenate([sole, np.setdiff1d(feet, sole)])
-            contact = np.zeros((T, session.n_people, len(sel)))
-            if session.contact is not None and config.contact:
-                contact[..., :len(sole)] = np.nan_to_num(session.contact[:, :, sole], nan=0.0)
-                contact = np.where(contact >= config.contact_threshold, contact, 0.0)
+        sel, n_sole = floor_keypoints(names)
+        if len(sel):
             for h in range(session.n_people):
                 for t in frames:
-                    if not np.isfinite(session.uv[:, t, h]).any() and not contact[t, h].any():
-                        continue
-                    keys = [K.root(h, t), K.theta(h, t), shape_key(h, t)]
-                    ev = _FrameFeet(model, session.layout, keys, active, sel)
-                    graph.add(PlaneContactBlock(keys, [6, A, B], ev, gk, contact[t, h], config.plane_contact_sigma,
-                                                config.penetration_sigma,
-                                                name=f"floor contact person {h} frame {t}").factor(units))
+                    probs = session.contact[t, h] if session.contact is not None else None
+                    block = floor_contact_block(model, session.layout, h, int(t), [K.root(h, t), K.theta(h, t),
+                                                shape_key(h, t)], active, B, gk,
+                                                floor_contact_weights(probs, sel, n_sole, config),
+                                                np.isfinite(session.uv[:, t, h]).any(), config)
+                    if block is not None:
+                        graph.add(block.factor(units))
     return out
+
+
+def add_floor_plane(graph, values, floor, config, up=np.array([0.0, 0.0, 1.0])) -> int:
+    """The floor variable ``K.plane(0)`` at ``floor`` = (n (3,), d) and its priors: the normal tied
+    to ``up`` (−gravity) with ``floor_normal_sigma`` (without gravity: a weak prior at its initial
+    value, so it stays determined) and a weak prior (σ 0.5 m) on its height at its initial value,
+    which contact then overrides (no planted feet, ``contact`` off). Returns the key."""
+    gk = K.plane(0)
+    n, d = floor
+    values.insert(gk, plane_from_nd(n, d))
+    if config.gravity:
+        graph.add(plane_normal_prior(gk, up, config.floor_normal_sigma))
+    else:
+        graph.add(plane_normal_prior(gk, np.asarray(n), 0.2))
+    graph.add(custom_factor([gk], 1, (3,), _plane_height_prior(gk, d, 0.5), "floor height prior"))
+    return gk
+
+
+def floor_keypoints(names) -> tuple[np.ndarray, int]:
+    """The layout keypoints of the floor block: the soles first, then the other foot keypoints
+    (ankles: penetration only); (indices (M,), number of soles)."""
+    sole, feet = sole_keypoints(names or ()), foot_keypoints(names or ())
+    if not len(feet):
+        return np.zeros(0, np.int64), 0
+    return np.concatenate([sole, np.setdiff1d(feet, sole)]), len(sole)
+
+
+def floor_contact_weights(probs, sel, n_sole: int, config) -> np.ndarray:
+    """Contact weights (M,) of the floor block's keypoints ``sel`` from one frame's contact
+    probabilities ``probs`` (K,) of the layout (None or NaN = unknown): the soles' probabilities
+    where ≥ ``contact_threshold`` (``contact`` on), else 0 (penetration only)."""
+    w = np.zeros(len(sel))
+    if probs is not None and config.contact:
+        p = np.nan_to_num(np.asarray(probs, dtype=np.float64)[sel[:n_sole]], nan=0.0)
+        w[:n_sole] = np.where(p >= config.contact_threshold, p, 0.0)
+    return w
+
+
+def floor_contact_block(model, layout: str, h: int, t: int, keys, active, B: int, plane_key: int, weights,
+                        detected: bool, config, evaluator=None):
+    """Person h's floor block of frame t (:class:`factors.plane.PlaneContactBlock` over ``keys`` =
+    root, θ, β and the plane: sole heights 0 weighted by ``weights``, penetration of every foot
+    keypoint), or None when the frame has neither a detection nor a planted sole. ``evaluator``:
+    the points' geometry (:func:`floor_keypoints` order) when not this module's forward kinematics."""
+    w = np.asarray(weights, dtype=np.float64)
+    if not len(w) or (not detected and not w.any()):
+        return None
+    sel, _ = floor_keypoints(LAYOUTS.get(layout))
+    ev = evaluator or _FrameFeet(model, layout, list(keys), active, sel)
+    return PlaneContactBlock(list(keys), [6, len(active), B], ev, plane_key, w, config.plane_contact_sigma,
+                             config.penetration_sigma, name=f"floor contact person {h} frame {t}")
 
 
 def _add_head_cameras(graph, values, session, model, config, frames, cam_key, shape_key, active, units, out):
@@ -195,9 +230,9 @@ def _add_head_cameras(graph, values, session, model, config, frames, cam_key, sh
         out.head_camera[i] = ek
 
 
-def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_key, out):
+def add_sources_and_scene(graph, values, session, world, config, frames, cam_key, out):
     """Sim(3) sources, camera-source and trajectory factors, gravity, depth scales and scene
-    points (camera variables only); fills ``out``."""
+    points (camera variables only; the online estimator's world component too); fills ``out``."""
     T = session.n_frames
     # ---------------------------------------------------------------- Sim(3) of the sources
     src_index = {fid: n for n, fid in enumerate(world.alignments)}
@@ -238,25 +273,42 @@ def _add_cameras_and_scene(graph, values, session, world, config, frames, cam_ke
         _add_scene(graph, values, session, world, config, frames, cam_key, out)
 
 
+def gravity_factor(cam_key: int, gravity_c, sigma: float | None) -> gtsam.AttitudeFactorPose3:
+    """IMU gravity ``gravity_c`` (3,) (camera frame, pointing down) of the camera ``cam_key``:
+    world −z seen along it, σ ``sigma`` rad (1° when not stated)."""
+    g = np.asarray(gravity_c, dtype=np.float64)
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, float(sigma or np.radians(1.0)))
+    return gtsam.AttitudeFactorPose3(cam_key, gtsam.Unit3(np.array([0.0, 0.0, -1.0])), noise,
+                                     gtsam.Unit3(g / np.linalg.norm(g)))
+
+
+def mean_gravity(gravity) -> np.ndarray | None:
+    """A static camera's gravity: the mean of its readings (3,) or (T,3) (NaN rows: no reading),
+    or None without any."""
+    if gravity is None:
+        return None
+    g = np.atleast_2d(np.asarray(gravity, dtype=np.float64))
+    ok = np.isfinite(g).all(1)
+    return g[ok].mean(0) if ok.any() else None
+
+
 def _add_gravity(graph, session, frames, cam_key):
     """An attitude factor per camera with IMU gravity (a static camera's readings averaged,
     frames without a reading skipped), σ the camera's stated ``gravity_sigma``."""
-    down = gtsam.Unit3(np.array([0.0, 0.0, -1.0]))
     for i, cam in enumerate(session.cameras):
         if cam.gravity is None:
             continue
+        if session.static[i]:
+            m = mean_gravity(cam.gravity)
+            if m is not None:
+                graph.add(gravity_factor(cam_key(i, 0), m, cam.gravity_sigma))
+            continue
         g = np.atleast_2d(np.asarray(cam.gravity, dtype=np.float64))
         ok = np.isfinite(g).all(1)  # NaN: no IMU reading in that frame
-        noise = gtsam.noiseModel.Isotropic.Sigma(2, float(cam.gravity_sigma or np.radians(1.0)))
-        if session.static[i]:
-            if ok.any():
-                m = g[ok].mean(0)
-                graph.add(gtsam.AttitudeFactorPose3(cam_key(i, 0), down, noise, gtsam.Unit3(m / np.linalg.norm(m))))
-            continue
         for t in frames:
             r = 0 if len(g) == 1 else int(t)
             if r < len(g) and ok[r]:
-                graph.add(gtsam.AttitudeFactorPose3(cam_key(i, t), down, noise, gtsam.Unit3(g[r])))
+                graph.add(gravity_factor(cam_key(i, t), g[r], cam.gravity_sigma))
 
 
 def _add_scene(graph, values, session, world, config, frames, cam_key, out):

@@ -401,7 +401,7 @@ def _metric_depth(session, model, A: Similarity, people, contact_threshold: floa
     return A, cams, _people_in(session, model, cams), {**info, "scale_from": "metric depth"}
 
 
-def _depth_scales(session, A: Similarity) -> dict:
+def initial_depth_scales(session, A: Similarity) -> dict:
     """Stage 6a: depth source index → (N,) initial per-view scale: metric sources 1; unknown-scale
     views from a metric view of the same camera and frame (ratio of median depths), else the
     camera source's scale."""
@@ -459,7 +459,7 @@ def initialize_world(session, model, source: str = "dust3r", *, use_imu: bool = 
         alignments[fid] = A.compose(align_trajectory(poses, np.arange(T), d_T_c[:, i]))
     if np.all(session.static) and people:
         w_T_c = np.repeat(np.asarray(people[0].w_T_c)[None], T, axis=0)
-    depth_scale = _depth_scales(session, A)
+    depth_scale = initial_depth_scales(session, A)
     scene = scene_patches(session, w_T_c, depth_scale, voxel=voxel, max_points=max_points) if session.depth else None
     floor, from_feet, finfo = _final_floor(session, model, people, scene, contact_threshold)
     if floor is not None:
@@ -491,5 +491,6 @@ def _moved(person, M: np.ndarray):
     return dataclasses.replace(person, w_T_root=M @ person.w_T_root, points=pts, w_T_c=M @ person.w_T_c)
 
 
-__all__ = ["World", "bone_scale", "cameras_up", "floor_height_scale", "gravity_from_imu", "initialize_world",
+__all__ = ["World", "bone_scale", "cameras_up", "floor_height_scale", "gravity_from_imu", "initial_depth_scales",
+           "initialize_world",
            "level", "limb_length_scale", "model_bone_scale", "people_up", "session_fps", "stature"]

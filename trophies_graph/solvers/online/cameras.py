@@ -39,14 +39,18 @@ class CameraTrack:
         return len(self.sets) - 1
 
     def start(self, cams: np.ndarray, measured, sigmas, graph, values) -> None:
-        """The first set (the warm-up's cameras); variables with the source's prior when variable."""
+        """The first set (the warm-up's cameras); variables with the source's prior when variable
+        (``measured`` None: up to scale, the world's Sim(3) factors tie them, :mod:`.world`)."""
         self.sets = [np.ascontiguousarray(cams)]
         if self.keys is None:
+            return
+        for i, k in enumerate(self.keys):
+            values.insert(k, gtsam.Pose3(cams[i]))
+        if measured is None:
             return
         s_rot, s_tr = sigmas
         noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([s_rot] * 3 + [s_tr] * 3))
         for i, k in enumerate(self.keys):
-            values.insert(k, gtsam.Pose3(cams[i]))
             graph.add(gtsam.PriorFactorPose3(k, gtsam.Pose3(measured[i]), noise))
 
     def add(self, info) -> None:
@@ -60,24 +64,34 @@ class CameraTrack:
             self.info[1] += info[1]
             self.info[2] += info[2]
 
-    def step(self, smoother, t: int, force: bool = False) -> bool:
+    def step(self, smoother, t: int, force: bool = False, extra=None) -> bool:
         """Fold the information accumulated since the last step into the camera variables (one
         HessianFactor on the C camera keys, linearised at the cameras the frames used) and take
-        their new estimate as the next set. Returns whether a step was taken."""
+        their new estimate as the next set. ``extra`` = (keys, dims, point, factors): the other
+        global variables whose information follows the cameras' in the accumulated (S, s, f)
+        (shapes, floor: :class:`.world.GlobalVariables`), at the values ``point``, and factors
+        of theirs for the same update. Returns whether a step was taken."""
         self.step_at = t
         if self.info is None and not force:
             return False
+        keys = list(self.keys or [])
+        dims = [6] * len(keys)
+        point = gtsam.Values()
+        for i, k in enumerate(keys):
+            point.insert(k, gtsam.Pose3(self.sets[-1][i]))
         graph = gtsam.NonlinearFactorGraph()
+        if extra is not None:
+            keys, dims = keys + list(extra[0]), dims + list(extra[1])
+            point.insert(extra[2])
+            graph.push_back(extra[3])
         if self.info is not None:
             S, s, f = self.info
-            point = gtsam.Values()
-            for i, k in enumerate(self.keys):
-                point.insert(k, gtsam.Pose3(self.sets[-1][i]))
-            graph.add(gtsam.LinearContainerFactor(hessian_factor(self.keys, [6] * self.C, S, s, f), point))
+            graph.add(gtsam.LinearContainerFactor(hessian_factor(keys, dims, S, s, f), point))
         self.info = None
         smoother.update(graph, gtsam.Values())
-        cams = np.stack([smoother.isam.calculateEstimatePose3(k).matrix() for k in self.keys])
-        self.sets.append(np.ascontiguousarray(cams))
+        if self.keys is not None:
+            cams = np.stack([smoother.isam.calculateEstimatePose3(k).matrix() for k in self.keys])
+            self.sets.append(np.ascontiguousarray(cams))
         return True
 
 

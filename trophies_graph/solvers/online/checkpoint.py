@@ -1,7 +1,9 @@
 """Checkpoints of the online estimator: plain numpy + JSON, written atomically.
 
 A checkpoint holds the configuration, the warm-up result and every frame's measurements since
-the first (``storage.save_npz_meta``, format :data:`FORMAT`). iSAM2's state depends on the whole
+the first — keypoints and the checked cues (regressor views, contact, gravity, depth views; the
+depth sources and the counts of skipped cues in the manifest) — (``storage.save_npz_meta``,
+format :data:`FORMAT`). iSAM2's state depends on the whole
 sequence of updates, so :func:`load_checkpoint` *replays* it — the same factors and updates in
 the same order, entries and restarts included — which reproduces the uninterrupted run; the
 stored history and values check the replay.
@@ -13,19 +15,22 @@ import numpy as np
 
 from trophies_graph.errors import InputError
 from trophies_graph.solvers.online.config import OnlineConfig
-from trophies_graph.solvers.online.people import WarmUp
+from trophies_graph.solvers.online.cues import DepthSourceInfo
+from trophies_graph.solvers.online.log import cues_from_arrays
+from trophies_graph.solvers.online.people import WarmUp, check_depth
 from trophies_graph.storage import load_npz_meta, save_npz_meta
 
 FORMAT = "trophies_graph.online_checkpoint"
-VERSION = 3
+VERSION = 4
 
 
 def save_checkpoint(est, path) -> None:
     """Write ``est`` (an ``OnlineEstimator``) to ``path`` (.npz) atomically."""
     meta = {"config": est.cfg.to_json(), "layout": est.layout, "people": list(est.people),
             "cameras": [c.name for c in est.cameras], "model": est.model.name,
-            "first": est.first, "last": est.last, "warmed_up": est.warm is not None}
-    a = est.log.arrays(est.C, est.Kp)
+            "first": est.first, "last": est.last, "warmed_up": est.warm is not None,
+            "depth_sources": [d.to_json() for d in est.checker.sources], "skipped": est.skipped}
+    a = est.log.arrays(est.C, est.Kp, est.model.n_betas)
     if est.warm is not None:
         a.update({f"warm_{k}": v for k, v in est.warm.arrays().items()})
         for k, v in est.history().items():
@@ -46,17 +51,25 @@ def load_checkpoint(cls, path, cameras, model=None, check: bool = True, depth=()
     if names != meta.get("cameras"):
         raise InputError(f"{path}: checkpoint cameras {meta.get('cameras')}, given {names}")
     try:
-        est = cls(cameras, meta["layout"], meta["people"], model, OnlineConfig.from_json(meta["config"]), depth)
+        est = cls(cameras, meta["layout"], meta["people"], model, OnlineConfig.from_json(meta["config"]))
         first, last, warmed = meta["first"], meta["last"], bool(meta["warmed_up"])
-    except (KeyError, TypeError) as exc:
+        est.checker.sources = [DepthSourceInfo.from_json(d) for d in meta["depth_sources"]]
+        est.checker.skipped = {str(k): int(v) for k, v in meta["skipped"].items()}
+    except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: online checkpoint manifest is incomplete ({type(exc).__name__}: {exc})") from None
     if est.model.name != meta.get("model"):
         raise InputError(f"{path}: checkpoint body model {meta.get('model')!r}, given {est.model.name!r}")
     for k in ("uv", "conf"):
         if k not in a:
             raise InputError(f"{path}: online checkpoint has no {k!r} array")
+    est.depth = check_depth(depth, est.cameras)   # sources given up front: their later views
+    for d in est.depth:
+        est.checker.source_index(-1, d)
     est.log.first = first
-    frames = list(zip(a["uv"], a["conf"]))
+    try:
+        frames = list(zip(a["uv"], a["conf"], cues_from_arrays(a, first)))
+    except (KeyError, IndexError, ValueError) as exc:
+        raise InputError(f"{path}: online checkpoint cue arrays are incomplete ({type(exc).__name__}: {exc})") from None
     warm = WarmUp.from_arrays({k[5:]: v for k, v in a.items() if k.startswith("warm_")}) if warmed else None
     W = warm.start + est.cfg.warmup if warm is not None else len(frames)
     est._replay(frames, warm, W)

@@ -33,6 +33,9 @@ class OnlineConfig:
     - ``warmup`` frames solved in batch (``warmup_iterations`` LM iterations at most);
     - ``cameras`` after warm-up: "variable" (re-estimated every ``camera_every`` frames from
       every frame's keypoints) or "frozen" (the warm-up's, constants);
+    - ``shapes``: "variable" (every person's β re-estimated with the cameras' step, with the
+      body regressor's β prior over every view so far; up to scale the floor and the world's
+      Sim(3) too) or "frozen" (β fixed after a person's warm-up or entry solve);
     - ``reinit_px``: when the prediction's median reprojection error exceeds it (pixels; normal
       frames measured ≤ 9 px) and ≥ 2 views see ≥ 6 keypoints, the frame is first re-fitted to
       its own detections (0 disables): after a gap the coasting prediction is so far off that the
@@ -50,6 +53,7 @@ class OnlineConfig:
     warmup: int = 30
     warmup_iterations: int = 30
     cameras: str = "variable"
+    shapes: str = "variable"
     camera_every: int = 10
     window: int | None = 200
     reinit_px: float = 15.0
@@ -59,8 +63,9 @@ class OnlineConfig:
     def __post_init__(self):
         if not isinstance(self.problem, ProblemConfig):
             raise InputError(f"online config problem: a ProblemConfig, got {type(self.problem).__name__}")
-        if self.cameras not in ("frozen", "variable"):
-            raise InputError(f"online config cameras: 'frozen' or 'variable', got {self.cameras!r}")
+        for name in ("cameras", "shapes"):
+            if getattr(self, name) not in ("frozen", "variable"):
+                raise InputError(f"online config {name}: 'frozen' or 'variable', got {getattr(self, name)!r}")
         for name, low in (("warmup", 3), ("warmup_iterations", 1), ("camera_every", 1), ("entry_frames", 3),
                           ("lost_frames", 1)):
             _integer(name, getattr(self, name), low)

@@ -46,14 +46,16 @@ import numpy as np
 
 from trophies_graph import keys as K
 from trophies_graph.body.builtin import BuiltinBody
-from trophies_graph.body.kinematics import active_theta
+from trophies_graph.body.kinematics import active_theta, prepare_body
 from trophies_graph.body.model import N_THETA, BodyModel
 from trophies_graph.camera import intrinsics_array
 from trophies_graph.errors import InputError, TrophiesGraphError
 from trophies_graph.estimate import Estimate, PersonTrack
-from trophies_graph.init import initialize_people
+from trophies_graph.graph.groups import view_mean_theta
+from trophies_graph.init import CameraInit, Initialization, PersonInit, initialize_people
 from trophies_graph.init.cameras import is_up_to_scale, metric_cameras, resolve_source
 from trophies_graph.session import Session
+from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.lm import levenberg_marquardt
 from trophies_graph.solvers.online.cameras import CameraTrack
 from trophies_graph.solvers.online.checkpoint import load_checkpoint, save_checkpoint
@@ -65,10 +67,12 @@ from trophies_graph.solvers.online.config import (
     FrameEstimate,
     OnlineConfig,
 )
-from trophies_graph.solvers.online.frames import FrameFactors
+from trophies_graph.solvers.online.cues import CueChecker, frame_cues
+from trophies_graph.solvers.online.frames import FrameFactors, held, segment_information
 from trophies_graph.solvers.online.log import StreamLog, good_people
-from trophies_graph.solvers.online.people import Roster, WarmUp, solve_window, warmup_depth
+from trophies_graph.solvers.online.people import Roster, WarmUp, check_depth, solve_window
 from trophies_graph.solvers.online.smoother import Smoother
+from trophies_graph.solvers.online.world import GlobalVariables
 
 log = logging.getLogger(__name__)
 
@@ -84,11 +88,15 @@ class OnlineEstimator:
     ``config.problem.camera_source``); ``layout``: keypoint layout name; ``people``: person ids
     (the H axis of the measurements, as in the session); ``model``: body model (default built-in).
 
-    Up-to-scale cameras (``camera_source`` e.g. ``"dust3r"``): the warm-up runs the batch's
-    alignment stage on its window (IMU gravity, the bones' and ``depth``'s metric scale; no floor
-    — contact is not streamed) and the later camera steps use the front-end poses through the
-    solved Sim(3) as their prior. ``depth``: the static cameras' depth sources (the session's
-    ``depth``; each source's first view is used), the metric cue of the warm-up.
+    Besides the keypoints every frame may bring the front-ends' other cues (:mod:`.cues`: the
+    body regressor's views, contact probabilities, IMU gravity, depth views), each entering as
+    the batch graph's group of the same name. Up-to-scale cameras (``camera_source`` e.g.
+    ``"dust3r"``): the warm-up runs the batch's alignment stage on its window (IMU gravity, the
+    bones', the regressor's and the depth's metric scale, the floor from planted feet) and its
+    solution — the camera source's Sim(3), the scene, the floor — stays in iSAM2 with the cameras
+    and the shapes, refined at every camera step (:mod:`.world`). ``depth``: depth sources known
+    up front (the session's ``depth``); each view enters when the stream reaches its frame, as
+    if given to ``add_frame`` then.
     """
 
     def __init__(self, cameras, layout: str, people: Sequence[str], model: BodyModel | None = None,
@@ -97,7 +105,7 @@ class OnlineEstimator:
         if not all(bool(c.static) for c in self.cameras):
             raise InputError("online estimation handles static cameras only (metric, or up to scale and "
                              "placed by the warm-up's alignment stage); for moving cameras use the batch solve")
-        self.depth = warmup_depth(depth, self.cameras)
+        self.depth = check_depth(depth, self.cameras)
         self.layout, self.people = layout, tuple(people)
         self.model = model or BuiltinBody()
         self.cfg = config or OnlineConfig()
@@ -115,10 +123,14 @@ class OnlineEstimator:
             self.measured, self.cam_sigmas = metric_cameras(self.cameras, self.source)
         self.counter = {"kernel_calls": 0, "factors_added": 0, "updates": 0, "reinit": 0, "entries": 0,
                         "lost": 0, "camera_steps": 0, "restarts": 0}
-        self.factors = FrameFactors(self.cfg.problem, self.intr, self.active, self.counter)
+        self.factors = FrameFactors(self.cfg.problem, self.model, layout, self.intr, self.active, self.counter)
         self.log = StreamLog(self.H, self.J)
         self.roster = Roster(self.H, self.model, layout)
         self.camera_track = CameraTrack(self.C, self.cfg.cameras == "variable")
+        self.world = GlobalVariables(self.cfg, self.model, self.cameras, self.H, self.camera_track)
+        self.checker = CueChecker(self.cameras, self.people, self.Kp, self.model)
+        for n, d in enumerate(self.depth):
+            self.checker.source_index(-1, d)
         self.smoother: Smoother | None = None
         self.warm: WarmUp | None = None
         self._ws: int | None = None    # log row of the warm-up window's first frame (first good detection)
@@ -126,6 +138,7 @@ class OnlineEstimator:
         # per person-frame with variables: (root prior centre (4,4), index of the camera set it used)
         self._vars: dict[tuple[int, int], tuple[np.ndarray, int]] = {}
         self._live: list[tuple[int, int]] = []   # person-frames with a variable in the current ISAM2
+        self._gindex: dict[tuple[int, int], int] = {}  # person-frame → index of the global constants it used
         self._final: dict[int, np.ndarray] = {}   # values of variables no longer in it (after a restart)
         self._restart_at = 0
         # per frame after warm-up: seconds in (predict, prefit, linearise, iSAM2 update, estimate)
@@ -154,8 +167,12 @@ class OnlineEstimator:
     def last(self) -> int:
         return self.log.last
 
-    def add_frame(self, t: int, uv, conf) -> FrameEstimate | None:
-        """Feed frame ``t``: ``uv`` (C,H,K,2) pixels (NaN = missing), ``conf`` (C,H,K) in [0,1].
+    def add_frame(self, t: int, uv, conf, body=None, contact=None, gravity=None, depth=None) -> FrameEstimate | None:
+        """Feed frame ``t``: ``uv`` (C,H,K,2) pixels (NaN = missing), ``conf`` (C,H,K) in [0,1]
+        and optionally the frame's other cues as the session holds them (:mod:`.cues`): ``body``
+        the body regressor's views (person id → per-view arrays), ``contact`` (H,K)
+        probabilities, ``gravity`` (C,3) IMU readings, ``depth`` DepthSource records with a view of
+        frame t. A bad cue is skipped for the frame and counted (``skipped``), never raised.
 
         Returns the estimate of frame t right after its update, ``None`` while the warm-up
         buffer is filling, or the latest estimate with ``accepted=False`` for a rejected frame.
@@ -173,18 +190,35 @@ class OnlineEstimator:
         if t > self.last + 1 and self.last >= 0:
             log.warning("online: frames %d–%d missing; inserted with no detections", self.last + 1, t - 1)
             for s in range(self.last + 1, t):
-                self._ingest(s, np.full_like(uv, np.nan), np.zeros_like(conf))
-        est = self._ingest(t, uv, conf)
+                self._ingest(s, np.full_like(uv, np.nan), np.zeros_like(conf), self._cues(s))
+        est = self._ingest(t, uv, conf, self._cues(t, body, contact, gravity, depth))
         if est is not None:
             est.update_ms = 1e3 * (time.perf_counter() - t0)
             self._latest = est
         return est
 
+    def _cues(self, t: int, body=None, contact=None, gravity=None, depth=None):
+        """Frame t's checked cues, with the views of the depth sources given up front."""
+        cues = self.checker.check(t, body, contact, gravity, depth)
+        have = {v.source for v in cues.depth}
+        for rec in self.depth:
+            v = self.checker.depth_view(t, rec)
+            if v is not None and v.source not in have:
+                cues.depth.append(v)
+        return cues
+
+    @property
+    def skipped(self) -> dict:
+        """Counts of the cues skipped so far, per reason (:mod:`.cues`)."""
+        return dict(self.checker.skipped)
+
     def stream(self, session, frames=None) -> Iterator[FrameEstimate | None]:
-        """Feed the frames of ``session`` (default all, in order); yields each add_frame result."""
+        """Feed the frames of ``session`` (default all, in order) with their cues
+        (:func:`.cues.frame_cues`; the session's depth is the estimator's own when made by
+        :meth:`from_session`); yields each add_frame result."""
         frames = range(session.n_frames) if frames is None else frames
         for t in frames:
-            yield self.add_frame(t, session.uv[:, t], session.conf[:, t])
+            yield self.add_frame(t, session.uv[:, t], session.conf[:, t], **frame_cues(session, t))
 
     def frame_count(self) -> int:
         return self.log.frame_count()
@@ -224,8 +258,8 @@ class OnlineEstimator:
         conf = np.where(bad, 0.0, np.clip(conf, 0.0, 1.0))
         return uv, conf
 
-    def _ingest(self, t: int, uv, conf):
-        self.log.append(t, uv, conf)
+    def _ingest(self, t: int, uv, conf, cues=None):
+        self.log.append(t, uv, conf, cues)
         if self.warm is None:
             if self._ws is None and self.log.good[-1].any():
                 self._ws = len(self.log) - 1
@@ -248,10 +282,8 @@ class OnlineEstimator:
                          self.model.n_betas, self.A)
         idx = np.flatnonzero(part)
         if len(idx):
-            uv, conf = self.log.window(slice(ws, ws + W), idx)
             try:
-                sol = solve_window(self.cameras, self.layout, [self.people[h] for h in idx], self.model, self.cfg,
-                                   uv, conf, None, self.depth if self.up_to_scale else ())
+                sol = solve_window(self._window_session(slice(ws, ws + W), idx), self.model, self.cfg)
             except _SOLVE_ERRORS as exc:
                 if self.up_to_scale:
                     return self._retry_warmup(f"the warm-up's alignment stage failed ({exc})")
@@ -261,8 +293,7 @@ class OnlineEstimator:
                 w.cams = sol["cams"]
                 for k in ("betas", "roots", "thetas", "prior"):
                     getattr(w, k)[idx] = sol[k]
-                if self.up_to_scale:
-                    w.measured, w.cam_sigmas = sol["measured"], sol["cam_sigmas"]
+                w.world = sol.get("world")
         elif self.up_to_scale:
             return self._retry_warmup("nobody was seen well enough in the warm-up window to place the cameras")
         self.warm = w
@@ -276,16 +307,25 @@ class OnlineEstimator:
         self._ws = good[0] if good else None
         return False
 
+    def _window_session(self, rows: slice, people):
+        """Log rows ``rows`` of the people ``people`` (indices) as a session with every cue."""
+        return self.log.session(rows, list(people), self.cameras, self.layout, [self.people[h] for h in people],
+                                self.checker.sources, self.model.name)
+
     def _start(self):
-        """Make iSAM2 from the warm-up result (deterministic in ``self.warm`` and the frames)."""
+        """Make iSAM2 from the warm-up result (deterministic in ``self.warm`` and the log): the
+        cameras, the global component (:mod:`.world`: shapes, floor, world) and the warm-up frames."""
         w = self.warm
-        if self.up_to_scale:  # the warm-up placed the cameras (also when resuming a checkpoint)
-            self.measured = np.asarray(w.measured, dtype=np.float64)
-            self.cam_sigmas = tuple(float(x) for x in w.cam_sigmas)
         self.smoother = Smoother(self.counter)
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         self.camera_track.start(w.cams, self.measured, self.cam_sigmas, graph, values)
         W = self.cfg.warmup
+        window = None
+        if w.world is not None:
+            window = self._window_session(slice(w.start, w.start + W), np.flatnonzero(w.part))
+        self.world.start(graph, values, w, window, self.log, w.betas)
+        self.factors.parts = self.world.person_parts()
+        self.factors.floor_plane = self.world.plane is not None
         frames = range(self.first + w.start, self.first + w.start + W)
         for h in np.flatnonzero(w.part):
             self.roster.set_shape(h, w.betas[h])
@@ -296,7 +336,7 @@ class OnlineEstimator:
             self._set_history(h, frames, w.roots[h], w.thetas[h])
         self.smoother.update(graph, values)
         self._restart_at = self.last
-        if self.camera_track.keys is not None:
+        if self.world.variable:
             self._camera_step(self.last, force=True)
         ro = self.roster
         for h in np.flatnonzero(w.part):
@@ -312,20 +352,59 @@ class OnlineEstimator:
     def _has(self, h: int, t: int) -> bool:
         return (h, t) in self._vars
 
-    def _blocks(self, h, t, cams, z, w, loss: str, with_cameras: bool) -> list:
-        proj = self.factors.projector(self.roster.bodies[h], h, t, cams)
-        return self.factors.blocks(h, t, proj, z, w, loss, self.camera_track.keys if with_cameras else None)
+    def _blocks(self, h, t, cams, z, w, loss: str, with_globals: bool, betas=None) -> list:
+        body = self.roster.bodies[h] if betas is None else prepare_body(self.model, self.layout, betas)
+        proj = self.factors.projector(body, h, t, cams)
+        return self.factors.blocks(h, t, proj, z, w, loss, with_globals)
 
-    def nonlinear_factors(self, h: int, t: int, prior_root, cams, z=None, w=None, loss=None, has=None) -> list:
-        """Person h's factors of frame t as a gtsam graph holds them (cameras ``cams`` (C,4,4) and
-        β constants): the groups of :meth:`FrameFactors.terms` and the keypoint block over all
-        cameras when ``z`` has a detection. ``has(s)``: frame s has variables (default: those in
-        the estimator)."""
-        terms = self.factors.terms(h, t, prior_root, has or (lambda s: self._has(h, s)))
+    def _terms(self, h: int, t: int, prior_root, has, point=None, prev=None):
+        """Person h's terms of frame t (:meth:`FrameFactors.terms`) with the frame's cues: the
+        regressor's θ views, contact of t and t−1, the floor and the units of the world (their
+        values at ``point``, default the current constants); ``prev``: frame t−1's (root, reduced
+        θ) the planted feet are held at."""
+        cue = self.log.cue(t)
+        regressed = None
+        if cue.body is not None and self.cfg.problem.body_prior:
+            present = cue.body_present()[:, h]
+            if present.any():
+                regressed = view_mean_theta(cue.body["theta"][:, h], cue.body["theta_sigma"][:, h], present)
+        contact = None if cue.contact is None else cue.contact[h]
+        cue_prev = self.log.cue(t - 1) if t - 1 >= self.first else None
+        contact_prev = None if cue_prev is None or cue_prev.contact is None else cue_prev.contact[h]
+        detected = bool(np.isfinite(self.log.meas(t, h)[0]).any())
+        return self.factors.terms(h, t, prior_root, has, regressed, contact, contact_prev, detected,
+                                  self.world.plane is not None, self.world.units(h), self.roster.bodies[h], prev,
+                                  self._point(h, t) if point is None else point)
+
+    def _point(self, h: int, t: int | None = None) -> gtsam.Values:
+        """A linearisation point holding person h's global constants (β, floor, Sim(3)): those
+        frame ``t`` was linearised with, default the current ones."""
+        return self.world.constants(h, self._gindex.get((h, t)) if t is not None else None)
+
+    def nonlinear_factors(self, h: int, t: int, prior_root, cams, z=None, w=None, loss=None, has=None,
+                          hold_past: bool = False) -> list:
+        """Person h's factors of frame t as a gtsam graph holds them, the global variables held
+        at their current estimate (cameras ``cams`` (C,4,4) and β in the projector; β, floor and
+        Sim(3) held, :func:`.frames.held`): the groups of :meth:`FrameFactors.terms` and the
+        keypoint block over all cameras when ``z`` has a detection. ``has(s)``: frame s has
+        variables (default: those in the estimator). ``hold_past``: the planted feet with frame
+        t−1 held at its returned estimate, as the stream linearises them."""
+        terms = self._terms(h, t, prior_root, has or (lambda s: self._has(h, s)))
+        constants = self._point(h, t)
         block = None
         if z is not None and np.isfinite(z).any():
-            block = self._blocks(h, t, cams, z, w, loss or self.cfg.problem.loss, False)[0]
-        return self.factors.nonlinear(terms, block)
+            block = self._blocks(h, t, cams, z, w, loss or self.cfg.problem.loss, False,
+                                 np.asarray(constants.atVector(K.shape(h))))[0]
+        out = [held(f, constants, self.factors.dims) for f in self.factors.nonlinear(terms, block)]
+        if hold_past and "pair" in terms.exact:
+            past = self._point(h, t)
+            row = self.log.row(t - 1)
+            past.insert(K.root(h, t - 1), gtsam.Pose3(self.log.root[row][h]))
+            past.insert(K.theta(h, t - 1), self.log.theta[row][h][self.active])
+            pair = held(terms.exact["pair"](), past, self.factors.dims)
+            out = [f for f in out if not (K.theta(h, t - 1) in f.keys() and K.root(h, t - 1) in f.keys()
+                                          and K.theta(h, t) in f.keys())] + [pair]
+        return out
 
     def _insert_segment(self, h, frames, roots, thetas, priors, graph, values):
         """Person h's variables and linearised factors of consecutive ``frames`` at the given
@@ -333,22 +412,29 @@ class OnlineEstimator:
         cam = self.camera_track.index
         cams = self.camera_track.current
         frames = list(frames)
-        point = gtsam.Values()
+        point = self._point(h)
         for n, t in enumerate(frames):
             point.insert(K.root(h, t), gtsam.Pose3(roots[n]))
             point.insert(K.theta(h, t), np.asarray(thetas[n], dtype=np.float64))
+        pieces = [] if self.world.variable else None
         for n, t in enumerate(frames):
             self._vars[(h, t)] = (np.asarray(priors[n], dtype=np.float64), cam)
+            self._gindex[(h, t)] = self.world.index
             z, w = self.log.meas(t, h)
-            terms = self.factors.terms(h, t, priors[n], lambda s: self._has(h, s))
+            prev = (roots[n - 1], thetas[n - 1]) if n else None
+            terms = self._terms(h, t, priors[n], lambda s: self._has(h, s), point, prev)
             blocks = []
             if np.isfinite(z).any():
-                blocks = self._blocks(h, t, cams, z, w, self.cfg.problem.loss, self.camera_track.keys is not None)
-            self.camera_track.add(self.factors.linear(point, terms, blocks, [K.root(h, t), K.theta(h, t)], graph))
+                blocks = self._blocks(h, t, cams, z, w, self.cfg.problem.loss, self.world.variable)
+            self.factors.linear(point, terms, blocks, [K.root(h, t), K.theta(h, t)], graph, h, anchored=True,
+                                collect=pieces)
             values.insert(K.root(h, t), gtsam.Pose3(roots[n]))
             values.insert(K.theta(h, t), np.asarray(thetas[n], dtype=np.float64))
             self._live.append((h, t))
         self.roster.seg_end[h] = frames[-1]
+        if pieces:  # the segment's bodies marginalised together, as its batch solve had them
+            self.world.accumulate(h, segment_information(pieces, [k for t in frames
+                                                                  for k in (K.root(h, t), K.theta(h, t))]))
 
     # ------------------------------------------------------------------ per frame
     def _step(self, t: int, uv, conf) -> FrameEstimate:
@@ -365,7 +451,7 @@ class OnlineEstimator:
             self._person_step(h, t, uv[:, h], conf[:, h], cams, graph, values, tp)
         c1 = time.perf_counter()
         self.smoother.update(graph, values)
-        if self.camera_track.keys is not None and t - self.camera_track.step_at >= self.cfg.camera_every:
+        if self.world.variable and t - self.camera_track.step_at >= self.cfg.camera_every:
             self._camera_step(t)
         c2 = time.perf_counter()
         self.log.append_history()
@@ -387,9 +473,14 @@ class OnlineEstimator:
         xk, qk = K.root(h, t), K.theta(h, t)
         prior_root, theta = self._predict(h, t)
         self._vars[(h, t)] = (prior_root, self.camera_track.index)
-        terms = self.factors.terms(h, t, prior_root, lambda s: self._has(h, s))
-        point = gtsam.Values()
-        for s in [s for s, f in ((t - 1, terms[4]), (t - 2, terms[3])) if f is not None]:
+        self._gindex[(h, t)] = self.world.index
+        point = self._point(h)
+        prev = None
+        if self._has(h, t - 1):
+            row = self.log.row(t - 1)
+            prev = (self.log.root[row][h], self.log.theta[row][h][self.active])
+        terms = self._terms(h, t, prior_root, lambda s: self._has(h, s), point, prev)
+        for s in [s for s, f in ((t - 1, terms.step), (t - 2, terms.pose2)) if f is not None]:
             row = self.log.row(s)
             point.insert(K.root(h, s), gtsam.Pose3(self.log.root[row][h]))
             point.insert(K.theta(h, s), self.log.theta[row][h][self.active])
@@ -397,15 +488,15 @@ class OnlineEstimator:
         point.insert(qk, theta)
         blocks = []
         if np.isfinite(z).any():
-            blocks = self._blocks(h, t, cams, z, w, PREFIT_LOSS, self.camera_track.keys is not None)
+            blocks = self._blocks(h, t, cams, z, w, PREFIT_LOSS, self.world.variable)
             if self.cfg.reinit_px > 0:
                 self._maybe_reinit(blocks[0].projector, h, t, point, z, w, cams)
         c1 = time.perf_counter()
-        self.factors.prefit(point, terms, blocks[:1], (xk, qk))
+        self.factors.prefit(point, terms, blocks[:1], (xk, qk), h)
         c2 = time.perf_counter()
         for b in blocks:
             b.loss = self.cfg.problem.loss   # the same residual models with the graph's loss
-        self.camera_track.add(self.factors.linear(point, terms, blocks, [xk, qk], graph))
+        self.world.accumulate(h, self.factors.linear(point, terms, blocks, [xk, qk], graph, h))
         values.insert(xk, point.atPose3(xk))
         values.insert(qk, point.atVector(qk))
         self._live.append((h, t))
@@ -464,10 +555,10 @@ class OnlineEstimator:
         lp = self.isam.getLinearizationPoint()
         groups = [[K.root(h, s) for s in (t - 1, t) if lp.exists(K.root(h, s))] + [K.theta(h, t)]
                   for h in np.flatnonzero(self.roster.tracked) if lp.exists(K.theta(h, t))]
-        if self.camera_track.keys is not None:
-            groups.append(list(self.camera_track.keys))
         moved = {k for keys in groups for k in keys}
+        carried = self.world.carry(self.isam)   # the global component as it is (its exact marginal)
         est = self.smoother.restart(groups)
+        self.smoother.update(*carried)
         for (h, s) in self._live:
             rk, qk = K.root(h, s), K.theta(h, s)
             if rk not in moved and est.exists(rk):
@@ -478,7 +569,7 @@ class OnlineEstimator:
         self._restart_at = t
 
     def _camera_step(self, t: int, force: bool = False):
-        if self.camera_track.step(self.smoother, t, force):
+        if self.world.step(self.smoother, t, self.log, self.roster, force):
             self.counter["camera_steps"] += 1
 
     # ------------------------------------------------------------------ people entering and leaving
@@ -515,7 +606,7 @@ class OnlineEstimator:
             if ro.shape_known[h]:
                 roots, thetas, prior = self._refit_known_shape(h, frames, uv, conf, cams)
             else:
-                sol = solve_window(self.cameras, self.layout, [self.people[h]], self.model, self.cfg, uv, conf, cams)
+                sol = solve_window(self._window_session(slice(n0, n0 + len(frames)), [h]), self.model, self.cfg, cams)
                 ro.set_shape(h, sol["betas"][0])
                 roots, thetas, prior = sol["roots"][0], sol["thetas"][0], sol["prior"][0]
         except _SOLVE_ERRORS as exc:
@@ -593,8 +684,10 @@ class OnlineEstimator:
                 joints = kern.forward_kinematics(np.ascontiguousarray(r), np.ascontiguousarray(th)).joints
             people.append(PersonTrack(self.people[h], self.model.name, r, th, self.roster.betas[h], joints, p))
         times = np.arange(self.first, self.first + T, dtype=float) if times is None else np.asarray(times, float)
+        info = {**(info or {}), **self.world.estimate_info(), "skipped": self.skipped}
+        floor = None if self.world.plane is None else np.r_[self.world.plane[0], self.world.plane[1]]
         return Estimate(tuple(c.name for c in self.cameras), w_T_c, np.ones(self.C, bool), people, times,
-                        info=info or {})
+                        floor=floor, info=info)
 
     def _frame_camera_sets(self) -> np.ndarray:
         """(T,) index of the camera set each frame was linearised with (the latest for frames
@@ -623,8 +716,10 @@ class OnlineEstimator:
         return graph
 
     def finalize(self, batch: bool = False, max_iterations: int = 10, times=None) -> Estimate:
-        """The whole-session estimate: iSAM2's smoothed values, or (``batch``) those refined by
-        our LM over the same nonlinear factors (shapes frozen; cameras the latest estimate)."""
+        """The whole-session estimate: iSAM2's smoothed values (the latest cameras, shapes and
+        floor), or (``batch``) the batch solve of the streamed measurements — the log as a session
+        with every cue, the batch graph's groups over all its frames, every variable free —
+        started from the online estimate (at most ``max_iterations`` LM iterations)."""
         if self.warm is None:
             raise InputError(f"finalize: the warm-up needs {self.cfg.warmup} frames, got {len(self.log)}")
         cur = self.current_values()
@@ -632,23 +727,47 @@ class OnlineEstimator:
         present = self.history()["present"]
         T = len(roots)
         cams = self.frozen_cameras()
-        info = {"kind": "online, smoothed"}
-        if batch and self._vars:
-            values, ordering = gtsam.Values(), gtsam.Ordering()
-            for (h, t) in sorted(self._vars, key=lambda k: (k[1], k[0])):
-                n = t - self.first
-                values.insert(K.root(h, t), gtsam.Pose3(roots[n, h]))
-                values.insert(K.theta(h, t), red[n, h])
-                ordering.push_back(K.root(h, t))
-                ordering.push_back(K.theta(h, t))
-            values, rep = levenberg_marquardt(self.nonlinear_graph(cams), values, ordering, max_iterations)
-            for (h, t) in self._vars:
-                roots[t - self.first, h] = values.atPose3(K.root(h, t)).matrix()
-                red[t - self.first, h] = values.atVector(K.theta(h, t))
-            info = {"kind": "online + batch LM", "iterations": rep.iterations}
         full = np.zeros(red.shape[:-1] + (N_THETA,))
         full[..., self.active] = np.nan_to_num(red)
-        return self._estimate(roots, full, present, np.repeat(cams[None], T, axis=0), times, info)
+        if batch and self._vars:
+            return self._batch_pass(roots, full, present, cams, max_iterations, times)
+        return self._estimate(roots, full, present, np.repeat(cams[None], T, axis=0), times,
+                              {"kind": "online, smoothed"})
+
+    def _batch_pass(self, roots, thetas, present, cams, max_iterations: int, times) -> Estimate:
+        """:func:`trophies_graph.solvers.batch.solve` of the whole log from the online estimate
+        (cameras, bodies, shapes and, up to scale, the world: Sim(3), depth scales, floor; the
+        scene patches sampled again from the log's depth views at the online cameras)."""
+        people = list(range(self.H))
+        session = self._window_session(slice(0, len(self.log)), people)
+        T = len(roots)
+        pinit = []
+        for h in people:
+            p = present[:, h]
+            if not p.any():
+                r, th = np.tile(np.eye(4), (T, 1, 1)), np.zeros((T, N_THETA))
+            else:  # frames without variables take the nearest estimated frame
+                idx = np.flatnonzero(p)
+                near = idx[np.clip(np.searchsorted(idx, np.arange(T)), 0, len(idx) - 1)]
+                r, th = np.nan_to_num(roots[near, h]), thetas[near, h]
+            pinit.append(PersonInit(self.people[h], r, th, self.roster.betas[h].copy(), np.full((T, self.Kp, 3), np.nan),
+                                    np.zeros((T, self.Kp)), np.zeros((self.C, T, self.Kp), bool),
+                                    np.where(p, "triangulated", "none"), np.full(T, -1), np.zeros(T, bool), cams))
+        pc = self.cfg.problem
+        if self.up_to_scale and self.world.sim3 is not None:
+            init = Initialization(CameraInit(np.repeat(cams[None], T, axis=0), None, None, self.source), pinit,
+                                  self.world.batch_world(session, cams, pinit, T))
+        else:
+            init = Initialization(CameraInit(cams, self.measured, self.cam_sigmas, self.source), pinit)
+        res = solve(session, self.model, SolverConfig(problem=pc, max_iterations=max_iterations, progress=False),
+                    init=init)
+        est = res.estimate
+        if times is not None:
+            est.times = np.asarray(times, dtype=float)
+        for h, p in enumerate(est.people):
+            p.present = present[:, h].copy()
+        est.info.update({"kind": "online + batch", "iterations": res.iterations, "skipped": self.skipped})
+        return est
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, path) -> None:
@@ -664,12 +783,11 @@ class OnlineEstimator:
         return load_checkpoint(cls, path, cameras, model, check, depth)
 
     def _replay(self, frames, warm: WarmUp | None, W: int) -> None:
-        """Rebuild the state of a checkpoint: the first ``W`` logged frames (the warm-up window's
-        and those before it), the warm-up result, then every later frame through ``_ingest``."""
-        for uv, conf in frames[:W]:
-            self.log.uv.append(uv)
-            self.log.conf.append(conf)
-            self.log.good.append(good_people(conf))
+        """Rebuild the state of a checkpoint: the first ``W`` logged frames (uv, conf, cues) (the
+        warm-up window's and those before it), the warm-up result, then every later frame
+        through ``_ingest``."""
+        for n, (uv, conf, cues) in enumerate(frames[:W]):
+            self.log.append(self.first + n, uv, conf, cues)
         self.log.last = self.first + W - 1 if W else -1
         good = [n for n, g in enumerate(self.log.good) if g.any()]
         self._ws = good[0] if good else None
@@ -678,8 +796,8 @@ class OnlineEstimator:
         self.warm = warm
         self._start()
         self._enter_people(self.last)
-        for n, (uv, conf) in enumerate(frames[W:]):
-            self._ingest(self.first + W + n, uv, conf)
+        for n, (uv, conf, cues) in enumerate(frames[W:]):
+            self._ingest(self.first + W + n, uv, conf, cues)
         self._latest = self.log.frame_estimate(self.last)
 
 

@@ -2,15 +2,25 @@
 
 Plain numpy, so that a checkpoint is the log itself (iSAM2's state depends on the whole sequence
 of updates; resuming replays it). Frames are the stream's frame indices t ≥ ``first``; row
-n = t − first. Shapes: C cameras, H people, K keypoints, J joints.
+n = t − first. Shapes: C cameras, H people, K keypoints, J joints. Besides the keypoints each row
+holds the frame's checked cues (:class:`~trophies_graph.solvers.online.cues.FrameCues`: the
+body regressor's views, contact probabilities, IMU gravity, depth views); :meth:`StreamLog.session`
+turns rows of the log into a :class:`~trophies_graph.session.Session` for the batch solves of
+the warm-up, of a person's entry and of ``finalize(batch=True)``.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from trophies_graph.body.model import N_THETA
+from trophies_graph.graph.world import mean_gravity
+from trophies_graph.session import Session
+from trophies_graph.session.records import BODY_ARRAYS, BodyInit
 from trophies_graph.solvers.online.config import MIN_VIEW_KEYPOINTS, FrameEstimate
+from trophies_graph.solvers.online.cues import BODY_TAILS, DepthView, FrameCues
 
 
 def good_people(conf) -> np.ndarray:
@@ -26,15 +36,22 @@ class StreamLog:
         self.H, self.J = H, J
         self.first: int | None = None
         self.last = -1
-        self.uv, self.conf, self.good = [], [], []
+        self.uv, self.conf, self.good, self.cues = [], [], [], []
+        self.depth: list[DepthView] = []    # every depth view, in arrival order
         self.root, self.theta, self.joints, self.present = [], [], [], []
 
     # ------------------------------------------------------------------ measurements
-    def append(self, t: int, uv, conf) -> None:
+    def append(self, t: int, uv, conf, cues: FrameCues | None = None) -> None:
+        cues = cues or FrameCues()
         self.last = t
         self.uv.append(uv)
         self.conf.append(conf)
         self.good.append(good_people(conf))
+        self.cues.append(cues)
+        self.depth.extend(cues.depth)
+
+    def cue(self, t: int) -> FrameCues:
+        return self.cues[t - self.first]
 
     def __len__(self) -> int:
         return len(self.uv)
@@ -88,11 +105,130 @@ class StreamLog:
         return FrameEstimate(t, self.root[n].copy(), self.theta[n].copy(), self.joints[n].copy(),
                              self.present[n].copy())
 
+    # ------------------------------------------------------------------ cues over rows
+    def gravity(self, cameras, stop: int | None = None) -> list:
+        """Per camera the mean IMU gravity (3,) of the readings in rows < ``stop`` (default all), else
+        the camera's own constant ``gravity``, or None."""
+        rows = self.cues[:stop]
+        out = []
+        for i, cam in enumerate(cameras):
+            g = [c.gravity[i] for c in rows if c.gravity is not None and np.isfinite(c.gravity[i]).all()]
+            out.append(np.mean(g, axis=0) if g else mean_gravity(cam.gravity))
+        return out
+
+    def body_views(self, h: int, stop: int | None = None, model: str | None = None):
+        """Person h's regressor views in rows < ``stop`` (default all) whose β belong to ``model``:
+        (betas (N,B), betas σ (N,), views per frame (F,)), or None without any."""
+        bs, ss, views = [], [], []
+        for c in self.cues[:stop]:
+            if c.body is None or (model is not None and c.body_model != model):
+                continue
+            ok = np.isfinite(c.body["theta"][:, h, 0])
+            if ok.any():
+                bs.append(c.body["betas"][ok, h])
+                ss.append(c.body["betas_sigma"][ok, h])
+                views.append(int(ok.sum()))
+        if not views:
+            return None
+        return np.concatenate(bs), np.concatenate(ss), np.asarray(views)
+
+    def session(self, rows: slice, people, cameras, layout: str, ids, sources, model_name: str,
+                gravity=None) -> Session:
+        """Rows ``rows`` of the log as a Session of the people ``people`` (indices; ids ``ids``):
+        keypoints, the regressor's views of ``model_name`` (other models' dropped), contact, the
+        static cameras' depth views received up to the rows' end (each at its row, one received
+        before the rows at their first frame: a static camera's depth holds for every frame; the
+        latest per frame) and per camera the IMU gravity ``gravity`` (list of (3,) or None;
+        default the readings up to the rows' end, :meth:`gravity`)."""
+        n0, n1 = rows.start or 0, rows.stop if rows.stop is not None else len(self.uv)
+        L = n1 - n0
+        uv, conf = self.window(slice(n0, n1), people)
+        cues = self.cues[n0:n1]
+        body = None
+        if any(c.body is not None and c.body_model == model_name for c in cues):
+            C, P = uv.shape[0], len(people)
+            B = next(c.body["betas"].shape[-1] for c in cues if c.body is not None and c.body_model == model_name)
+            arr = {k: np.full((C, L, P) + (tail if tail is not None else (B,)), np.nan) for k, tail in BODY_TAILS.items()}
+            for n, c in enumerate(cues):
+                if c.body is not None and c.body_model == model_name:
+                    for k in BODY_ARRAYS:
+                        arr[k][:, n] = c.body[k][:, people]
+            body = BodyInit(model_name, *(arr[k] for k in BODY_ARRAYS))
+        contact = None
+        if any(c.contact is not None for c in cues):
+            contact = np.full((L, len(people), conf.shape[-1]), np.nan)
+            for n, c in enumerate(cues):
+                if c.contact is not None:
+                    contact[n] = c.contact[people]
+        depth = []
+        for s, info in enumerate(sources):
+            placed = {}
+            for v in self.depth:
+                n = v.t - self.first
+                if v.source == s and n < n1:
+                    placed[max(n - n0, 0)] = v
+            if placed:
+                frames = sorted(placed)
+                depth.append(info.record(frames, np.stack([placed[f].values for f in frames]),
+                                         np.stack([placed[f].conf for f in frames])))
+        g = self.gravity(cameras, n1) if gravity is None else gravity
+        cams = tuple(dataclasses.replace(c, gravity=g[i], gravity_sigma=c.gravity_sigma or np.radians(1.0))
+                     if g[i] is not None else dataclasses.replace(c, gravity=None, gravity_sigma=None)
+                     for i, c in enumerate(cameras))
+        return Session(cams, tuple(ids), layout, uv, conf, depth=tuple(depth), body_init=body, contact=contact)
+
     # ------------------------------------------------------------------ checkpoint arrays
-    def arrays(self, C: int, K: int) -> dict:
-        """The measurement log as arrays (``uv`` (N,C,H,K,2), ``conf`` (N,C,H,K))."""
-        return {"uv": np.stack(self.uv) if self.uv else np.zeros((0, C, self.H, K, 2)),
-                "conf": np.stack(self.conf) if self.conf else np.zeros((0, C, self.H, K))}
+    def arrays(self, C: int, K: int, B: int) -> dict:
+        """The measurement log as arrays: ``uv`` (N,C,H,K,2), ``conf`` (N,C,H,K); the cues: a flag per
+        row and kind (``body_given`` …), the regressor's fields ``body_<field>`` (N,C,H,…),
+        ``body_model`` (N,), ``contact`` (N,H,K), ``gravity`` (N,C,3), and per depth view m
+        ``depth_rows`` / ``depth_sources`` (M,), ``depth_values_<m>``, ``depth_conf_<m>``."""
+        N, H = len(self.uv), self.H
+        out = {"uv": np.stack(self.uv) if self.uv else np.zeros((0, C, H, K, 2)),
+               "conf": np.stack(self.conf) if self.conf else np.zeros((0, C, H, K))}
+        given = np.array([c.body is not None for c in self.cues], bool)
+        out["body_given"] = given
+        B = next((c.body["betas"].shape[-1] for c in self.cues if c.body is not None), B)
+        for k, tail in BODY_TAILS.items():
+            a = np.full((N, C, H) + (tail if tail is not None else (B,)), np.nan)
+            for n, c in enumerate(self.cues):
+                if c.body is not None:
+                    a[n] = c.body[k]
+            out[f"body_{k}"] = a
+        out["body_model"] = np.array([c.body_model or "" for c in self.cues], dtype=str)
+        out["contact_given"] = np.array([c.contact is not None for c in self.cues], bool)
+        out["contact"] = np.stack([c.contact if c.contact is not None else np.full((H, K), np.nan)
+                                   for c in self.cues]) if N else np.zeros((0, H, K))
+        out["gravity_given"] = np.array([c.gravity is not None for c in self.cues], bool)
+        out["gravity"] = np.stack([c.gravity if c.gravity is not None else np.full((C, 3), np.nan)
+                                   for c in self.cues]) if N else np.zeros((0, C, 3))
+        out["depth_rows"] = np.array([v.t - self.first for v in self.depth], np.int64)
+        out["depth_sources"] = np.array([v.source for v in self.depth], np.int64)
+        for m, v in enumerate(self.depth):
+            out[f"depth_values_{m}"] = v.values
+            out[f"depth_conf_{m}"] = v.conf
+        return out
 
 
-__all__ = ["StreamLog", "good_people"]
+def cues_from_arrays(a: dict, first: int) -> list[FrameCues]:
+    """Per row the :class:`FrameCues` of a log written by :meth:`StreamLog.arrays` (``first``: the
+    stream frame of row 0)."""
+    N = len(a["uv"])
+    out = []
+    for n in range(N):
+        c = FrameCues()
+        if "body_given" in a and a["body_given"][n]:
+            c.body = {k: np.array(a[f"body_{k}"][n]) for k in BODY_TAILS}
+            c.body_model = str(a["body_model"][n])
+        if "contact_given" in a and a["contact_given"][n]:
+            c.contact = np.array(a["contact"][n])
+        if "gravity_given" in a and a["gravity_given"][n]:
+            c.gravity = np.array(a["gravity"][n])
+        out.append(c)
+    for m, (n, s) in enumerate(zip(a.get("depth_rows", ()), a.get("depth_sources", ()))):
+        out[int(n)].depth.append(DepthView(int(s), first + int(n), np.array(a[f"depth_values_{m}"]),
+                                           np.array(a[f"depth_conf_{m}"])))
+    return out
+
+
+__all__ = ["StreamLog", "cues_from_arrays", "good_people"]

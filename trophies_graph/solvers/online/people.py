@@ -1,13 +1,14 @@
 """People in the stream: the warm-up's batch solve, and who is tracked, entering or lost.
 
-- :func:`solve_window`: a window of frames solved exactly as the batch solve would solve that
-  session (:func:`trophies_graph.init.initialize`, :func:`trophies_graph.graph.builder.build_problem`,
-  :func:`trophies_graph.solvers.batch.optimize`) — the warm-up (cameras variables with their
-  prior, or up to scale through the alignment stage) and a new person's entry (cameras given);
+- :func:`solve_window`: a window of frames (a session made of log rows, with every cue) solved
+  exactly as the batch solve would solve that session (:func:`trophies_graph.init.initialize`,
+  :func:`trophies_graph.graph.builder.build_problem`, :func:`trophies_graph.solvers.batch.optimize`)
+  — the warm-up (cameras variables with their prior, or up to scale through the alignment
+  stage) and a new person's entry (cameras given);
 - :class:`WarmUp`: the warm-up's result, plain arrays (it is part of a checkpoint);
-- :class:`Roster`: per person the shape β (frozen after its warm-up or entry solve, a constant
-  of its projector), the prepared body kernels, and the tracking state (tracked, last frame seen,
-  last frame with variables, when a failed entry may be retried).
+- :class:`Roster`: per person the current shape β (a constant of the frames' projectors,
+  refined by every global step, :mod:`.world`), the prepared body kernels, and the tracking
+  state (tracked, last frame seen, last frame with variables, when a failed entry may be retried).
 
 Shapes: C cameras, L window frames, P people in the window, A active θ entries, B shape
 parameters. World z up, metres, radians.
@@ -21,12 +22,12 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from factors.plane import plane_to_nd
 from trophies_graph import keys as K
 from trophies_graph.body.kinematics import prepare_body
 from trophies_graph.errors import InputError
 from trophies_graph.graph.builder import build_problem
 from trophies_graph.init import initialize
-from trophies_graph.session import Session
 from trophies_graph.solvers.batch import SolverConfig, optimize
 
 
@@ -35,8 +36,7 @@ class WarmUp:
     """The warm-up: its first log row ``start``, who took part (``part`` (H,) bool), the cameras
     (C,4,4) (None before a failed warm-up of metric cameras: the rig's are kept), per person β
     (H,B), roots (H,W,4,4), reduced θ (H,W,A) and the root priors' centres (H,W,4,4); for
-    up-to-scale cameras also the camera prior of the later camera steps (``measured`` (C,4,4),
-    ``cam_sigmas`` (2,))."""
+    up-to-scale cameras also ``world``: the alignment stage's solution (:func:`world_arrays`)."""
 
     start: int
     part: np.ndarray
@@ -45,8 +45,7 @@ class WarmUp:
     roots: np.ndarray
     thetas: np.ndarray
     prior: np.ndarray
-    measured: np.ndarray | None = None
-    cam_sigmas: np.ndarray | None = None
+    world: dict | None = None
 
     @classmethod
     def empty(cls, start: int, part, cams, H: int, W: int, B: int, A: int) -> "WarmUp":
@@ -54,45 +53,80 @@ class WarmUp:
                    np.zeros((H, W, A)), np.tile(np.eye(4), (H, W, 1, 1)))
 
     def arrays(self) -> dict:
-        return {k: (np.array(v) if not isinstance(v, np.ndarray) else v)
-                for k, v in dataclasses.asdict(self).items() if v is not None}
+        out = {k: (np.array(v) if not isinstance(v, np.ndarray) else v)
+               for k, v in dataclasses.asdict(self).items() if v is not None and k != "world"}
+        for k, v in (self.world or {}).items():
+            out[f"world_{k}"] = v
+        return out
 
     @classmethod
     def from_arrays(cls, a: dict) -> "WarmUp":
-        kw = {f.name: a.get(f.name) for f in dataclasses.fields(cls)}
+        kw = {f.name: a.get(f.name) for f in dataclasses.fields(cls) if f.name != "world"}
         kw["start"] = int(kw["start"])
         kw["part"] = np.asarray(kw["part"]).astype(bool)
-        return cls(**kw)
+        world = {k[6:]: v for k, v in a.items() if k.startswith("world_")}
+        return cls(**kw, world=world or None)
 
 
-def solve_window(cameras, layout, people, model, config, uv, conf, cams=None, depth=()) -> dict:
-    """Batch smoothing of a window (uv (C,L,P,K,2), conf (C,L,P,K)) of the P ``people`` exactly
-    as :func:`trophies_graph.solvers.batch.solve` would solve that session: cameras variables with
-    their source's prior (``cams`` None; up to scale: the alignment stage, with ``depth``) or the
-    constants ``cams`` (C,4,4). ``config``: the :class:`~trophies_graph.solvers.online.config.OnlineConfig`.
+def solve_window(session, model, config, cams=None) -> dict:
+    """Batch smoothing of a window ``session`` (the log's rows, :meth:`.log.StreamLog.session`:
+    keypoints, the regressor's views, contact, depth, IMU gravity) exactly as
+    :func:`trophies_graph.solvers.batch.solve` would solve it: cameras variables with their
+    source's prior (``cams`` None; up to scale: the alignment stage) or the constants ``cams``
+    (C,4,4). ``config``: the :class:`~trophies_graph.solvers.online.config.OnlineConfig`.
 
     Returns cams (C,4,4), betas (P,B), roots (P,L,4,4), thetas (P,L,A), prior (P,L,4,4) (the
-    initialisation the root priors are centred on) and, uncalibrated, ``measured`` / ``cam_sigmas``:
-    the front-end poses through the solved Sim(3) of their source with the source's σ (translation
-    × its scale), the prior of the later camera steps."""
-    session = Session(cameras, tuple(people), layout, uv, conf, depth=depth if cams is None else ())
+    initialisation the root priors are centred on) and, uncalibrated, ``world``
+    (:func:`world_arrays`)."""
+    if cams is not None:
+        session = dataclasses.replace(session, depth=())
     pc = dataclasses.replace(config.problem, cameras="variable" if cams is None else "frozen", per_frame=False,
                              temporal=True)
     init = initialize(session, model, pc) if cams is None else initialize(session, model, pc, cameras=cams)
     prob = build_problem(session, model, init, pc)
     values, *_ = optimize(prob, SolverConfig(problem=pc, max_iterations=config.warmup_iterations, progress=False))
-    L, P, C = uv.shape[1], len(people), len(cameras)
+    L, P, C = session.n_frames, session.n_people, session.n_cameras
     out = {"cams": cams if cams is not None else np.stack([values.atPose3(K.camera(i, 0)).matrix() for i in range(C)]),
            "betas": np.stack([values.atVector(K.shape(n)) for n in range(P)]),
            "roots": np.stack([[values.atPose3(K.root(n, s)).matrix() for s in range(L)] for n in range(P)]),
            "thetas": np.stack([[values.atVector(K.theta(n, s)) for s in range(L)] for n in range(P)]),
            "prior": np.stack([np.asarray(init.people[n].w_T_root[:L], dtype=np.float64) for n in range(P)])}
     if init.world is not None:
-        S = values.atSimilarity3(prob.world.sim3[init.world.cameras_frame])
-        recs = [c.pose(init.cameras.source) for c in cameras]
-        out["measured"] = np.stack([S.transformFrom(gtsam.Pose3(r.w_T_c)).matrix() for r in recs])
-        out["cam_sigmas"] = np.array([np.median([r.sigma_rot for r in recs]),
-                                      S.scale() * np.median([r.sigma_trans for r in recs])])
+        out["world"] = world_arrays(init.world, prob.world, values)
+    return out
+
+
+def world_arrays(world, keys, values) -> dict:
+    """The alignment stage's solution as plain arrays (part of a checkpoint): the camera source
+    (``source``, ``frame``) and its solved Sim(3) (``sim3`` (13,): s, R row-major, t); the depth
+    views' log-scales (``depth_keys`` (V,) gtsam keys, ``depth_values`` (V,)) and the initial
+    per-view scales of each source (``depth_init`` concatenated, ``depth_init_len`` per source);
+    the scene patches (``scene_*``, :class:`~trophies_graph.init.scene.ScenePatches`) with the
+    solved points (``scene_solved``); the floor solved and initial (``plane``, ``plane_init``
+    (4,): n, d)."""
+    fid = world.cameras_frame
+    S = values.atSimilarity3(keys.sim3[fid])
+    out = {"source": np.array(world.camera_source), "frame": np.array(fid),
+           "sim3": np.r_[S.scale(), S.rotation().matrix().ravel(), np.asarray(S.translation())]}
+    dk = list(keys.depth_scale.values())
+    out["depth_keys"] = np.array(sorted(set(dk)), np.uint64)
+    out["depth_values"] = np.array([values.atVector(int(k))[0] for k in out["depth_keys"]])
+    inits = [np.asarray(world.depth_scale[s], dtype=np.float64) for s in sorted(world.depth_scale)]
+    out["depth_init"] = np.concatenate(inits) if inits else np.zeros(0)
+    out["depth_init_len"] = np.array([len(a) for a in inits], np.int64)
+    sc = world.scene
+    if sc is not None:
+        out.update({"scene_points": sc.points, "scene_view": sc.view, "scene_point": sc.point,
+                    "scene_centroid": sc.centroid, "scene_pixel": sc.pixel,
+                    "scene_views": np.array(sc.views, np.int64).reshape(-1, 3)})
+        solved = np.array(sc.points, dtype=np.float64)
+        for k in keys.point_keys:
+            solved[K.describe(k)[2]] = values.atPoint3(k)
+        out["scene_solved"] = solved
+    if keys.plane:
+        n, d = plane_to_nd(values.atOrientedPlane3(K.plane(0)))
+        out["plane"] = np.r_[n, d]
+        out["plane_init"] = np.r_[np.asarray(world.floor[0], dtype=np.float64), float(world.floor[1])]
     return out
 
 
@@ -117,19 +151,17 @@ class Roster:
         self.joint_kernels[h] = prepare_body(self.model, "joints", self.betas[h])
 
 
-def warmup_depth(depth, cameras) -> tuple:
-    """The depth sources the warm-up of an up-to-scale estimator uses: the first view of each,
-    placed at the window's first frame (a static camera's depth holds for every frame)."""
+def check_depth(depth, cameras) -> tuple:
+    """The depth sources an estimator is given up front (each view enters at its frame): every
+    source's camera must be one of ``cameras`` and static (else :class:`InputError`)."""
     names = {c.name: c for c in cameras}
-    out = []
     for n, d in enumerate(depth):
         cam = names.get(getattr(d, "camera", None))
         if cam is None:
             raise InputError(f"online depth[{n}]: camera {getattr(d, 'camera', None)!r} is not one of {list(names)}")
         if not cam.static:
-            raise InputError(f"online depth[{n}]: camera {cam.name!r} moves; the warm-up uses static cameras' depth")
-        out.append(dataclasses.replace(d, frames=np.zeros(1, np.int64), values=d.values[:1], conf=d.conf[:1]))
-    return tuple(out)
+            raise InputError(f"online depth[{n}]: camera {cam.name!r} moves; the stream uses static cameras' depth")
+    return tuple(depth)
 
 
-__all__ = ["Roster", "WarmUp", "solve_window", "warmup_depth"]
+__all__ = ["Roster", "WarmUp", "check_depth", "solve_window", "world_arrays"]
