@@ -78,6 +78,7 @@ def test_every_cue_enters_and_the_globals_move(scene, model, stream):
     assert all(len(tm.theta) == 2 and tm.floor is not None for tm in terms)
     assert sum(tm.pair is not None for tm in terms) > len(terms) // 2
     assert est.world.variable and est.world.plane is not None and est.world.sim3 is not None
+    assert est.world.floor_folded > 0     # the floor updated from its own evidence
     assert not np.allclose(est.roster.betas[0], est.warm.betas[0], atol=1e-3)
     assert abs(est.world.sim3.scale() / float(est.warm.world["sim3"][0]) - 1) > 1e-5
     assert est.skipped == {}
@@ -97,38 +98,44 @@ def test_every_cue_enters_and_the_globals_move(scene, model, stream):
 
 
 def test_frame_global_information_is_the_exact_marginal(stream):
-    """A streamed frame's information on the global variables (cameras, β, floor, Sim(3)) is the
-    Schur complement of its single-frame linear system, body eliminated densely — the root prior
-    (centred on the prediction) and the planted feet (held at frame t−1) left out."""
+    """A streamed frame's information on the global variables (cameras, β, the world's Sim(3)) is
+    the Schur complement of its single-frame linear system, body eliminated densely — the root
+    prior (centred on the prediction) and the planted feet (held at frame t−1) left out; the
+    floor's own information is the same elimination onto the plane, the others held."""
     est, _, captured = stream
-    point, terms, blocks, h, (S, s, f) = captured[-1]
+    point, terms, blocks, h, ((S, s, f), (Sp, sp, fp, n_soles)) = captured[-1]
     ff = est.factors
     n = 6 + ff.A
-    rows_b, rows_g, res = [], [], []
+    rows_b, rows_g, rows_p, res = [], [], [], []
     r, Jb = blocks[0].evaluate(point, True)
     Jg = np.hstack(blocks[1].evaluate(point, True)[1])
-    n_g = Jg.shape[1] + 3 + 7
+    n_g = Jg.shape[1] + 7
     rows_b.append(np.hstack(Jb))
-    rows_g.append(np.hstack([Jg, np.zeros((len(r), 10))]))
+    rows_g.append(np.hstack([Jg, np.zeros((len(r), 7))]))
+    rows_p.append(np.zeros((len(r), 3)))
     res.append(r)
     for fac in [*terms.theta, terms.limits]:
         A, rr = online_frames.rows(fac, point)
         rows_b.append(np.hstack([np.zeros((len(rr), 6)), A]))
         rows_g.append(np.zeros((len(rr), n_g)))
+        rows_p.append(np.zeros((len(rr), 3)))
         res.append(rr)
     # the floor block through its gtsam factor (units included), columns by key
     rf, A = online_frames.split(terms.exact["floor"](), point, ff.dims)
-    xk, qk = K.root(h, int(K.describe(terms.prior.keys()[0])[2])), terms.theta[0].keys()[0]
+    xk, qk = terms.prior.keys()[0], terms.theta[0].keys()[0]
     rows_b.append(np.hstack([A[xk], A[qk]]))
-    rows_g.append(np.hstack([np.zeros((len(rf), 6 * est.C)), A[K.shape(h)], A[K.plane(0)], A[K.sim3(0)]]))
+    rows_g.append(np.hstack([np.zeros((len(rf), 6 * est.C)), A[K.shape(h)], A[K.sim3(0)]]))
+    rows_p.append(A[K.plane(0)])
     res.append(rf)
-    JB, JG, R = np.vstack(rows_b), np.vstack(rows_g), np.concatenate(res)
-    J = np.hstack([JB, JG])
-    H, g = J.T @ J, -(J.T @ R)
-    S_ref = H[n:, n:] - H[n:, :n] @ np.linalg.solve(H[:n, :n], H[:n, n:])
-    s_ref = g[n:] - H[n:, :n] @ np.linalg.solve(H[:n, :n], g[:n])
-    np.testing.assert_allclose(S, S_ref, rtol=1e-8, atol=1e-8 * np.abs(S_ref).max())
-    np.testing.assert_allclose(s, s_ref, rtol=1e-8, atol=1e-8 * np.abs(s_ref).max())
+    JB, JG, JP, R = np.vstack(rows_b), np.vstack(rows_g), np.vstack(rows_p), np.concatenate(res)
+    for Jglob, want in ((JG, (S, s)), (JP, (Sp, sp))):
+        J = np.hstack([JB, Jglob])
+        H, g = J.T @ J, -(J.T @ R)
+        S_ref = H[n:, n:] - H[n:, :n] @ np.linalg.solve(H[:n, :n], H[:n, n:])
+        s_ref = g[n:] - H[n:, :n] @ np.linalg.solve(H[:n, :n], g[:n])
+        np.testing.assert_allclose(want[0], S_ref, rtol=1e-8, atol=1e-8 * np.abs(S_ref).max())
+        np.testing.assert_allclose(want[1], s_ref, rtol=1e-8, atol=1e-8 * np.abs(s_ref).max())
+    assert n_soles == int((terms.floor.wc > 0).sum())
 
 
 def test_shape_prior_accumulates_over_frames_and_views(scene, stream):

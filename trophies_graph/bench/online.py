@@ -13,10 +13,20 @@ every 10th frame, outside the timed ``add_frame``.
 Accuracy (default configuration, cameras variable; ``_cams_frozen``: frozen after the warm-up):
 ``w_mpjpe_se3_mm_online`` evaluates each frame's estimate as returned right after its update
 (HSfM convention: SE(3) alignment of the cameras), ``_smoothed`` the final iSAM2 values, ``_lm``
-those refined by a batch LM pass over the online graph, ``w_mpjpe_se3_mm_batch`` the batch
-solve of the same session. ``load_1min``: the machine's load average before and after (2 shared
-cores: absolute times move with it, ratios within one run much less).
+``finalize(batch=True)`` (the batch solve of the streamed measurements from the online
+estimate), ``w_mpjpe_se3_mm_batch`` the batch solve of the same session. Every timed stream gets
+every cue of the session (keypoints, the body regressor's views, contact; ``_keypoints`` rows:
+keypoints only, as before the cues were streamed). ``load_1min``: the machine's load average
+before and after (2 shared cores: absolute times move with it, ratios within one run much less).
 Full run: T=1000; ``quick``: T=200.
+
+``uncalibrated``: ``static4`` with DUSt3R-like up-to-scale cameras (``camera_source="dust3r"``),
+seeds 0–2, 300 frames (``quick``: seed 0, 100 frames), the rows of ``bench ablation``
+(:data:`UNCALIBRATED_ROWS`: ``full``, ``no_body_prior``, ``no_contact``, ``no_gravity``), each
+as the batch solve, online (as returned), ``smoothed`` (``finalize()``) and ``finalized``
+(``finalize(batch=True)``), medians over seeds; the streams run first, the batch solves after.
+``update_ms_*``: add_frame with every cue after the warm-up, median over seeds of the median /
+p95 per stream.
 """
 
 from __future__ import annotations
@@ -28,10 +38,18 @@ import numpy as np
 
 from trophies_graph import keys as K
 from trophies_graph import synth
+from trophies_graph.bench.ablation import ROWS as ABLATION_ROWS
 from trophies_graph.config import ProblemConfig
 from trophies_graph.evaluate import evaluate
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator, run_session
+from trophies_graph.solvers.online.cues import frame_cues
+
+#: rows of the uncalibrated comparison (the ablation's, and the batch without the body regressor)
+UNCALIBRATED_ROWS = {"full": ABLATION_ROWS["full"], "no_body_prior": {"body_prior": False},
+                     "no_contact": ABLATION_ROWS["no_contact"], "no_gravity": ABLATION_ROWS["no_gravity"]}
+UNCALIBRATED_METRICS = ("w_mpjpe_se3_mm", "pa_mpjpe_mm", "scale_err_pct", "gravity_err_deg", "foot_skate_mm")
+KINDS = ("batch", "online", "smoothed", "finalized")
 
 
 def _timings(results, T) -> dict:
@@ -49,7 +67,7 @@ def _run_with_marginals(session, config):
     est = OnlineEstimator.from_session(session, config=config)
     res, cov_ms = [], []
     for t in range(session.n_frames):
-        r = est.add_frame(t, session.uv[:, t], session.conf[:, t])
+        r = est.add_frame(t, session.uv[:, t], session.conf[:, t], **frame_cues(session, t))
         res.append(r)
         if r is not None and t % 10 == 0:
             t0 = time.perf_counter()
@@ -65,14 +83,80 @@ def _entry(T: int) -> dict:
     uv, conf = sc.session.uv.copy(), sc.session.conf.copy()
     uv[:, :100, 1], conf[:, :100, 1] = np.nan, 0.0
     est = OnlineEstimator.from_session(sc.session)
-    res = [est.add_frame(t, uv[:, t], conf[:, t]) for t in range(T)]
+    res = [est.add_frame(t, uv[:, t], conf[:, t], **frame_cues(sc.session, t)) for t in range(T)]
     at = next(n for n, r in enumerate(res) if r is not None and r.present[1])
     after = [r.update_ms for r in res[at + 1:]]
     return {"update_ms_entry": res[at].update_ms, "entry_frame": at,
             "update_ms_median_after_entry": float(np.median(after))}
 
 
-def run(quick: bool = False) -> dict:
+def _uncalibrated(quick: bool, rows) -> dict:
+    """The uncalibrated static4 rows (module docstring): {row: {kind: medians}, "_per_seed": …}."""
+    seeds, frames = ([0], 100) if quick else ([0, 1, 2], 300)
+    load0 = os.getloadavg()[0]
+    warm = synth.generate("static4", seed=99, frames=40)
+    run_session(warm.session, config=OnlineConfig(problem=ProblemConfig(camera_source="dust3r")))  # compile
+    scenes = {s: synth.generate("static4", seed=s, frames=frames) for s in seeds}
+    W = OnlineConfig().warmup
+    runs, out = {}, {"seeds": seeds, "frames": frames, "rows": list(rows)}
+    for name in rows:   # the streams first (timed), then the batch solves
+        for s in seeds:
+            cfg = OnlineConfig(problem=ProblemConfig(camera_source="dust3r", **UNCALIBRATED_ROWS[name]))
+            t0 = time.perf_counter()
+            est, res = run_session(scenes[s].session, config=cfg)
+            ms = np.array([r.update_ms for r in res[W:] if r is not None])
+            runs[(name, s)] = {"est": est, "wall_s_online": time.perf_counter() - t0,
+                               "update_ms_median": float(np.median(ms)), "update_ms_p95": float(np.percentile(ms, 95))}
+    per_seed = {}
+    for (name, s), r in runs.items():
+        sc, est = scenes[s], r.pop("est")
+        times = sc.session.times
+        m = lambda e: {k: float(evaluate(e, sc.truth)[k]) for k in UNCALIBRATED_METRICS}  # noqa: E731
+        row = {"online": m(est.online_estimate(times)), "smoothed": m(est.finalize(times=times))}
+        t0 = time.perf_counter()
+        row["finalized"] = m(est.finalize(batch=True, times=times))
+        r["wall_s_finalized"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cfg = SolverConfig(ProblemConfig(camera_source="dust3r", **UNCALIBRATED_ROWS[name]), progress=False)
+        row["batch"] = m(solve(sc.session, config=cfg).estimate)
+        r["wall_s_batch"] = time.perf_counter() - t0
+        row.update(r)
+        per_seed.setdefault(name, []).append(row)
+    for name, rs in per_seed.items():
+        med = {kind: {k: float(np.median([r[kind][k] for r in rs])) for k in UNCALIBRATED_METRICS} for kind in KINDS}
+        for k in ("update_ms_median", "update_ms_p95", "wall_s_online", "wall_s_finalized", "wall_s_batch"):
+            med[k] = float(np.median([r[k] for r in rs]))
+        b = med["batch"]
+        w = "w_mpjpe_se3_mm"
+        med["online_over_batch"] = med["online"][w] / b[w]
+        med["online_over_batch_per_seed_median"] = float(np.median([r["online"][w] / r["batch"][w] for r in rs]))
+        med["scale_online_over_batch"] = med["online"]["scale_err_pct"] / b["scale_err_pct"]
+        med["finalized_over_batch"] = med["finalized"][w] / b[w]
+        med["finalized_over_batch_per_seed_median"] = float(np.median([r["finalized"][w] / r["batch"][w] for r in rs]))
+        med["smoothed_over_batch"] = med["smoothed"][w] / b[w]
+        out[name] = med
+    out["_per_seed"] = per_seed
+    out["load_1min"] = [load0, os.getloadavg()[0]]
+    return out
+
+
+def run(quick: bool = False, rows=None, presets=None) -> dict:
+    """``presets``: "calibrated" (static4 / static4-2p with the rig) and / or "uncalibrated"
+    (default both); ``rows``: the uncalibrated rows (default :data:`UNCALIBRATED_ROWS`)."""
+    presets = list(presets or ("calibrated", "uncalibrated"))
+    unknown = sorted(set(presets) - {"calibrated", "uncalibrated"}) + sorted(set(rows or ()) - set(UNCALIBRATED_ROWS))
+    if unknown:
+        raise ValueError(f"bench online: unknown preset(s) / row(s) {unknown}; presets: calibrated, uncalibrated; "
+                         f"rows: {', '.join(UNCALIBRATED_ROWS)}")
+    out = {}
+    if "calibrated" in presets:
+        out.update(_calibrated(quick))
+    if "uncalibrated" in presets:
+        out["uncalibrated"] = _uncalibrated(quick, list(rows or UNCALIBRATED_ROWS))
+    return out
+
+
+def _calibrated(quick: bool) -> dict:
     T = 200 if quick else 1000
     load0 = os.getloadavg()[0]
     warm = synth.generate("static4", seed=99, frames=40)
@@ -96,6 +180,12 @@ def run(quick: bool = False) -> dict:
     est, res_v = run_session(scene.session)          # the default: cameras variable
     out["wall_s_online"] = time.perf_counter() - t0
     tv = _timings(res_v, T)
+    est_k = OnlineEstimator.from_session(scene.session)   # keypoints only, as before the cues
+    res_k = [est_k.add_frame(t, scene.session.uv[:, t], scene.session.conf[:, t]) for t in range(T)]
+    tk = _timings(res_k, T)
+    out["update_ms_median_keypoints"] = tk["median"]
+    out["update_ms_p95_keypoints"] = tk["p95"]
+    out["cues_over_keypoints_median"] = tv["median"] / tk["median"]
     out["update_ms_median_cams_variable"] = tv["median"]
     out["update_ms_p95_cams_variable"] = tv["p95"]
     out["update_ms_max_cams_variable"] = tv["max"]
@@ -114,16 +204,18 @@ def run(quick: bool = False) -> dict:
     out["w_mpjpe_se3_mm_online"] = w(est.online_estimate(times))
     out["w_mpjpe_se3_mm_online_smoothed"] = w(est.finalize(times=times))
     out["w_mpjpe_se3_mm_online_cams_frozen"] = w(est_f.online_estimate(times))
+    out["w_mpjpe_se3_mm_online_keypoints"] = w(est_k.online_estimate(times))
     out["w_mpjpe_se3_mm_online_2p"] = w(est2.online_estimate(scene2.session.times), scene2.truth)
     t0 = time.perf_counter()
     out["w_mpjpe_se3_mm_online_lm"] = w(est.finalize(batch=True, times=times))
     out["wall_s_online_lm"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    # the same measurements: the online estimator takes keypoints only (no per-view body
-    # regressor), so the batch it is compared with does not use the regressor priors either
-    batch = solve(scene.session, config=SolverConfig(ProblemConfig(body_prior=False), progress=False))
+    # the same measurements: the stream takes every cue of the session, as the batch does
+    batch = solve(scene.session, config=SolverConfig(ProblemConfig(), progress=False))
     out["wall_s_batch"] = time.perf_counter() - t0
     out["w_mpjpe_se3_mm_batch"] = w(batch.estimate)
+    out["w_mpjpe_se3_mm_batch_keypoints"] = w(solve(scene.session, config=SolverConfig(
+        ProblemConfig(body_prior=False), progress=False)).estimate)
     out["online_over_batch"] = out["w_mpjpe_se3_mm_online"] / out["w_mpjpe_se3_mm_batch"]
     out["online_over_batch_cams_frozen"] = out["w_mpjpe_se3_mm_online_cams_frozen"] / out["w_mpjpe_se3_mm_batch"]
     return out
@@ -135,23 +227,49 @@ TARGETS = (("update_ms_median", "≤ 3"), ("update_ms_p95", "≤ 6"), ("growth_p
            ("marginal_newest_ms", "≤ 2"))
 
 
+UNCALIBRATED_TARGETS = (("online_over_batch", "≤ 1.25"), ("scale_online_over_batch", "≤ 1.25"),
+                        ("finalized_over_batch", "≤ 1.05"), ("update_ms_median", "≤ 4"), ("update_ms_p95", "≤ 8"))
+
+
 def format_table(result: dict) -> str:
-    lines = [f"bench online: static4 / static4-2p, T={result['frames']}, 30-frame batch warm-up; timings with "
-             "the cameras frozen after it unless stated, accuracy with the default (cameras variable); "
-             "ms per add_frame (update + newest estimate); "
-             f"load {result['load_1min'][0]:.2f} → {result['load_1min'][1]:.2f}"]
-    for k, target in TARGETS:
-        lines.append(f"  {k:<34} {result[k]:>9.3f}   target {target}")
-    for k in ("update_ms_p95_first", "update_ms_p95_last", "update_ms_max", "update_ms_median_cams_variable",
-              "update_ms_max_cams_variable", "update_ms_max_2p", "update_ms_median_2p_cams_variable",
-              "update_ms_p95_2p_cams_variable", "update_ms_entry", "update_ms_median_after_entry",
-              "kernel_calls_per_frame", "w_mpjpe_se3_mm_online", "w_mpjpe_se3_mm_online_smoothed",
-              "w_mpjpe_se3_mm_online_lm", "w_mpjpe_se3_mm_online_cams_frozen", "online_over_batch_cams_frozen",
-              "w_mpjpe_se3_mm_batch", "w_mpjpe_se3_mm_online_2p", "wall_s_online", "wall_s_online_cams_frozen",
-              "wall_s_online_lm", "wall_s_batch",
-              "ms_median_predict", "ms_median_prefit", "ms_median_linearize", "ms_median_isam2_update",
-              "ms_median_estimate"):
-        lines.append(f"  {k:<34} {result[k]:>9.3f}")
+    lines = []
+    if "frames" in result:
+        lines.append(f"bench online: static4 / static4-2p, T={result['frames']}, 30-frame batch warm-up; timings with "
+                     "the cameras frozen after it unless stated, accuracy with the default (cameras variable); "
+                     "ms per add_frame (update + newest estimate), every cue of the session streamed; "
+                     f"load {result['load_1min'][0]:.2f} → {result['load_1min'][1]:.2f}")
+        for k, target in TARGETS:
+            lines.append(f"  {k:<34} {result[k]:>9.3f}   target {target}")
+        for k in ("update_ms_p95_first", "update_ms_p95_last", "update_ms_max", "update_ms_median_cams_variable",
+                  "update_ms_max_cams_variable", "update_ms_median_keypoints", "update_ms_p95_keypoints",
+                  "cues_over_keypoints_median", "update_ms_max_2p", "update_ms_median_2p_cams_variable",
+                  "update_ms_p95_2p_cams_variable", "update_ms_entry", "update_ms_median_after_entry",
+                  "kernel_calls_per_frame", "w_mpjpe_se3_mm_online", "w_mpjpe_se3_mm_online_smoothed",
+                  "w_mpjpe_se3_mm_online_lm", "w_mpjpe_se3_mm_online_cams_frozen", "online_over_batch_cams_frozen",
+                  "w_mpjpe_se3_mm_online_keypoints", "w_mpjpe_se3_mm_batch", "w_mpjpe_se3_mm_batch_keypoints",
+                  "w_mpjpe_se3_mm_online_2p", "wall_s_online", "wall_s_online_cams_frozen",
+                  "wall_s_online_lm", "wall_s_batch",
+                  "ms_median_predict", "ms_median_prefit", "ms_median_linearize", "ms_median_isam2_update",
+                  "ms_median_estimate"):
+            lines.append(f"  {k:<34} {result[k]:>9.3f}")
+    u = result.get("uncalibrated")
+    if u:
+        lines.append(f"\nuncalibrated static4 (DUSt3R-like cameras), seeds {u['seeds']}, {u['frames']} frames, median over "
+                     "seeds; W-MPJPE HSfM convention (SE(3) of the cameras, no scale), mm; scale error %; "
+                     f"load {u['load_1min'][0]:.2f} → {u['load_1min'][1]:.2f}")
+        lines.append(f"{'':<15}" + "".join(f"{kind + ' W':>13}" for kind in KINDS) +
+                     "".join(f"{kind + ' scale':>15}" for kind in KINDS) + f"{'ms med':>9}{'ms p95':>9}")
+        for name in u["rows"]:
+            r = u[name]
+            lines.append(f"{name:<15}" + "".join(f"{r[kind]['w_mpjpe_se3_mm']:>13.1f}" for kind in KINDS) +
+                         "".join(f"{r[kind]['scale_err_pct']:>15.2f}" for kind in KINDS) +
+                         f"{r['update_ms_median']:>9.2f}{r['update_ms_p95']:>9.2f}")
+        if "full" in u:
+            f = u["full"]
+            for k, target in UNCALIBRATED_TARGETS:
+                lines.append(f"  full {k:<32} {f[k]:>9.3f}   target {target}")
+            for k in ("online_over_batch_per_seed_median", "finalized_over_batch_per_seed_median", "smoothed_over_batch"):
+                lines.append(f"  full {k:<32} {f[k]:>9.3f}")
     return "\n".join(lines)
 
 

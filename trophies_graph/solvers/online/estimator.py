@@ -715,11 +715,13 @@ class OnlineEstimator:
                 graph.add(f)
         return graph
 
-    def finalize(self, batch: bool = False, max_iterations: int = 10, times=None) -> Estimate:
+    def finalize(self, batch: bool = False, max_iterations: int = 30, times=None, warm_start: bool = False) -> Estimate:
         """The whole-session estimate: iSAM2's smoothed values (the latest cameras, shapes and
         floor), or (``batch``) the batch solve of the streamed measurements — the log as a session
-        with every cue, the batch graph's groups over all its frames, every variable free —
-        started from the online estimate (at most ``max_iterations`` LM iterations)."""
+        with every cue, the batch graph's groups over all its frames, every variable free, at most
+        ``max_iterations`` LM iterations — from the batch's own initialisation, or with
+        ``warm_start`` from the online estimate (measured on static4 seed 2, 60 frames: LM then
+        stops in a worse optimum, 10.6 against 4.6 mm W-MPJPE)."""
         if self.warm is None:
             raise InputError(f"finalize: the warm-up needs {self.cfg.warmup} frames, got {len(self.log)}")
         cur = self.current_values()
@@ -730,16 +732,21 @@ class OnlineEstimator:
         full = np.zeros(red.shape[:-1] + (N_THETA,))
         full[..., self.active] = np.nan_to_num(red)
         if batch and self._vars:
-            return self._batch_pass(roots, full, present, cams, max_iterations, times)
+            return self._batch_pass(roots, full, present, cams, max_iterations, times, warm_start)
         return self._estimate(roots, full, present, np.repeat(cams[None], T, axis=0), times,
                               {"kind": "online, smoothed"})
 
-    def _batch_pass(self, roots, thetas, present, cams, max_iterations: int, times) -> Estimate:
-        """:func:`trophies_graph.solvers.batch.solve` of the whole log from the online estimate
-        (cameras, bodies, shapes and, up to scale, the world: Sim(3), depth scales, floor; the
-        scene patches sampled again from the log's depth views at the online cameras)."""
+    def _batch_pass(self, roots, thetas, present, cams, max_iterations: int, times, warm_start: bool) -> Estimate:
+        """:func:`trophies_graph.solvers.batch.solve` of the whole log, from its own initialisation
+        or (``warm_start``) from the online estimate (cameras, bodies, shapes and, up to scale, the
+        world: Sim(3), depth scales, floor; the scene patches sampled again from the log's depth
+        views at the online cameras)."""
         people = list(range(self.H))
         session = self._window_session(slice(0, len(self.log)), people)
+        if not warm_start:
+            res = solve(session, self.model, SolverConfig(problem=self.cfg.problem, max_iterations=max_iterations,
+                                                          progress=False))
+            return self._batch_estimate(res, present, times)
         T = len(roots)
         pinit = []
         for h in people:
@@ -761,6 +768,9 @@ class OnlineEstimator:
             init = Initialization(CameraInit(cams, self.measured, self.cam_sigmas, self.source), pinit)
         res = solve(session, self.model, SolverConfig(problem=pc, max_iterations=max_iterations, progress=False),
                     init=init)
+        return self._batch_estimate(res, present, times)
+
+    def _batch_estimate(self, res, present, times) -> Estimate:
         est = res.estimate
         if times is not None:
             est.times = np.asarray(times, dtype=float)

@@ -295,7 +295,6 @@ class Terms:
 
 
 class FrameFactors:
-    theta_in_schur = True
     """The factors of one person in one streamed frame and their Gauss–Newton forms.
 
     ``config``: the model; ``model`` / ``layout``: the body model and keypoint layout; ``intr``
@@ -361,22 +360,22 @@ class FrameFactors:
         feet = FrameFeet(body, self.active, xk, qk) if body is not None else None
         if floor and len(self.floor_sel):
             w = floor_contact_weights(contact, self.floor_sel, self.floor_soles, pc)
-            make = lambda ev=None: floor_contact_block(self.model, self.layout, h, t, [xk, qk, bk], self.active,  # noqa: E731
-                                                       self.B, K.plane(0), w, detected, pc, ev)
+            make = lambda ev=None, w=w: floor_contact_block(self.model, self.layout, h, t, [xk, qk, bk],  # noqa: E731
+                                                            self.active, self.B, K.plane(0), w, detected, pc, ev)
             block = make(feet.floor(self.floor_sel) if feet is not None else None)
             if block is not None:
                 out.floor = block
                 out.u_floor, out.du_floor = _unit(units[0], point)
-                out.exact["floor"] = lambda: make().factor(units[0])
+                out.exact["floor"] = lambda make=make: make().factor(units[0])
         if pc.temporal and has(t - 1):
             out.step = gtsam.BetweenFactorVector(K.theta(h, t - 1), qk, self._zero_q, self._theta_step)
             if has(t - 2):
                 out.pose2 = groups.root_smoothness(h, t - 1, pc, units=units[0])
             if pc.contact and contact is not None and contact_prev is not None and len(self.feet):
                 keys = [K.root(h, t - 1), K.theta(h, t - 1), xk, qk, bk]
-                w = stationary_weights(contact_prev[self.feet], contact[self.feet], pc.contact_threshold)
+                wp = stationary_weights(contact_prev[self.feet], contact[self.feet], pc.contact_threshold)
                 make = lambda ev=None: stationary_contact_block(self.model, self.layout, h, t - 1, keys,  # noqa: E731
-                                                                self.active, self.B, w, pc.contact_sigma, ev)
+                                                                self.active, self.B, wp, pc.contact_sigma, ev)
                 ev = None
                 if feet is not None and prev is not None:
                     full = np.zeros((1, N_THETA))
@@ -387,7 +386,7 @@ class FrameFactors:
                 if block is not None:
                     out.pair = block
                     out.u_pair = _unit(units[1], point)[0]
-                    out.exact["pair"] = lambda: make().factor(units[1])
+                    out.exact["pair"] = lambda make=make: make().factor(units[1])
         return out
 
     def nonlinear(self, terms: Terms, block=None) -> list:
@@ -507,11 +506,6 @@ class FrameFactors:
         if collect is not None:
             self._collect(point, terms, keys, G, g, f, glob, collect)
             return None, None
-        if terms.step is not None and self.theta_in_schur:  # θ held near t−1's (scale-free)
-            rq = self._step_w * (point.atVector(keys[1]) - point.atVector(terms.step.keys()[0]))
-            G[self._diag_q] += self._step_w ** 2
-            g[6:] -= self._step_w * rq
-            f += float(rq @ rq)
         try:
             L = np.linalg.cholesky(G)
         except np.linalg.LinAlgError:

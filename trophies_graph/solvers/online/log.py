@@ -107,13 +107,14 @@ class StreamLog:
 
     # ------------------------------------------------------------------ cues over rows
     def gravity(self, cameras, stop: int | None = None) -> list:
-        """Per camera the mean IMU gravity (3,) of the readings in rows < ``stop`` (default all), else
-        the camera's own constant ``gravity``, or None."""
+        """Per camera the mean IMU gravity (3,) (unit) of the readings in rows < ``stop`` (default all),
+        else that of the camera's own ``gravity``, or None."""
         rows = self.cues[:stop]
         out = []
         for i, cam in enumerate(cameras):
             g = [c.gravity[i] for c in rows if c.gravity is not None and np.isfinite(c.gravity[i]).all()]
-            out.append(np.mean(g, axis=0) if g else mean_gravity(cam.gravity))
+            m = np.mean(g, axis=0) if g else mean_gravity(cam.gravity)
+            out.append(None if m is None else m / np.linalg.norm(m))
         return out
 
     def body_views(self, h: int, stop: int | None = None, model: str | None = None):

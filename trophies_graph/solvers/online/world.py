@@ -335,7 +335,11 @@ class GlobalVariables:
             plane = gtsam.Values()
             plane.insert(K.plane(0), plane_from_nd(*self.plane))
             S, s, f = self.floor_info
-            factors.add(gtsam.LinearContainerFactor(gtsam.HessianFactor(K.plane(0), S, s, f), plane))
+            # the height only (δd, the plane's third local coordinate; its normal held): the feet's
+            # tilt would turn the floor and, through the frames it anchors, the world with it
+            G, g = np.zeros((3, 3)), np.zeros(3)
+            G[2, 2], g[2] = S[2, 2], s[2]
+            factors.add(gtsam.LinearContainerFactor(gtsam.HessianFactor(K.plane(0), G, g, f), plane))
             self.floor_folded += self.floor_rows
             self.floor_info, self.floor_rows = None, 0
         if factors.size():
