@@ -100,7 +100,7 @@ def test_every_cue_enters_and_the_globals_move(scene, model, stream):
 def test_frame_global_information_is_the_exact_marginal(stream):
     """A streamed frame's information on the global variables (cameras, β, the world's Sim(3)) is
     the Schur complement of its single-frame linear system, body eliminated densely — the root
-    prior (centred on the prediction) and the planted feet (held at frame t−1) left out; the
+    prior (centred on the prediction) left out, the planted feet (held at frame t−1) in; the
     floor's own information is the same elimination onto the plane, the others held."""
     est, _, captured = stream
     point, terms, blocks, h, ((S, s, f), (Sp, sp, fp, n_soles)) = captured[-1]
@@ -127,6 +127,12 @@ def test_frame_global_information_is_the_exact_marginal(stream):
     rows_g.append(np.hstack([np.zeros((len(rf), 6 * est.C)), A[K.shape(h)], A[K.sim3(0)]]))
     rows_p.append(A[K.plane(0)])
     res.append(rf)
+    if terms.pair is not None:   # the planted feet, frame t−1 held (their t columns)
+        r_pair, Js = terms.pair.evaluate(point, True)
+        rows_b.append(terms.u_pair * np.hstack(Js[2:4]))
+        rows_g.append(np.zeros((len(r_pair), n_g)))
+        rows_p.append(np.zeros((len(r_pair), 3)))
+        res.append(terms.u_pair * r_pair)
     JB, JG, JP, R = np.vstack(rows_b), np.vstack(rows_g), np.vstack(rows_p), np.concatenate(res)
     for Jglob, want in ((JG, (S, s)), (JP, (Sp, sp))):
         J = np.hstack([JB, Jglob])

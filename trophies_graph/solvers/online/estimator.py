@@ -8,24 +8,31 @@ Life of a stream (:class:`OnlineEstimator`):
 
 1. **Warm-up**: the first ``warmup`` frames from the first one where somebody is seen by two
    views are buffered (``add_frame`` returns None) and solved as the batch solve would
-   (:func:`.people.solve_window`), for the people with ``entry_frames`` good frames in it.
-2. **Global variables**: β frozen after a person's warm-up or entry solve; the cameras
-   "variable" (a periodic camera step, :mod:`.cameras`) or "frozen" (the warm-up's).
+   (:func:`.people.solve_window`: the log's rows as a session with every cue), for the people
+   with ``entry_frames`` good frames in it.
+2. **Global variables** (:mod:`.world`): the cameras "variable" (a periodic camera step,
+   :mod:`.cameras`) or "frozen" (the warm-up's); every person's β (``shapes`` "variable": with
+   the body regressor's β prior over every view so far; or "frozen"); up to scale the world's
+   Sim(3), depth scales and scene points (the batch's world groups) and the floor, whose height
+   follows its own evidence. Frames use their current estimate as constants and hand their
+   information (the body marginalised) to the camera step.
 3. **Per frame**, per tracked person: root and θ predicted at constant velocity, re-fitted to the
    detections when the prediction is ``reinit_px`` off, one Gauss–Newton pre-fit, the frame's
-   factors (the batch graph's groups, :mod:`.frames`) linearised there into native factors, one
-   ``ISAM2.update`` without relinearisation; the newest root, θ and joints are returned.
+   factors (the batch graph's groups with the frame's cues — the regressor's θ, contact, the
+   floor —, :mod:`.frames`) linearised there into native factors, one ``ISAM2.update`` without
+   relinearisation; the newest root, θ and joints are returned.
 4. **People entering and leaving**: an untracked person with ``entry_frames`` good frames among
    the last 3 × ``entry_frames`` is initialised from its own detections (cameras constants; a
    returning person keeps its β); one undetected for more than ``lost_frames`` gets no more
    variables and its coasted frames are marked absent.
 5. **Results**: the returned estimates are a filter; ``finalize()`` gives iSAM2's smoothed
-   values, ``finalize(batch=True)`` a batch LM pass over the same nonlinear factors.
+   values, ``finalize(batch=True)`` the batch solve of the streamed measurements (every cue).
 6. **Bounded tree**: every ``window`` frames iSAM2 restarts from the exact marginal of what the
    next frames connect to (:mod:`.smoother`).
 
-Faults (no exception escapes ``add_frame`` for these; measurement arrays of the wrong shape are
-an :class:`InputError`): a frame index ≤ the last one is rejected with a warning and the latest
+Faults (no exception escapes ``add_frame`` for these; keypoint arrays of the wrong shape are
+an :class:`InputError`): a bad cue (:mod:`.cues`) is skipped for its frame and counted in the
+estimates' ``info["skipped"]``; a frame index ≤ the last one is rejected with a warning and the latest
 estimate returned with ``accepted=False``; a jump forward inserts the missing frames with no
 detections; a missing detection (NaN uv, conf ≤ 0 or NaN) gives zero rows, a frame with nobody no
 block at all; a failed warm-up or entry solve (the project's own errors) is logged and retried

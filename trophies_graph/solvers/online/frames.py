@@ -445,8 +445,6 @@ class FrameFactors:
             G += J.T @ J
             g -= J.T @ r
             f += float(r @ r)
-            if held is not None and block is terms.pair:
-                held["pair"] = (J, r)
             if held is not None and block is terms.floor and self.floor_plane:
                 held["floor"] = (J, u * Js[3], r, int((block.wc > 0).sum()))
             if block is terms.floor and any(self.parts[1:]):
@@ -472,12 +470,13 @@ class FrameFactors:
         batch's — are appended there instead, and None is returned.
 
         The marginalised body includes the root prior only when it is ``anchored`` (centred on a
-        fixed initialisation, as the batch's: warm-up and entry frames), and never the planted
-        feet held at frame t−1: centred on the prediction or on the last estimate they are no
-        measurements — those came from the cameras and shapes being estimated — and letting them
-        into the global information feeds the past estimates back as absolute positions (measured:
-        with the root prior the uncalibrated world's gauge drifted 0.3 m per camera step; with the
-        feet, anchors of 5 mm, the world's scale stayed at the warm-up's)."""
+        fixed initialisation, as the batch's: warm-up and entry frames): centred on the
+        prediction it is no measurement — the prediction comes from the estimates the cameras
+        gave — and letting it in made the uncalibrated world's gauge drift 0.3 m per camera step.
+        The planted feet held at frame t−1 stay in (they anchor the world to the last estimate
+        at 5 mm, and so hold its scale near the warm-up's): measured on static4, 300 frames,
+        uncalibrated, W-MPJPE seeds 0/1/2 23.2 / 33.2 / 13.2 mm with them, 40.7 / 41.9 / 14.7
+        without (the frames' information then lets the world shrink)."""
         held = {}
         G, g, f, glob = self.system(point, terms, blocks, h, held)
         graph.add(gtsam.LinearContainerFactor(hessian_factor(keys, [6, self.A], G, g, f), point))
@@ -497,11 +496,6 @@ class FrameFactors:
             A, r0 = rows(terms.prior, point)
             G[:6, :6] -= A.T @ A
             g[:6] += A.T @ r0
-            f -= float(r0 @ r0)
-        if "pair" in held:  # nor the planted feet held at t−1
-            A, r0 = held["pair"]
-            G -= A.T @ A
-            g += A.T @ r0
             f -= float(r0 @ r0)
         if collect is not None:
             self._collect(point, terms, keys, G, g, f, glob, collect)

@@ -1,12 +1,14 @@
-"""The stream's global variables besides the camera poses: shapes β, the floor, the world's Sim(3).
+"""The stream's global variables besides the camera poses: shapes β, the world's Sim(3), the floor.
 
 With the cameras they form a component of iSAM2 of their own, never in a frame's clique (the
 same policy as the cameras', :mod:`.cameras`): every frame's factors treat them as constants of
 their current estimate and add their information, the frame's body marginalised, to the
 accumulator of the camera step; every ``camera_every`` frames one HessianFactor over the cameras,
-every person's β and the floor folds it in (:meth:`GlobalVariables.step`), and their new estimate
-becomes the constants of the frames that follow. So β, the floor and — through the cameras and
-the Sim(3) factors — the metric scale keep being refined as frames arrive.
+every person's β and the Sim(3) folds it in (:meth:`GlobalVariables.step`), and their new
+estimate becomes the constants of the frames that follow. So β and — through the cameras and
+the Sim(3) factors — the metric scale keep being refined as frames arrive. The warm-up's (and
+an entry's) frames hand over their information with their bodies marginalised together, as
+their batch solve had them (:func:`.frames.segment_information`).
 
 The component holds, from the warm-up on (its solution as the starting point):
 
@@ -18,10 +20,19 @@ The component holds, from the warm-up on (its solution as the starting point):
 - up to scale (cameras variable): the batch's world groups on the warm-up's window
   (:func:`trophies_graph.graph.world.add_sources_and_scene`: the camera source's Sim(3) with the
   camera-source pose factors and its gauge prior, IMU gravity attitude factors, the depth views'
-  log-scales with their priors, scene points with their log-depth and projection factors) and
-  the floor (:func:`~trophies_graph.graph.world.add_floor_plane`); a static camera's gravity is the
-  mean of its readings, and a new mean enters as the difference of the linearised attitude
-  factors (at the cameras' linearisation point).
+  log-scales with their priors, scene points with their log-depth and projection factors), the
+  world's origin and yaw held on the cameras (:meth:`GlobalVariables._gauge`), and the floor
+  (:func:`~trophies_graph.graph.world.add_floor_plane`); a static camera's gravity is the mean
+  of its readings, and a new mean enters as the difference of the linearised attitude factors
+  (at the cameras' linearisation point).
+
+The floor is not in the camera step: frames hold it as a constant (their feet on it) and its own
+information (the body marginalised, the rest held) is folded — its height only, the normal
+staying the warm-up's — whenever the soles in contact behind it have doubled. Measured on
+static4 seed 0 (200 frames): with the floor's information in the camera step the world shrank
+3.5 % as frames arrived (a free floor lets the frames' bias towards a smaller world act; held,
+it anchors the warm-up's metric camera heights), with its normal updated too the world turned by
+up to 4°; held, the scale error ended at 0.06 %.
 
 Keys from :mod:`trophies_graph.keys`; world z up, metres, radians.
 """
