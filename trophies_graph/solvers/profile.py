@@ -14,6 +14,7 @@ import time
 from collections import defaultdict
 
 import gtsam
+
 from trophies_graph import keys as K
 
 

@@ -1,7 +1,9 @@
 """Checkpoints of the online estimator: plain numpy + JSON, written atomically.
 
 A checkpoint holds the configuration, the warm-up result and every frame's measurements since
-the first (``storage.save_npz_meta``, format :data:`FORMAT`). iSAM2's state depends on the whole
+the first — keypoints and the checked cues (regressor views, contact, gravity, depth views; the
+depth sources and the counts of skipped cues in the manifest) — (``storage.save_npz_meta``,
+format :data:`FORMAT`). iSAM2's state depends on the whole
 sequence of updates, so :func:`load_checkpoint` *replays* it — the same factors and updates in
 the same order, entries and restarts included — which reproduces the uninterrupted run; the
 stored history and values check the replay.
@@ -13,19 +15,22 @@ import numpy as np
 
 from trophies_graph.errors import InputError, check_array
 from trophies_graph.solvers.online.config import OnlineConfig
+from trophies_graph.solvers.online.cues import DepthSourceInfo
+from trophies_graph.solvers.online.log import cues_from_arrays
 from trophies_graph.solvers.online.people import WarmUp
 from trophies_graph.storage import load_npz_meta, save_npz_meta
 
 FORMAT = "trophies_graph.online_checkpoint"
-VERSION = 3
+VERSION = 4
 
 
 def save_checkpoint(est, path) -> None:
     """Write ``est`` (an ``OnlineEstimator``) to ``path`` (.npz) atomically."""
     meta = {"config": est.cfg.to_json(), "layout": est.layout, "people": list(est.people),
             "cameras": [c.name for c in est.cameras], "model": est.model.name,
-            "first": est.first, "last": est.last, "warmed_up": est.warm is not None}
-    a = est.log.arrays(est.C, est.Kp)
+            "first": est.first, "last": est.last, "warmed_up": est.warm is not None,
+            "depth_sources": [d.to_json() for d in est.checker.sources], "skipped": est.skipped}
+    a = est.log.arrays(est.C, est.Kp, est.model.n_betas)
     if est.warm is not None:
         a.update({f"warm_{k}": v for k, v in est.warm.arrays().items()})
         for k, v in est.history().items():
@@ -53,9 +58,14 @@ def load_checkpoint(cls, path, cameras, model=None, check: bool = True, depth=()
     config = _field(meta, "config", dict, path)
     try:
         cfg = OnlineConfig.from_json(config)
-    except (KeyError, TypeError) as exc:
+    except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: checkpoint config is malformed ({type(exc).__name__}: {exc})") from None
     est = cls(cameras, _field(meta, "layout", str, path), people, model, cfg, depth)
+    try:
+        est.checker.sources = [DepthSourceInfo.from_json(d) for d in _field(meta, "depth_sources", list, path)]
+        est.checker.skipped = {str(k): int(v) for k, v in _field(meta, "skipped", dict, path).items()}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: online checkpoint manifest is incomplete ({type(exc).__name__}: {exc})") from None
     if est.model.name != meta.get("model"):
         raise InputError(f"{path}: checkpoint body model {meta.get('model')!r}, given {est.model.name!r}")
     for k in ("uv", "conf"):
@@ -66,12 +76,19 @@ def load_checkpoint(cls, path, cameras, model=None, check: bool = True, depth=()
     conf = check_array(a["conf"], f"{path}: checkpoint conf", (N, est.C, est.H, est.Kp), finite=False)
     if N and (last - first + 1 != N):
         raise InputError(f"{path}: checkpoint frames {first}–{last} but {N} frames logged")
+    for d in est.depth:   # sources given up front: their later views
+        est.checker.source_index(-1, d)
     est.log.first = first if N else None
-    frames = [est._sanitize(u, c) for u, c in zip(uv, conf)]
+    try:
+        cues = cues_from_arrays(a, first)
+    except (KeyError, IndexError, ValueError, TypeError) as exc:
+        raise InputError(f"{path}: online checkpoint cue arrays are incomplete ({type(exc).__name__}: {exc})") from None
+    frames = [(*est._sanitize(u, c), est.checker.check_logged(q, f"{path}: logged row {n} cues"))
+              for n, (u, c, q) in enumerate(zip(uv, conf, cues))]
     warm = None
     if warmed:
         warm = WarmUp.from_arrays({k[5:]: v for k, v in a.items() if k.startswith("warm_")}, est.H, est.cfg.warmup,
-                                  est.model.n_betas, est.A, est.C, est.up_to_scale, str(path))
+                                  est.model.n_betas, est.A, est.C, str(path))
         if warm.start + est.cfg.warmup > N:
             raise InputError(f"{path}: checkpoint warm-up starts at row {warm.start}, {N} frames logged")
     W = warm.start + est.cfg.warmup if warm is not None else len(frames)
