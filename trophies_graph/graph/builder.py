@@ -104,7 +104,7 @@ def _add_person(graph, values, session, model, h, person, config, frames, shape_
             graph.add(limits)
     if config.temporal:
         for t in frames[1:-1]:
-            graph.add(groups.root_smoothness(h, t, config, units=units["world"]))
+            graph.add(groups.root_smoothness(h, t, config, units=units["world"] or units["body"].units(K.shape(h))))
             graph.add(groups.theta_smoothness(h, t, active, config))
     if config.contact and len(frames) > 1:
         for block in stationary_contact_blocks(

@@ -124,7 +124,9 @@ def shape_priors(key: int, n_betas: int, config: ProblemConfig, regressed=None) 
 
 def root_smoothness(h: int, t: int, config: ProblemConfig, units=None):
     """Constant velocity of person h's root over frames (t−1, t, t+1); ``units``: the translation
-    rows in the world's units (``graph.contact.source_units``)."""
+    rows in the world's units (``graph.contact.source_units``) or in body sizes
+    (``graph.contact.BodySize``). In metres, the prior would prefer a smaller world (less motion):
+    with many frames its pull outweighs the camera priors that hold the scale."""
     return pose_second_difference(K.root(h, t - 1), K.root(h, t), K.root(h, t + 1), config.smooth_root_rot,
                                   config.smooth_root_trans, units=units)
 
