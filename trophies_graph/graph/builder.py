@@ -36,7 +36,7 @@ from trophies_graph.config import ProblemConfig
 from trophies_graph.errors import InputError
 from trophies_graph.graph import groups
 from trophies_graph.graph.contact import BodySize, source_units, stationary_contact_blocks
-from trophies_graph.graph.projector import PersonProjector
+from trophies_graph.graph.projector import PersonProjector, expand_theta
 from trophies_graph.graph.world import add_world, camera_key_fn
 from trophies_graph.init.result import Initialization
 
@@ -56,9 +56,7 @@ class Problem:
 
     def theta_full(self, reduced: np.ndarray) -> np.ndarray:
         """(…, 69) θ from the graph's reduced θ (…, n_active); inactive entries are 0."""
-        out = np.zeros(reduced.shape[:-1] + (N_THETA,))
-        out[..., self.active] = reduced
-        return out
+        return expand_theta(reduced, self.active, N_THETA)
 
 
 def _add_cameras(graph, values, session, init: Initialization, config: ProblemConfig, frames) -> None:

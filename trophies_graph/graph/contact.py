@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from factors.displacement import DisplacementBlock
-from trophies_graph.body.kinematics import prepare_body
 from trophies_graph.body.layouts import LAYOUTS, foot_keypoints
+from trophies_graph.graph.projector import WorldPoints
 
 
 class BodySize:
@@ -60,33 +60,18 @@ def source_units(key: int, s0: float):
     return (key, 7, fn)
 
 
-class _PairEvaluator:
-    """Displacement of the selected keypoints between two frames, with Jacobians."""
+def pair_displacement(points: WorldPoints):
+    """Evaluator of the planted feet between two frames: d = p₁ − p₀ (M, 3) of ``points`` (keys
+    root₀, θ₀, root₁, θ₁, β), with ∂d/∂[root₀, θ₀, root₁, θ₁, β] (M, 3, 12 + 2A + B)."""
+    n = 6 + points.vars.A
 
-    def __init__(self, model, layout, keys, active, idx):
-        self.model, self.layout, self.keys, self.active, self.idx = model, layout, keys, active, idx
-        self.n_theta = 3 * (len(model.joint_names) - 1)
-
-    def __call__(self, values, jacobians):
-        x0, q0, x1, q1, b = self.keys
-        roots = np.stack([values.atPose3(x0).matrix(), values.atPose3(x1).matrix()])
-        thetas = np.zeros((2, self.n_theta))
-        thetas[0, self.active] = values.atVector(q0)
-        thetas[1, self.active] = values.atVector(q1)
-        beta = values.atVector(b)
-        fk = prepare_body(self.model, self.layout, beta).forward_kinematics(roots, thetas, jacobians)
-        p = fk.points[:, self.idx]
+    def evaluate(values, jacobians):
+        p, J = points(values, jacobians)
         d = p[1] - p[0]
-        if not jacobians:
+        if J is None:
             return d, None
-        A, B, M = len(self.active), fk.d_beta.shape[-1], len(self.idx)
-        J = np.empty((M, 3, 12 + 2 * A + B))
-        J[..., :6] = -fk.d_root[0, self.idx]
-        J[..., 6:6 + A] = -fk.d_theta[0, self.idx][..., self.active]
-        J[..., 6 + A:12 + A] = fk.d_root[1, self.idx]
-        J[..., 12 + A:12 + 2 * A] = fk.d_theta[1, self.idx][..., self.active]
-        J[..., 12 + 2 * A:] = fk.d_beta[1, self.idx] - fk.d_beta[0, self.idx]
-        return d, J
+        return d, np.concatenate([-J[0, ..., :n], J[1, ..., :n], J[1, ..., n:] - J[0, ..., n:]], axis=-1)
+    return evaluate
 
 
 def stationary_weights(p0, p1, threshold: float = 0.5) -> np.ndarray:
@@ -107,7 +92,7 @@ def stationary_contact_block(model, layout: str, h: int, t0: int, keys, active, 
     if not np.any(w > 0):
         return None
     idx = foot_keypoints(LAYOUTS.get(layout) or ())
-    ev = evaluator or _PairEvaluator(model, layout, list(keys), active, idx)
+    ev = evaluator or pair_displacement(WorldPoints(model, layout, keys, active, idx))
     return DisplacementBlock(list(keys), [6, len(active), 6, len(active), B], ev, w, sigma,
                              name=f"stationary contact person {h} frames {t0}-{t0 + 1}")
 

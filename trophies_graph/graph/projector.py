@@ -1,4 +1,9 @@
-"""Batched body projection behind the per-(person, frame) keypoint factors.
+"""A person's variables as the graph holds them, and the batched projection behind its keypoint factors.
+
+:class:`BodyVariables` is the one place that knows how a person's graph variables map to the body
+kernels and back: per frame a root ``x`` (Pose3; tangent [ω, v], right perturbation), a reduced
+θ ``q`` (the ``active`` entries of the model's 3(J−1) axis-angle θ; the others are 0) and the
+shape ``b`` (β, B); every factor on them has the Jacobian columns [root (6), θ (A), β (B)].
 
 gtsam linearises factors one at a time, but projecting a body is ~4× cheaper per frame when all
 frames go through the compiled kernel at once. A :class:`PersonProjector` therefore answers a
@@ -24,6 +29,65 @@ from trophies_graph.body.projection import project_prepared
 from trophies_graph.camera import Intrinsics, intrinsics_array
 
 
+def expand_theta(reduced: np.ndarray, active: np.ndarray, n_theta: int) -> np.ndarray:
+    """(…, n_theta) θ from the reduced θ (…, A) held by the graph; entries not in ``active`` are 0."""
+    reduced = np.asarray(reduced, dtype=np.float64)
+    out = np.zeros(reduced.shape[:-1] + (n_theta,))
+    out[..., active] = reduced
+    return out
+
+
+class BodyVariables:
+    """One person's variables (module docstring) for body model ``model``: expands reduced θ for
+    the kernels, reads the variables from ``Values`` and packs the kernels' Jacobians into factor
+    columns [root (6), θ (A), β (B)]."""
+
+    def __init__(self, model, active):
+        self.model = model
+        self.active = np.asarray(active, dtype=np.int64)
+        self.n_theta = 3 * (len(model.joint_names) - 1)
+        self.A = len(self.active)
+
+    def full_theta(self, reduced) -> np.ndarray:
+        """(…, 3(J−1)) θ of reduced θ (…, A)."""
+        return expand_theta(reduced, self.active, self.n_theta)
+
+    def columns(self, d_root, d_theta, d_beta) -> np.ndarray:
+        """(…, 6 + A + B): ∂/∂[root, reduced θ, β] from the kernel's ∂/∂root (…, 6), ∂/∂θ
+        (…, 3(J−1)), ∂/∂β (…, B)."""
+        return np.concatenate([d_root, d_theta[..., self.active], d_beta], axis=-1)
+
+    def read(self, values: gtsam.Values, root_key: int, theta_key: int) -> tuple[np.ndarray, np.ndarray]:
+        """(root (4,4), reduced θ (A,)) of one frame."""
+        return values.atPose3(root_key).matrix(), values.atVector(theta_key)
+
+    def points(self, body, roots, reduced, jacobians: bool):
+        """World keypoints of the prepared kernel ``body`` (:func:`~trophies_graph.body.kinematics.prepare_body`)
+        at roots (N,4,4) and reduced θ (N,A): (points (N,K,3) m, ∂points/∂[root, θ, β] (N,K,3,6+A+B)
+        or None)."""
+        fk = body.forward_kinematics(np.asarray(roots), self.full_theta(reduced), jacobians)
+        if not jacobians:
+            return fk.points, None
+        return fk.points, self.columns(fk.d_root, fk.d_theta, fk.d_beta)
+
+
+class WorldPoints:
+    """Selected layout keypoints ``idx`` of one person in the world over the frames of ``keys``
+    = [(root, θ) of each frame …, β]: an evaluator ``(values, jacobians) → (p (N,M,3), J (N,M,3,
+    6+A+B) per frame's own columns)`` for blocks over those variables (contact, floor)."""
+
+    def __init__(self, model, layout: str, keys, active, idx):
+        self.vars = BodyVariables(model, active)
+        self.layout, self.keys, self.idx = layout, list(keys), np.asarray(idx, dtype=np.int64)
+
+    def __call__(self, values: gtsam.Values, jacobians: bool):
+        *frames, b = self.keys
+        pairs = [self.vars.read(values, frames[i], frames[i + 1]) for i in range(0, len(frames), 2)]
+        body = prepare_body(self.vars.model, self.layout, values.atVector(b))
+        p, J = self.vars.points(body, np.stack([r for r, _ in pairs]), np.stack([q for _, q in pairs]), jacobians)
+        return p[:, self.idx], (None if J is None else J[:, self.idx])
+
+
 class PersonProjector:
     """Projects one person's keypoints into all cameras for the frames ``frames``.
 
@@ -44,8 +108,8 @@ class PersonProjector:
         self.intr = intrinsics_array(intrinsics)
         self.C = len(intrinsics)
         self.frames = np.asarray(frames, dtype=np.int64)
-        self.active = np.asarray(active, dtype=np.int64)
-        self.n_theta = 3 * (len(model.joint_names) - 1)
+        self.vars = BodyVariables(model, active)
+        self.active = self.vars.active
         self.slot = {int(t): n for n, t in enumerate(self.frames)}
         # keys per slot, computed once (key construction is not free on the hot path)
         self.root_keys = [root_key(int(t)) for t in self.frames]
@@ -97,8 +161,7 @@ class PersonProjector:
 
     def _compute(self, inputs, jacobians: bool):
         roots, reduced, betas, cams = inputs
-        thetas = np.zeros((len(reduced), self.n_theta))
-        thetas[:, self.active] = reduced
+        thetas = self.vars.full_theta(reduced)
         self.kernel_calls += 1
         if not self.per_frame_shape:
             body = prepare_body(self.model, self.layout, betas[0])
@@ -168,14 +231,12 @@ class PersonProjector:
         valid = p.valid[n].reshape(C * K)
         if not jacobians:
             return uv, valid, None
-        nt, nb = len(self.active), p.d_beta.shape[-1]
+        body = self.vars.columns(p.d_root[n], p.d_theta[n], p.d_beta[n])        # (C, K, 2, 6 + A + B)
         ncam = 6 * C if self.camera_keys is not None else 0
-        J = np.zeros((C, K, 2, 6 + nt + nb + ncam))
-        J[..., :6] = p.d_root[n]
-        J[..., 6:6 + nt] = p.d_theta[n][..., self.active]
-        J[..., 6 + nt:6 + nt + nb] = p.d_beta[n]
+        J = np.zeros(body.shape[:-1] + (body.shape[-1] + ncam,))
+        J[..., :body.shape[-1]] = body
         if ncam:
-            base = 6 + nt + nb
+            base = body.shape[-1]
             for i in range(C):
                 J[i, :, :, base + 6 * i:base + 6 * i + 6] = p.d_cam[n, i]
         return uv, valid, J.reshape(C * K, 2, -1)

@@ -59,28 +59,7 @@ from factors.plane import PlaneContactBlock, plane_from_nd, plane_normal_prior
 from trophies_graph import keys as K
 from trophies_graph.body.kinematics import forward_kinematics, prepare_body
 from trophies_graph.body.layouts import LAYOUTS, foot_keypoints, sole_keypoints
-
-
-class _FrameFeet:
-    """World positions of selected keypoints of one person in one frame, with Jacobians wrt
-    (root, θ (reduced), β)."""
-
-    def __init__(self, model, layout, keys, active, idx):
-        self.model, self.layout, self.keys, self.active, self.idx = model, layout, keys, active, idx
-        self.n_theta = 3 * (len(model.joint_names) - 1)
-
-    def __call__(self, values, jacobians):
-        x, q, b = self.keys
-        theta = np.zeros((1, self.n_theta))
-        theta[0, self.active] = values.atVector(q)
-        fk = prepare_body(self.model, self.layout, values.atVector(b)).forward_kinematics(
-            values.atPose3(x).matrix()[None], theta, jacobians)
-        p = fk.points[0, self.idx]
-        if not jacobians:
-            return p, None
-        J = np.concatenate([fk.d_root[0, self.idx], fk.d_theta[0, self.idx][..., self.active],
-                            fk.d_beta[0, self.idx]], axis=-1)
-        return p, J
+from trophies_graph.graph.projector import WorldPoints, expand_theta
 
 
 def _plane_height_prior(key, d0: float, sigma: float):
@@ -186,7 +165,13 @@ def floor_contact_block(model, layout: str, h: int, t: int, keys, active, B: int
     if not len(w) or (not detected and not w.any()):
         return None
     sel, _ = floor_keypoints(LAYOUTS.get(layout))
-    ev = evaluator or _FrameFeet(model, layout, list(keys), active, sel)
+    if evaluator is None:
+        points = WorldPoints(model, layout, list(keys)[:3], active, sel)
+
+        def evaluator(values, jacobians):
+            p, J = points(values, jacobians)
+            return p[0], (None if J is None else J[0])
+    ev = evaluator
     return PlaneContactBlock(list(keys), [6, len(active), B], ev, plane_key, w, config.plane_contact_sigma,
                              config.penetration_sigma, name=f"floor contact person {h} frame {t}")
 
@@ -211,8 +196,7 @@ def _add_head_cameras(graph, values, session, model, config, frames, cam_key, sh
         ts = [int(t) for t in frames if values.exists(K.root(h, t)) and values.exists(cam_key(i, t))]
         if not ts:
             continue
-        theta = np.zeros((len(ts), n_theta))
-        theta[:, active] = np.stack([values.atVector(K.theta(h, t)) for t in ts])
+        theta = expand_theta(np.stack([values.atVector(K.theta(h, t)) for t in ts]), active, n_theta)
         roots = np.stack([values.atPose3(K.root(h, t)).matrix() for t in ts])
         fk = forward_kinematics(model, roots, theta, values.atVector(shape_key(h, ts[0])))
         G = np.tile(np.eye(4), (len(ts), 1, 1))
