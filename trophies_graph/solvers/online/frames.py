@@ -370,7 +370,7 @@ class FrameFactors:
         if pc.temporal and has(t - 1):
             out.step = gtsam.BetweenFactorVector(K.theta(h, t - 1), qk, self._zero_q, self._theta_step)
             if has(t - 2):
-                out.pose2 = groups.root_smoothness(h, t - 1, pc, units=units[0])
+                out.pose2 = groups.root_smoothness(h, t - 1, pc, units=units[0] or units[1])
             if pc.contact and contact is not None and contact_prev is not None and len(self.feet):
                 keys = [K.root(h, t - 1), K.theta(h, t - 1), xk, qk, bk]
                 wp = stationary_weights(contact_prev[self.feet], contact[self.feet], pc.contact_threshold)
