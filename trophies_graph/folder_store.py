@@ -19,13 +19,12 @@ import re
 import shutil
 import sys
 import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from trophies_graph.errors import InputError, SessionFieldError
-from trophies_graph.storage import load_npz, save_npz
+from trophies_graph.storage import default_mode, fsync_dir, load_npz, save_npz, temp_is_stale, temp_prefix
 
 
 def _shape_str(shape) -> str:
@@ -125,42 +124,16 @@ class ArrayReader:
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = False) -> None:
-    """Write one ``.npz`` deterministically and durably (fsynced)."""
-    if not compress:
-        save_npz(path, arrays)
-        return
-    # storage.save_npz stores entries uncompressed; label images want deflate (same fixed-date,
-    # sorted-entry scheme, so the bytes are still a function of the arrays only).
-    with open(path, "wb") as f:
-        with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
-            for name in sorted(arrays):
-                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = zipfile.ZIP_DEFLATED
-                info.external_attr = 0o644 << 16
-                with zf.open(info, "w", force_zip64=True) as entry:
-                    np.lib.format.write_array(entry, np.asanyarray(arrays[name]), allow_pickle=False)
-        f.flush()
-        os.fsync(f.fileno())
+    """Write one ``.npz`` deterministically and durably (:func:`trophies_graph.storage.save_npz`)."""
+    save_npz(path, arrays, compress=compress)
 
 
 def write_text(path: Path, text: str) -> None:
+    """``text`` to ``path`` (inside a temp folder that is renamed as a whole), fsynced."""
     with open(path, "w", encoding="utf-8") as f:
         f.write(text)
         f.flush()
         os.fsync(f.fileno())
-
-
-def fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def exchange_paths(a: Path, b: Path) -> bool:
@@ -191,18 +164,48 @@ def swap_into_place(tmp: Path, target: Path) -> Path | None:
     if exchange_paths(tmp, target):
         fsync_dir(target.parent)
         return tmp
-    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+    old = Path(tempfile.mkdtemp(prefix=folder_temp_prefix(target.name, "old"), dir=target.parent))
     os.rename(target, old / "session")
     os.rename(tmp, target)
     fsync_dir(target.parent)
     return old
 
 
+def folder_temp_prefix(name: str, kind: str = "tmp") -> str:
+    """``.NAME.tmp-HOST-PID.`` (``kind`` "tmp": the folder being written) or ``.NAME.old-HOST-PID.``
+    (a replaced folder on its way out): the start of the hidden folders a write of ``NAME`` makes."""
+    return f".{name}.{kind}-" + temp_prefix("x")[len(".x."):]
+
+
+def remove_stale_folders(folder) -> list[Path]:
+    """Remove the hidden folders (``.NAME.tmp-HOST-PID.*``, ``.NAME.old-HOST-PID.*``) that an
+    interrupted :func:`write_folder` of ``folder`` left beside it, when their writer is gone
+    (:func:`trophies_graph.storage.remove_stale_temps`'s rule). Returns what was removed."""
+    folder = Path(folder)
+    pattern = re.compile(rf"\.{re.escape(folder.name)}\.(?:tmp|old)-([A-Za-z0-9_-]+)-(\d+)\.[A-Za-z0-9_]+")
+    removed = []
+    try:
+        entries = list(os.scandir(folder.parent))
+    except OSError:
+        return removed
+    for e in entries:
+        m = pattern.fullmatch(e.name)
+        if m and e.is_dir(follow_symlinks=False) and temp_is_stale(e, m.group(1), int(m.group(2))):
+            shutil.rmtree(e.path, ignore_errors=True)
+            removed.append(Path(e.path))
+    return removed
+
+
 def write_folder(folder, files: dict[str, dict[str, np.ndarray]], manifest: dict, manifest_name: str,
                  compressed=frozenset(), what: str = "folder") -> Path:
     """Write ``files`` (file name → arrays) and ``manifest`` (JSON, as ``manifest_name``) to
     ``folder`` atomically. Replaces a previous folder of this kind there; refuses to replace a
-    non-empty folder without ``manifest_name`` (``what`` names the kind in the error)."""
+    non-empty folder without ``manifest_name`` (``what`` names the kind in the error).
+
+    Written in the hidden ``.NAME.tmp-HOST-PID.XXXXXXXX`` beside it (permissions as ``mkdir``
+    would give), then swapped in (:func:`swap_into_place`); a write killed midway leaves the old
+    folder complete and at most that hidden folder, which the next successful write of ``folder``
+    removes (:func:`remove_stale_folders`)."""
     folder = Path(folder).absolute()
     if folder.exists():
         if not folder.is_dir():
@@ -210,8 +213,9 @@ def write_folder(folder, files: dict[str, dict[str, np.ndarray]], manifest: dict
         if any(folder.iterdir()) and not (folder / manifest_name).is_file():
             raise InputError(f"{folder}: non-empty folder without {manifest_name}; not overwriting it with a {what}")
     folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.tmp-", dir=folder.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=folder_temp_prefix(folder.name), dir=folder.parent))
     try:
+        os.chmod(tmp, default_mode(folder, directory=True))
         for fname, arrays in files.items():
             write_npz(tmp / fname, arrays, compress=fname in compressed)
         write_text(tmp / manifest_name, json.dumps(manifest, indent=2, allow_nan=False) + "\n")
@@ -222,6 +226,7 @@ def write_folder(folder, files: dict[str, dict[str, np.ndarray]], manifest: dict
         raise
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+    remove_stale_folders(folder)
     return folder
 
 

@@ -5,6 +5,20 @@ different bytes; :func:`save_npz` writes fixed timestamps (same arrays → same 
 file beside the target, fsyncs it, then renames it over the target: a crash mid-write leaves the
 previous file intact. Typed files (estimates, exports, checkpoints) add a JSON manifest with
 their format name and version (:func:`save_npz_meta` / :func:`load_npz_meta`).
+
+Every writer here (:func:`save_npz`, :func:`write_text`, :func:`write_json`, :func:`atomic_path`)
+follows one protocol: the data goes to a hidden temp file beside the target, named after the
+target and its writer (:func:`temp_prefix`)::
+
+    .NAME.HOST-PID.XXXXXXXX.tmp          save_npz, write_text, write_json
+    .STEM.HOST-PID.XXXXXXXX.tmpSUFFIX    atomic_path (writers that pick the format by extension)
+
+it is fsynced, given the permissions a plain ``open(NAME, "w")`` would give (the old file's mode,
+else 0o666 minus the umask), and renamed over ``NAME``. A process killed mid-write (SIGKILL,
+power loss) leaves ``NAME`` as it was, complete, and at most such a temp file; the next
+successful write of ``NAME`` removes the temp files of ``NAME`` whose writer is gone
+(:func:`remove_stale_temps`: a process of this host that no longer runs, or any writer after
+:data:`STALE_AFTER_S` without a change). Readers never see temp files under the real name.
 """
 
 from __future__ import annotations
@@ -13,7 +27,10 @@ import contextlib
 import json
 import math
 import os
+import re
+import socket
 import tempfile
+import time
 import zipfile
 from pathlib import Path
 
@@ -23,6 +40,107 @@ from trophies_graph.errors import InputError
 
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 
+#: A temp file whose writer is not a process of this host is stale after this long unchanged (s).
+STALE_AFTER_S = 24 * 3600.0
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname()) or "host"
+
+
+def temp_prefix(name: str) -> str:
+    """``.NAME.HOST-PID.``: the start of the temp names this process uses for the file ``name``."""
+    return f".{name}.{_host()}-{os.getpid()}."
+
+
+def _umask() -> int:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)  # no /proc: read it by setting it (and put it back at once)
+    os.umask(mask)
+    return mask
+
+
+def default_mode(path, directory: bool = False) -> int:
+    """The permissions ``path`` gets when written through a temp name: those of the file it
+    replaces, else what ``open(path, "w")`` (``mkdir`` for a ``directory``) would give."""
+    try:
+        return os.stat(path).st_mode & 0o7777
+    except OSError:
+        return (0o777 if directory else 0o666) & ~_umask()
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True  # someone else's process (or a number that is no pid): leave its files alone
+    return True
+
+
+def temp_is_stale(entry: os.DirEntry, host: str, pid: int) -> bool:
+    """Whether the temp file or folder ``entry``, named for writer ``host``-``pid``, is left over:
+    its writer is a process of this host that no longer runs, or it has not changed for
+    :data:`STALE_AFTER_S` (a writer elsewhere); never this process's own."""
+    if pid == os.getpid():
+        return False  # this process's own (another thread may be writing it)
+    if host == _host() and not _process_alive(pid):
+        return True
+    try:
+        return time.time() - entry.stat(follow_symlinks=False).st_mtime > STALE_AFTER_S
+    except OSError:
+        return False
+
+
+def remove_stale_temps(path, *, suffix: str = ".tmp", stem: str | None = None) -> list[Path]:
+    """Remove the temp files beside ``path`` that an interrupted write of it left behind: names
+    ``.NAME.HOST-PID.XXXXXXXX.tmp`` (``stem``/``suffix`` for :func:`atomic_path`'s
+    ``.STEM.HOST-PID.XXXXXXXX.tmpSUFFIX``) whose writer is gone (module docstring). Returns
+    what was removed; errors (a file another process removed first) are ignored."""
+    path = Path(path)
+    name = path.name if stem is None else stem
+    pattern = re.compile(rf"\.{re.escape(name)}\.([A-Za-z0-9_-]+)-(\d+)\.[A-Za-z0-9_]+{re.escape(suffix)}")
+    removed = []
+    try:
+        entries = list(os.scandir(path.parent))
+    except OSError:
+        return removed
+    for e in entries:
+        m = pattern.fullmatch(e.name)
+        if m and not e.is_dir(follow_symlinks=False) and temp_is_stale(e, m.group(1), int(m.group(2))):
+            with contextlib.suppress(OSError):
+                os.unlink(e.path)
+                removed.append(Path(e.path))
+    return removed
+
+
+def _finish(tmp: str | Path, path: Path) -> None:
+    """fsync'd ``tmp`` → ``path``: the target's permissions, rename, directory fsync."""
+    os.chmod(tmp, default_mode(path))
+    os.replace(tmp, path)
+    fsync_dir(path.parent)
+
+
+def fsync_dir(path) -> None:
+    """fsync a folder (its entries: a rename in it survives a power loss); best effort."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
 
 def save_npz(path, arrays: dict[str, np.ndarray], compress: bool = False) -> Path:
     """Write ``arrays`` to ``path`` atomically and deterministically (entries sorted by name);
@@ -30,7 +148,7 @@ def save_npz(path, arrays: dict[str, np.ndarray], compress: bool = False) -> Pat
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     mode = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=temp_prefix(path.name), suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             with zipfile.ZipFile(f, "w", compression=mode, allowZip64=True) as zf:
@@ -42,10 +160,11 @@ def save_npz(path, arrays: dict[str, np.ndarray], compress: bool = False) -> Pat
                         np.lib.format.write_array(entry, np.asanyarray(arrays[name]), allow_pickle=False)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        _finish(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    remove_stale_temps(path)
     return path
 
 
@@ -62,7 +181,7 @@ def atomic_path(path):
     raises :class:`InputError`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=temp_prefix(path.stem), suffix=f".tmp{path.suffix}")
     os.close(fd)
     tmp = Path(tmp)
     try:
@@ -71,10 +190,11 @@ def atomic_path(path):
             raise InputError(f"{path}: the writer produced no data")
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        _finish(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    remove_stale_temps(path, stem=path.stem, suffix=f".tmp{path.suffix}")
 
 
 def load_npz(path, what: str = "file") -> dict[str, np.ndarray]:
@@ -132,16 +252,17 @@ def write_text(path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically: a temp file beside it, fsync, rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=temp_prefix(path.name), suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        _finish(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    remove_stale_temps(path)
     return path
 
 

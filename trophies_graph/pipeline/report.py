@@ -29,8 +29,6 @@ estimate's camera (:func:`trophies_graph.pipeline.video.reprojection_errors`). K
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +40,7 @@ from trophies_graph.io.calibration import Calibration, match_cameras, read_calib
 from trophies_graph.metrics import align_cameras, rotation_angle_deg
 from trophies_graph.pipeline.video import reprojection_errors
 from trophies_graph.session import apply_affine
+from trophies_graph.storage import atomic_path
 from trophies_graph.viz.plots import draw_cameras_and_bodies
 
 __all__ = ["ASSIGNED_PX", "MIN_CONFIDENCE", "build_report", "detection_confidence", "report_figure"]
@@ -269,14 +268,9 @@ def report_figure(path, session, estimate, model, raw, people, frame: int | None
     fig.suptitle(f"{len(session.people)} people, {C} cameras, {T} frames: detections (o) and reprojection (x)",
                  fontsize=11)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=80)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:  # fsynced, then renamed: a killed run leaves no half picture
+            fig.savefig(tmp, dpi=80)
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
-    return path
+    return Path(path)

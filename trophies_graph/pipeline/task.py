@@ -13,9 +13,15 @@ computed), so any engine can ship it; :func:`run_task` never raises for a bad ta
 4. ``take.json`` — fingerprint, effective configuration, inputs, outputs with their SHA-256, and
    the result — atomically, last.
 
-Python's stdout / stderr during the take go to ``OUT/log.txt``. Threads: :data:`THREAD_ENV` is
-what engines put in a worker's environment (one thread per worker; results do not depend on
-it, but throughput does); :func:`limit_threads` does the same at run time for numba and torch.
+Python's stdout / stderr during the take go to ``OUT/log.txt``, written as the take runs (the one
+file not written atomically: a take killed midway leaves the log up to that moment; no record
+lists it, and the next run of the take starts it afresh). A take killed at any moment leaves
+every other file either as the earlier run wrote it or complete, no ``take.json`` once step 2
+is done, and hidden temp files at most (``storage``'s protocol), so the next run re-runs it.
+
+Threads: :data:`THREAD_ENV` is what engines put in a worker's environment (one thread per
+worker; results do not depend on it, but throughput does); :func:`limit_threads` does the same
+at run time for numba and torch.
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ from trophies_graph.pipeline.run import run_take
 from trophies_graph.pipeline.takes import RECORD_NAME, file_digest
 from trophies_graph.session import Session
 from trophies_graph.solvers.batch import solve
-from trophies_graph.storage import jsonable, write_json
+from trophies_graph.storage import fsync_dir, jsonable, write_json
 
 #: environment of a worker process: one thread per worker for every numeric library
 THREAD_ENV = {
@@ -196,6 +202,7 @@ def run_task(task: dict) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         result["attempt"] = mark_attempt(out, task["run_id"])
         (out / RECORD_NAME).unlink(missing_ok=True)
+        fsync_dir(out)  # the record is gone for good before any output changes
         with open(out / "log.txt", "w") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
             try:
                 fields = (_solve_session if task["kind"] == "session" else _run_video)(task, out)
