@@ -28,7 +28,7 @@ test: $(STAMP) browser
 	$(PY) -m pytest -q
 
 fuzz: $(STAMP)
-	FUZZ_EXAMPLES=2000 $(PY) -m pytest -q tests/test_fuzz.py
+	FUZZ_EXAMPLES=2000 KILL_MOMENTS=20 $(PY) -m pytest -q tests/test_fuzz.py tests/test_interrupted_writes.py
 
 # Headless Chromium for the viewer test: Debian's package, where it is missing and apt can install
 # it (root); otherwise nothing (the test then skips, naming the reason).
