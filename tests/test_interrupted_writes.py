@@ -7,7 +7,8 @@ runs once to completion as a subprocess — its duration D and its complete outp
 ones — then N more times, each into a fresh folder that already holds the complete output of an
 earlier run of the same command on other input (the *old* ones), and is killed with SIGKILL (its
 whole process group, the batch's workers too: a power loss) at a moment of the run
-(:func:`delays`). After each kill:
+(:func:`kill_moments`: half at times spread over the run, half while a given output is being
+written). After each kill:
 
 - every output under its real name reads with its real reader (``Estimate.load``,
   ``Session.load``, ``json.loads``, ``read_trc``, pybvh, pygltflib, ezc3d, ``storage.load_npz``,
@@ -67,25 +68,57 @@ def argv(*args) -> list[str]:
     return [sys.executable, "-m", "trophies_graph.cli", *map(str, args)]
 
 
-def run_cli(args, cwd) -> tuple[float, float]:
-    """Run to completion (exit 0 asserted); (wall time s, ``time.time()`` at the start)."""
-    t_wall, t0 = time.time(), time.monotonic()
+def run_cli(args, cwd) -> float:
+    """Run to completion (exit 0 asserted); the wall time (s)."""
+    t0 = time.monotonic()
     proc = subprocess.run(argv(*args), capture_output=True, text=True, timeout=600, cwd=cwd, env=ENV)
     assert proc.returncode == 0, f"{args}: exit {proc.returncode}\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}"
-    return time.monotonic() - t0, t_wall
+    return time.monotonic() - t0
 
 
-def kill_after(args, delay: float, cwd) -> bool:
-    """Start the command, SIGKILL its process group after ``delay`` s; True if it ended first.
-    Returns once no process of the group is left (no orphan worker writes on)."""
+def kill_moments(D: float, n: int, seed: int, order: list[str]) -> list[tuple]:
+    """N moments to kill at: ⌊N/2⌋ timed, ``("time", s)`` spread over (0, D) (slot i of k at
+    D·(i + ½)/k ± 0.4 of a slot); the others at a write, ``("write", output, s)``: ``s`` (0–10 ms)
+    after the command is seen writing ``output`` (its hidden temp file or folder appears),
+    cycling through the outputs in the order they are written. Timed moments alone land mostly
+    in start-up and computation: a command writes its outputs in its last few milliseconds."""
+    rng = np.random.default_rng(seed)
+    k = n // 2
+    out = [("time", float(np.clip(D * (i + 0.5 + rng.uniform(-0.4, 0.4)) / k, 0.01, D))) for i in range(k)]
+    out += [("write", order[i % len(order)], float(rng.uniform(0.0, 0.01))) for i in range(n - k)]
+    return out
+
+
+def _writing(out: Path, rel: str) -> bool:
+    """Whether a write of ``out/rel`` is under way: its hidden temp file or folder exists."""
+    target = out / rel
+    name, stem, suffix = target.name, target.stem, target.suffix
+    try:
+        names = os.listdir(target.parent)
+    except OSError:
+        return False
+    return any((n.startswith(f".{name}.") and (TEMP_FILE.fullmatch(n) or TEMP_DIR.fullmatch(n))) or
+               (n.startswith(f".{stem}.") and n.endswith(f".tmp{suffix}") and TEMP_FILE.fullmatch(n)) for n in names)
+
+
+def kill_at(args, moment: tuple, cwd, out: Path) -> bool:
+    """Start the command, SIGKILL its process group at ``moment`` (:func:`kill_moments`); True
+    if it ended first. Returns once no process of the group is left (no orphan writes on)."""
     proc = subprocess.Popen(argv(*args), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=cwd, env=ENV,
                             start_new_session=True)
-    try:
-        proc.wait(timeout=delay)
+    if moment[0] == "time":
+        try:
+            proc.wait(timeout=moment[1])
+        except subprocess.TimeoutExpired:
+            pass
+    else:
+        while proc.poll() is None and not _writing(out, moment[1]):
+            time.sleep(0.0005)
+        if proc.poll() is None:
+            time.sleep(moment[2])
+    if proc.poll() is not None:
         assert proc.returncode == 0, f"{args}: exit {proc.returncode} before the kill"
         return True
-    except subprocess.TimeoutExpired:
-        pass
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
@@ -101,29 +134,6 @@ def kill_after(args, delay: float, cwd) -> bool:
     else:
         raise AssertionError(f"{args}: processes of the killed group survive")
     return False
-
-
-def delays(D: float, n: int, seed: int, window: tuple[float, float]) -> list[float]:
-    """N kill moments: ⌊N/2⌋ spread over (0, D) (slot i of k at D·(i + ½)/k ± jitter), the others
-    spread the same way over the uninterrupted run's write window (first to last output written,
-    widened by 0.3 s: process start-up varies that much), where a kill can land mid-write."""
-    rng = np.random.default_rng(seed)
-    n_uniform = n // 2
-    lo, hi = max(window[0] - 0.3, 0.01), window[1] + 0.3
-    out = [D * (i + 0.5 + rng.uniform(-0.4, 0.4)) / n_uniform for i in range(n_uniform)]
-    k = n - n_uniform
-    out += [lo + (hi - lo) * (i + 0.5 + rng.uniform(-0.4, 0.4)) / k for i in range(k)]
-    return [float(np.clip(d, 0.01, D)) for d in out]
-
-
-def write_window(out: Path, layout: list[str], t0: float) -> tuple[float, float]:
-    """(first, last) moment an output of ``layout`` under ``out`` was written, s after ``t0``."""
-    times = []
-    for rel in layout:
-        p = out / rel
-        files = [q for q in p.rglob("*") if q.is_file()] if p.is_dir() else [p]
-        times += [q.stat().st_mtime - t0 for q in files]
-    return min(times), max(times)
 
 
 # ------------------------------------------------------------------------------ readers
@@ -320,16 +330,16 @@ def kill_scenario(name, args_of, old_dir: Path, layout: list[str], order: list[s
     old = signatures(old_dir, layout, old_dir)
     ref_dir = work / f"{name}-reference"
     shutil.copytree(old_dir, ref_dir, symlinks=True)
-    D, t0 = run_cli(args_of(ref_dir), work)
+    D = run_cli(args_of(ref_dir), work)
     new = signatures(ref_dir, layout, (ref_dir, old_dir))
     assert all(v is not None for v in new.values()), new
     assert leftovers(ref_dir, layout, batch) == []
     tally = Tally(name)
-    ds = delays(D, n, seed, write_window(ref_dir, order, t0))
-    for i, delay in enumerate(ds):
+    ds = kill_moments(D, n, seed, order)
+    for i, moment in enumerate(ds):
         out = work / f"{name}-kill{i}"
         shutil.copytree(old_dir, out, symlinks=True)
-        ended = kill_after(args_of(out), delay, work)
+        ended = kill_at(args_of(out), moment, work, out)
         sigs = signatures(out, layout, (out, old_dir))
         state = {rel: classify(sigs[rel], old[rel], new[rel], rel, rel in absent_ok or old[rel] is None)
                  for rel in layout}
@@ -342,7 +352,7 @@ def kill_scenario(name, args_of, old_dir: Path, layout: list[str], order: list[s
         if changed or i == len(ds) - 1:
             run_cli(args_of(out), work)
             tally.counts["reruns"] += 1
-            assert signatures(out, layout, (out, old_dir)) == new, f"{name}: the re-run after a kill at {delay:.2f} s differs"
+            assert signatures(out, layout, (out, old_dir)) == new, f"{name}: the re-run after the kill at {moment} differs"
             assert leftovers(out, layout, batch) == [], f"{name}: leftovers survive the re-run"
             if after_rerun is not None:
                 after_rerun(out, state, ref_dir)
