@@ -30,7 +30,7 @@ written). After each kill:
   estimates equal to the uninterrupted run's, array by array.
 
 ``KILL_MOMENTS`` (environment) is N per command: default 2 (1 for ``run`` and ``batch``, the slowest);
-``make fuzz`` sets 20. Each command prints its tally (pytest ``-s``): kills, kills that landed
+``make fuzz`` sets 20; 0 skips the commands' kills. Each command prints its tally (pytest ``-s``): kills, kills that landed
 mid-write (a temp file or folder left), between writes (old and new outputs side by side),
 before the first write, after the end, re-runs. The writers themselves are also killed
 mid-write for certain (a loop of large writes killed while a temp file exists), and the next
@@ -60,7 +60,11 @@ ENV = {**os.environ, "PYTHONWARNINGS": "ignore"}
 
 
 def moments(default: int) -> int:
-    return max(1, int(os.environ.get("KILL_MOMENTS", default)))
+    """N of this command: ``KILL_MOMENTS`` or ``default``; 0 skips the command's kills."""
+    n = int(os.environ.get("KILL_MOMENTS", default))
+    if n <= 0:
+        pytest.skip("KILL_MOMENTS=0")
+    return n
 
 
 # ------------------------------------------------------------------------------ processes
@@ -514,7 +518,7 @@ def test_writers_killed_mid_write_leave_the_old_file_and_clean_up_after(tmp_path
     target = tmp_path / name
     rng = np.random.default_rng(5)
     mid_write = 0
-    for _ in range(moments(2)):
+    for _ in range(max(2, int(os.environ.get("KILL_MOMENTS", 2)))):
         proc = subprocess.Popen([sys.executable, "-c", WRITER, kind, str(target)], cwd=ROOT, env=ENV,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
         assert proc.stdout.readline().strip() == b"ready", proc.stderr.read().decode()[-2000:]
