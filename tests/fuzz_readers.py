@@ -93,8 +93,10 @@ def _huge_header(a: np.ndarray) -> bytes:
 
 def _mutate_array(a: np.ndarray, kind: str, rng: random.Random) -> bytes:
     if kind == "huge_header":
-        return _huge_header(np.asarray(a, dtype=np.float64))
+        return _huge_header(np.zeros(a.shape) if a.dtype.kind not in "biuf" else np.asarray(a, dtype=np.float64))
     if kind == "dtype":
+        if a.dtype.kind not in "biuf":
+            return _npy(np.zeros(a.shape, rng.choice([np.int8, np.float32])))
         return _npy(a.astype(rng.choice([np.int8, np.float32, np.complex64, np.bool_, "U3"])))
     if kind == "shape":
         return _npy(a.reshape(-1)[: max(0, a.size - rng.randint(1, 3))] if a.size else np.zeros((2, 3)))

@@ -19,7 +19,7 @@ from trophies_graph import cli
 from trophies_graph.errors import InputError, MissingExtraError
 from trophies_graph.pipeline import config as C
 from trophies_graph.pipeline import takes as TK
-from trophies_graph.pipeline.batch import ENTRY_KEYS, NO_RUN, REPORT_NAME, make_engine, plan, run_batch
+from trophies_graph.pipeline.batch import ENTRY_KEYS, REPORT_NAME, make_engine, plan, run_batch
 
 FRAMES = 20
 SEEDS = (0, 1, 2)
@@ -167,7 +167,9 @@ def test_config_nearest_file_wins_key_by_key(tmp_path):
     ("sigma_px = 2.0\n", ["'sigma_px'", "[solve] has a key 'sigma_px'"]),
     ("[solve]\nmodel = \"missing.pkl\"\n", ["[solve] model", "missing.pkl", "not found"]),
     ("[solve\n", ["not valid TOML"]),
-    ("[run]\nfps = 30\n", ["[run]", "trophies-graph run", "does not have"]),
+    ("[run]\nfps = 30\n", ["[run] fps: unknown key", "detector", "max_people"]),
+    ("[run]\nmax_people = 0\n", ["[run] max_people", "> 0"]),
+    ("[run]\ndetector = \"openpose\"\n", ["[run] detector", "'openpose'", "'mediapipe-multi'"]),
 ])
 def test_config_errors_name_file_and_key(tmp_path, text, words):
     path = tmp_path / "Config.toml"
@@ -255,14 +257,27 @@ def test_plan_config_chain_reaches_the_session_folder(tmp_path):
     assert "session/Config.toml" not in task["inputs"] and "session/manifest.json" in task["inputs"]
 
 
-def test_video_takes_are_skipped_naming_the_missing_command(tmp_path):
+def test_a_video_take_that_cannot_be_read_fails_alone_naming_the_file(tmp_path):
     (tmp_path / "trial").mkdir()
     (tmp_path / "trial" / "cam01.mp4").write_bytes(b"v")
+    (tmp_path / "trial" / "cam02.mp4").write_bytes(b"v")
     (tmp_path / "trial" / "Calib.toml").write_text("")
     run = run_batch(tmp_path, jobs=1, progress=False)
     (entry,) = run.report["takes"]
-    assert entry["status"] == "skipped" and entry["error"] == NO_RUN and "trophies-graph run" in NO_RUN
-    assert "pipeline.run" in NO_RUN
+    assert entry["status"] == "failed" and "cam01.mp4: cannot be opened as a video" in entry["error"], entry
+
+
+def test_run_options_are_the_run_flags():
+    """Every [run] key is a flag of `trophies-graph run` with the same default."""
+    parser = cli.build_parser("run")
+    args = parser.parse_args(["run", "v.mp4", "--calibration", "c.toml", "--out", "o"])
+    for name, opt in C.RUN_OPTIONS.items():
+        value = args.formats or [] if name == "export" else getattr(args, name)
+        assert value == opt.default, (name, value, opt.default)
+    from trophies_graph.pipeline.run import RunOptions
+
+    ro = RunOptions.from_config({"max_people": 2, "freeze_cameras": True, "export": ["trc"]})
+    assert ro.max_people == 2 and ro.camera_sigma is None and ro.export == ("trc",)
 
 
 def test_no_takes_is_an_error(tmp_path):

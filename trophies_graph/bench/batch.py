@@ -6,6 +6,8 @@ frames, temporal terms, one shape, cameras refined). Metrics follow ``trophies_g
 (W-MPJPE in the WHAM convention and, as ``w_mpjpe_se3_mm``, the HSfM one). Wall times are
 measured in this process after a warm-up solve (numba kernels compiled): ``wall_s_full`` is the
 whole ``solve`` (initialisation, graph, LM) with cameras as variables.
+
+Long takes (3000 frames, chunked vs global): ``trophies-graph bench long-takes``.
 """
 
 from __future__ import annotations
@@ -28,32 +30,36 @@ def _pick(m: dict) -> dict:
     return {k: float(m[k]) for k in METRICS}
 
 
-def _full(quiet=True, **kw) -> SolverConfig:
+def full_config(quiet=True, **kw) -> SolverConfig:
     return SolverConfig(problem=ProblemConfig(**kw), progress=not quiet)
 
 
-def _timed_solve(session, cfg):
+def timed_solve(session, cfg):
     t0 = time.perf_counter()
     res = solve(session, config=cfg)
     return res, time.perf_counter() - t0
+
+
+def uncalibrated_config(quiet=True, **kw) -> SolverConfig:
+    return SolverConfig(problem=ProblemConfig(camera_source="dust3r", **kw), progress=not quiet)
 
 
 def run(quick: bool = False) -> dict:
     seeds = [0] if quick else [0, 1, 2]
     frames = 100 if quick else 300
     warm = synth.generate("static4", seed=99, frames=20)
-    solve(warm.session, config=_full())  # compile kernels outside the timed runs
+    solve(warm.session, config=full_config())  # compile kernels outside the timed runs
     rows = {"init": [], "per_frame": [], "full": []}
     walls = {"full": [], "per_frame": []}
     iterations = []
     for seed in seeds:
         scene = synth.generate("static4", seed=seed, frames=frames)
         rows["init"].append(_pick(evaluate(initial_estimate(scene.session), scene.truth)))
-        res, wall = _timed_solve(scene.session, _full())
+        res, wall = timed_solve(scene.session, full_config())
         rows["full"].append(_pick(evaluate(res.estimate, scene.truth)))
         walls["full"].append(wall)
         iterations.append(res.iterations)
-        res_pf, wall_pf = _timed_solve(scene.session, _full(per_frame=True))
+        res_pf, wall_pf = timed_solve(scene.session, full_config(per_frame=True))
         rows["per_frame"].append(_pick(evaluate(res_pf.estimate, scene.truth)))
         walls["per_frame"].append(wall_pf)
     out = {row: {k: float(np.median([r[k] for r in rs])) for k in METRICS} for row, rs in rows.items()}
@@ -66,11 +72,11 @@ def run(quick: bool = False) -> dict:
     t_small, t_big = (50, 200) if quick else (300, 1200)
     for T, key in ((t_small, "wall_s_T300"), (t_big, "wall_s_T1200")):
         scene = synth.generate("static4", seed=0, frames=T)
-        out[key] = _timed_solve(scene.session, _full())[1]
+        out[key] = timed_solve(scene.session, full_config())[1]
     out["scaling_frames"] = [t_small, t_big]
     # robustness: 30 % outliers instead of 10 %
     scene = synth.generate("static4", seed=0, frames=frames, outlier_rate=0.30)
-    res, _ = _timed_solve(scene.session, _full())
+    res, _ = timed_solve(scene.session, full_config())
     out["w_mpjpe_se3_mm_outliers30"] = float(evaluate(res.estimate, scene.truth)["w_mpjpe_se3_mm"])
     out["w_mpjpe_se3_mm_outliers10_seed0"] = rows["full"][0]["w_mpjpe_se3_mm"]
     return out

@@ -29,7 +29,7 @@ Methods, on the same pixels:
   coordinates, every view that sees the keypoint, unweighted, SVD), ≥ 2 views;
 - ``anipose``: aniposelib's ``CameraGroup.triangulate_optim`` with its defaults (extra ``peers``);
 - ``ours``: our batch solve with the estimator's body, **rig frozen at the calibration**:
-  :func:`~trophies_graph.graph.init.initialize_people` in the given cameras
+  :func:`~trophies_graph.init.people.initialize_people` in the given cameras
   (``refine_cameras=False``), then :func:`~trophies_graph.solvers.batch.solve` with
   ``people_init`` and ``ProblemConfig(cameras="frozen", sigma_px=σ)`` (the true noise), the
   other options at their defaults; its keypoints are the body's keypoints of the layout (or
@@ -40,7 +40,7 @@ Methods, on the same pixels:
   does (``solve`` initialising itself: static cameras are refined in the initialisation, then
   frozen); σ = 2 px only;
 - ``floor``: inverse kinematics of the estimator's body straight to the noise-free truth
-  keypoints (:func:`~trophies_graph.graph.init.fit_body`, every frame, one shape, its robust
+  keypoints (:func:`~trophies_graph.init.bodyfit.fit_body`, every frame, one shape, its robust
   schedule with more iterations; about 1 mm for the model's own people, from fit_body's pose
   priors): the model's own error, the floor of any estimate that is a body of this model
   (seed-independent for ``pose2sim``).
@@ -156,7 +156,6 @@ class Take:
 
 def pose2sim_take(frames: int | None = None, markers=MARKERS, calibration=CALIBRATION) -> Take:
     """The balancing trial's markers (first ``frames``) in layout ``body25b`` and ``Calib_scene``."""
-
     for f in (markers, calibration):
         if not Path(f).is_file():
             raise InputError(f"{f}: missing (the Pose2Sim demo is vendored under tests/data/pose2sim_demo)")
@@ -171,7 +170,6 @@ def pose2sim_take(frames: int | None = None, markers=MARKERS, calibration=CALIBR
 
 def synthetic_take(truth_model, seed: int, frames: int) -> Take:
     """A ``static4`` take whose person ``truth_model`` generated (noise-free: the truth only)."""
-
     sc = synth.generate("static4", seed=seed, frames=frames, model=truth_model,
                         outlier_rate=0.0, miss_rate=0.0)
     s = sc.session
@@ -182,7 +180,6 @@ def synthetic_take(truth_model, seed: int, frames: int) -> Take:
 def project_take(take: Take) -> tuple[np.ndarray, np.ndarray]:
     """Noise-free pixels (C, T, K, 2) of the truth keypoints and ``visible`` (C, T, K): in front
     of the camera (depth > 0.1 m) and inside the image; NaN elsewhere."""
-
     P = check_array(take.points, "truth points (T×K×3)", (None, None, 3), finite=False)
     T, K = P.shape[:2]
     C = len(take.intrinsics)
@@ -226,7 +223,6 @@ def render_pixels(rng, uv_clean, visible, sigma_px: float, miss_rate: float, out
 def make_session(take: Take, uv, conf):
     """A Session of one person (``uv`` (C, T, K, 2), ``conf`` (C, T, K)), the cameras as the
     pose source ``calibration`` with the stated σ ``CAMERA_SIGMA``; no per-view bodies, no contact."""
-
     cams = tuple(CameraInfo(n, k, static=True, poses=(CameraPoses("calibration", T, *CAMERA_SIGMA),))
                  for n, k, T in zip(take.names, take.intrinsics, take.w_T_c))
     T = uv.shape[1]
@@ -277,7 +273,6 @@ def dlt_triangulate(uv, intrinsics, w_T_c) -> np.ndarray:
 def anipose_triangulate(take: Take, uv) -> np.ndarray:
     """(T, K, 3) aniposelib ``triangulate_optim`` (defaults) of ``uv`` (C, T, K, 2); keypoints no
     camera ever sees are left NaN (aniposelib needs every column observed somewhere)."""
-
     cg = anipose_camera_group(take.calibration)
     used = np.isfinite(uv[..., 0]).any(axis=(0, 1))
     out = np.full(uv.shape[1:3] + (3,), np.nan)
@@ -289,7 +284,6 @@ def _keypoints(model, people, layout) -> np.ndarray:
     """(T, K, 3) the first person's keypoints of ``layout``: the estimate's own keypoints when its
     track carries them (a ``keypoints`` (T, K, 3) field, e.g. from estimated keypoint offsets or
     displacements), else the body's forward kinematics."""
-
     p = people[0]
     own = getattr(p, "keypoints", None)
     if own is not None:
@@ -301,7 +295,6 @@ def solve_ours(session, model, w_T_c, sigma_px: float, **problem) -> dict:
     """Ours with the rig frozen at the calibration ``w_T_c`` (see the module docstring; further
     :class:`~trophies_graph.config.ProblemConfig` fields in ``problem``): ``points`` (T, K, 3),
     ``rejected``, ``rejected_per_keypoint``, ``iterations``, ``wall_s``."""
-
     t0 = time.perf_counter()
     cfg = SolverConfig(ProblemConfig(cameras="frozen", camera_source="calibration", sigma_px=float(sigma_px),
                                      **problem), progress=False)
@@ -312,7 +305,6 @@ def solve_ours(session, model, w_T_c, sigma_px: float, **problem) -> dict:
 def solve_cli(session, model, sigma_px: float) -> dict:
     """What ``trophies-graph solve --cameras frozen --sigma-px σ`` does: ``solve`` initialising
     itself (static cameras refined there, then frozen)."""
-
     t0 = time.perf_counter()
     cfg = SolverConfig(ProblemConfig(cameras="frozen", camera_source="calibration", sigma_px=float(sigma_px)),
                        progress=False)
@@ -321,7 +313,6 @@ def solve_cli(session, model, sigma_px: float) -> dict:
 
 
 def _ours_result(res, model, session, t0, w_T_c_given) -> dict:
-
     est = res.estimate
     cams = est.w_T_c[0]
     return {
@@ -340,7 +331,6 @@ def _ours_result(res, model, session, t0, w_T_c_given) -> dict:
 
 def model_floor(model, take: Take) -> np.ndarray:
     """(T, K, 3) the estimator body's keypoints fitted straight to the truth (one shape)."""
-
     fit = fit_body(model, take.points, take.layout, iterations=(10, 10, 20))
     ok = fit.valid
     out = np.full(take.points.shape, np.nan)
@@ -380,7 +370,6 @@ def per_keypoint_mm(points, take: Take, mask) -> dict:
 # ============================================================================ models
 def load_estimator(name: str, workdir: Path):
     """The body model ``name``: 'builtin', 'anny' or 'smpl' (a SMPL-format fixture file)."""
-
     if name == "smpl":
         return load_model(str(smpl_fixture_file(workdir)))
     return load_model(name)
@@ -461,15 +450,16 @@ def _summary(seed_runs: list[dict]) -> dict:
     return out
 
 
-def run(quick: bool = False, rows=None) -> dict:
+def run(quick: bool = False, rows=None, seeds: int | None = None) -> dict:
     """The figures (module docstring). ``quick``: the cases ``QUICK_CASES``, σ 2 and 10 px
     (cross-model: 2 px), one seed, 40 Pose2Sim / 30 synthetic frames, no ``ours_cli``.
-    ``rows``: only these cases (names of ``CASES``)."""
+    ``rows``: only these cases (names of ``CASES``); ``seeds``: only seeds 0 … seeds − 1
+    (default ``SEEDS``; quick: 1)."""
     wanted = rows or (QUICK_CASES if quick else [c.name for c in CASES])
     unknown = set(wanted) - {c.name for c in CASES}
     if unknown:
         raise InputError(f"bench model-error: unknown case(s) {sorted(unknown)}; cases: {[c.name for c in CASES]}")
-    seeds = range(1 if quick else SEEDS)
+    seeds = range(seeds if seeds is not None else (1 if quick else SEEDS))
     notes: list[str] = []
     out = {"quick": quick, "seeds": len(seeds), "conf": CONF, "miss_rate": MISS_RATE, "outlier_rate": OUTLIER_RATE,
            "groups": {g: list(v) for g, v in GROUPS.items()}, "cases": {}}

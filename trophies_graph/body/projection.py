@@ -119,7 +119,6 @@ def _project_one(root, theta, parents, rel, drel, att_kp, att_joint, att_w, att_
     K = points.shape[0]
     B = drel.shape[2]
     C = intr.shape[0]
-    NT = theta.shape[0]
     fk_frame_kernel(root, theta, parents, rel, drel, att_kp, att_joint, att_w, att_off,
                     att_doff, ch_ptr, ch_joint, ch_slot, Rw, cw, M, dcw, points, dR, blocks, dB, jac)
     if jac and zero_theta:

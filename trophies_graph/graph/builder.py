@@ -37,7 +37,7 @@ from trophies_graph.errors import InputError
 from trophies_graph.graph import groups
 from trophies_graph.graph.contact import BodySize, source_units, stationary_contact_blocks
 from trophies_graph.graph.displaced import DisplacedProjector
-from trophies_graph.graph.projector import PersonProjector
+from trophies_graph.graph.projector import PersonProjector, expand_theta
 from trophies_graph.graph.world import add_world, camera_key_fn
 from trophies_graph.init.result import Initialization
 
@@ -57,9 +57,7 @@ class Problem:
 
     def theta_full(self, reduced: np.ndarray) -> np.ndarray:
         """(…, 69) θ from the graph's reduced θ (…, n_active); inactive entries are 0."""
-        out = np.zeros(reduced.shape[:-1] + (N_THETA,))
-        out[..., self.active] = reduced
-        return out
+        return expand_theta(reduced, self.active, N_THETA)
 
 
 def _add_cameras(graph, values, session, init: Initialization, config: ProblemConfig, frames) -> None:
@@ -105,7 +103,7 @@ def _add_person(graph, values, session, model, h, person, config, frames, shape_
             graph.add(limits)
     if config.temporal:
         for t in frames[1:-1]:
-            graph.add(groups.root_smoothness(h, t, config, units=units["world"]))
+            graph.add(groups.root_smoothness(h, t, config, units=units["world"] or units["body"].units(K.shape(h))))
             graph.add(groups.theta_smoothness(h, t, active, config))
     if config.contact and len(frames) > 1:
         for block in stationary_contact_blocks(

@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from factors.displacement import DisplacementBlock
-from trophies_graph.body.kinematics import prepare_body
-from trophies_graph.body.layouts import foot_keypoints
+from trophies_graph.body.layouts import LAYOUTS, foot_keypoints
+from trophies_graph.graph.projector import WorldPoints
 
 
 class BodySize:
@@ -60,38 +60,47 @@ def source_units(key: int, s0: float):
     return (key, 7, fn)
 
 
-class _PairEvaluator:
-    """Displacement of the selected keypoints between two frames, with Jacobians."""
+def pair_displacement(points: WorldPoints):
+    """Evaluator of the planted feet between two frames: d = p₁ − p₀ (M, 3) of ``points`` (keys
+    root₀, θ₀, root₁, θ₁, β), with ∂d/∂[root₀, θ₀, root₁, θ₁, β] (M, 3, 12 + 2A + B)."""
+    n = 6 + points.vars.A
 
-    def __init__(self, model, layout, keys, active, idx):
-        self.model, self.layout, self.keys, self.active, self.idx = model, layout, keys, active, idx
-        self.n_theta = 3 * (len(model.joint_names) - 1)
-
-    def __call__(self, values, jacobians):
-        x0, q0, x1, q1, b = self.keys
-        roots = np.stack([values.atPose3(x0).matrix(), values.atPose3(x1).matrix()])
-        thetas = np.zeros((2, self.n_theta))
-        thetas[0, self.active] = values.atVector(q0)
-        thetas[1, self.active] = values.atVector(q1)
-        beta = values.atVector(b)
-        fk = prepare_body(self.model, self.layout, beta).forward_kinematics(roots, thetas, jacobians)
-        p = fk.points[:, self.idx]
+    def evaluate(values, jacobians):
+        p, J = points(values, jacobians)
         d = p[1] - p[0]
-        if not jacobians:
+        if J is None:
             return d, None
-        A, B, M = len(self.active), fk.d_beta.shape[-1], len(self.idx)
-        J = np.empty((M, 3, 12 + 2 * A + B))
-        J[..., :6] = -fk.d_root[0, self.idx]
-        J[..., 6:6 + A] = -fk.d_theta[0, self.idx][..., self.active]
-        J[..., 6 + A:12 + A] = fk.d_root[1, self.idx]
-        J[..., 12 + A:12 + 2 * A] = fk.d_theta[1, self.idx][..., self.active]
-        J[..., 12 + 2 * A:] = fk.d_beta[1, self.idx] - fk.d_beta[0, self.idx]
-        return d, J
+        return d, np.concatenate([-J[0, ..., :n], J[1, ..., :n], J[1, ..., n:] - J[0, ..., n:]], axis=-1)
+    return evaluate
+
+
+def stationary_weights(p0, p1, threshold: float = 0.5) -> np.ndarray:
+    """Weights (M,) of the foot keypoints planted in two consecutive frames: min(p_t, p_t+1) where
+    both contact probabilities (M,) are ≥ ``threshold`` (NaN = unknown = not planted), else 0."""
+    p0, p1 = np.nan_to_num(np.asarray(p0, dtype=np.float64)), np.nan_to_num(np.asarray(p1, dtype=np.float64))
+    return np.where((p0 >= threshold) & (p1 >= threshold), np.minimum(p0, p1), 0.0)
+
+
+def stationary_contact_block(model, layout: str, h: int, t0: int, keys, active, B: int, weights, sigma=0.005,
+                             evaluator=None):
+    """The :class:`DisplacementBlock` of person h's planted feet between frames t0 and t0 + 1
+    (``keys`` = root_t0, θ_t0, root_t0+1, θ_t0+1, β; ``weights`` (M,) of the layout's foot
+    keypoints, :func:`stationary_weights`), or None when no foot is planted in both.
+    ``evaluator``: the displacements' geometry when not forward kinematics of both frames (the
+    online estimator's, with frame t0 held)."""
+    w = np.asarray(weights, dtype=np.float64)
+    if not np.any(w > 0):
+        return None
+    idx = foot_keypoints(LAYOUTS.get(layout) or ())
+    ev = evaluator or pair_displacement(WorldPoints(model, layout, keys, active, idx))
+    return DisplacementBlock(list(keys), [6, len(active), 6, len(active), B], ev, w, sigma,
+                             name=f"stationary contact person {h} frames {t0}-{t0 + 1}")
 
 
 def stationary_contact_blocks(session, model, h, frames, active, keys_of, B, threshold=0.5, sigma=0.005):
     """One :class:`DisplacementBlock` per pair of consecutive frames with a planted foot
-    (displacement in metres; the caller chooses the ``units`` of its factor).
+    (:func:`stationary_contact_block`; displacement in metres; the caller chooses the ``units``
+    of its factor).
 
     ``keys_of(t)`` → (root key, θ key, shape key) of person ``h`` in frame t."""
     if session.contact is None:
@@ -99,19 +108,15 @@ def stationary_contact_blocks(session, model, h, frames, active, keys_of, B, thr
     idx = foot_keypoints(session.keypoint_names)
     if len(idx) == 0:
         return []
-    p = np.nan_to_num(session.contact[:, h][:, idx], nan=0.0)  # (T, M)
+    p = session.contact[:, h][:, idx]  # (T, M)
     blocks = []
-    A = len(active)
     for t0, t1 in zip(frames[:-1], frames[1:]):
         if t1 != t0 + 1:
             continue
-        w = np.where((p[t0] >= threshold) & (p[t1] >= threshold), np.minimum(p[t0], p[t1]), 0.0)
-        if not np.any(w > 0):
-            continue
         x0, q0, b = keys_of(int(t0))
         x1, q1, _ = keys_of(int(t1))
-        keys = [x0, q0, x1, q1, b]
-        ev = _PairEvaluator(model, session.layout, keys, active, idx)
-        blocks.append(DisplacementBlock(keys, [6, A, 6, A, B], ev, w, sigma,
-                                        name=f"stationary contact person {h} frames {t0}-{t1}"))
+        block = stationary_contact_block(model, session.layout, h, int(t0), [x0, q0, x1, q1, b], active, B,
+                                         stationary_weights(p[t0], p[t1], threshold), sigma)
+        if block is not None:
+            blocks.append(block)
     return blocks

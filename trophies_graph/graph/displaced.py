@@ -18,7 +18,7 @@ exact Jacobians of the displaced point:
     ∂uv/∂x = D_i · ∂p/∂x  (x = root [ω, v], θ, β),   ∂uv/∂δ_k = D_i,   ∂uv/∂ξ_cam (camera.project)
 
 with D_i = ∂uv/∂X (2×3) at X = p + δ (:func:`trophies_graph.camera.project`) and ∂p/∂x from the
-body's forward kinematics (:func:`~trophies_graph.body.kinematics.prepare_body`). Observation
+body's forward kinematics, packed by :class:`~trophies_graph.graph.projector.BodyVariables`. Observation
 rows camera-major (m = i·K + k); Jacobian columns (= factor key order): root (6), θ (the active
 entries), β (B), δ (3M), then each variable camera (6).
 """
@@ -32,6 +32,7 @@ import numpy as np
 
 from trophies_graph.body.kinematics import prepare_body
 from trophies_graph.camera import Intrinsics, project
+from trophies_graph.graph.projector import BodyVariables
 
 
 class DisplacedProjector:
@@ -52,8 +53,8 @@ class DisplacedProjector:
         self.K = model.keypoints(layout).n_keypoints
         self.moved = np.arange(self.K) if moved is None else np.asarray(moved, dtype=np.int64)
         self.frames = np.asarray(frames, dtype=np.int64)
-        self.active = np.asarray(active, dtype=np.int64)
-        self.n_theta = 3 * (len(model.joint_names) - 1)
+        self.vars = BodyVariables(model, active)
+        self.active = self.vars.active
         self.slot = {int(t): n for n, t in enumerate(self.frames)}
         self.root_keys = [root_key(int(t)) for t in self.frames]
         self.theta_keys = [theta_key(int(t)) for t in self.frames]
@@ -71,8 +72,8 @@ class DisplacedProjector:
     # ------------------------------------------------------------------ reading Values
     def _read_frame(self, values: gtsam.Values, n: int):
         cams = None if self.cam_keys is None else np.array([values.atPose3(k).matrix() for k in self.cam_keys[n]])
-        return (values.atPose3(self.root_keys[n]).matrix(), values.atVector(self.theta_keys[n]),
-                values.atVector(self.disp_keys[n]), cams)
+        root, theta = self.vars.read(values, self.root_keys[n], self.theta_keys[n])
+        return root, theta, values.atVector(self.disp_keys[n]), cams
 
     def _read_all(self, values: gtsam.Values):
         rows = [self._read_frame(values, n) for n in range(len(self.frames))]
@@ -103,11 +104,9 @@ class DisplacedProjector:
     def _compute(self, inputs, jacobians: bool) -> dict:
         roots, reduced, beta, disp, cams = inputs
         N, C, K = len(roots), self.C, self.K
-        thetas = np.zeros((N, self.n_theta))
-        thetas[:, self.active] = reduced
         self.kernel_calls += 1
-        fk = prepare_body(self.model, self.layout, beta).forward_kinematics(roots, thetas, jacobians)
-        X = fk.points.copy()
+        P, d_body = self.vars.points(prepare_body(self.model, self.layout, beta), roots, reduced, jacobians)
+        X = P.copy()
         X[:, self.moved] += disp
         w_T_c = self._cameras(cams)
         uv, valid = np.zeros((N, C, K, 2)), np.zeros((N, C, K), bool)
@@ -126,7 +125,7 @@ class DisplacedProjector:
                     Dc[n, i] = pr.d_pose.reshape(Dc[n, i].shape)
         out = {"uv": uv, "valid": valid, "points": X}
         if jacobians:  # ∂p/∂[root, θ (active), β] side by side: (N, K, 3, 6 + A + B)
-            out.update(D=D, Dc=Dc, d_body=np.concatenate([fk.d_root, fk.d_theta[..., self.active], fk.d_beta], -1))
+            out.update(D=D, Dc=Dc, d_body=d_body)
         return out
 
     def _refresh(self, values, jacobians):

@@ -11,13 +11,15 @@ pixels; smoothness σ per frame².
   ``root_prior_trans``): a frame nobody sees stays determined;
 - :func:`theta_priors` — θ ~ N(0, diag σ_θ²) (keeps unobservable twists well posed: tight on the
   hinge joints' off-axis components) and θ ~ N(θ_reg, σ_reg²) from the session's per-view body
-  regressor (mean over views, stated σ / √views: what keeps a person seen by one or two close
-  views from bending limbs along the rays);
+  regressor (mean over views, stated σ / √views, :func:`view_mean_theta` — per frame for the
+  online estimator: what keeps a person seen by one or two close views from bending limbs along
+  the rays);
 - :func:`joint_limits` — hinge limits against knee and elbow hyperextension;
 - :func:`shape_priors` — β ~ N(β̄, σ_β²) (the body's shape prior, :meth:`BodyModel.shape_prior`:
   for an :class:`~trophies_graph.body.estimation.EstimationBody` the unbounded shape coordinates
   and the keypoint offsets) and β ~ N(β_reg, σ_reg²) from the regressor when it speaks of this
-  body model (the body's size: a metric scale cue);
+  body model (the body's size: a metric scale cue); :func:`shape_prior_from` gives (β_reg, σ_reg)
+  from the views so far (the whole take in batch, the frames streamed online);
 - :func:`root_smoothness`, :func:`theta_smoothness` — constant velocity over (t−1, t, t+1): the
   root's second difference (translation in the world's units when given), θ's native linear one;
 - :func:`keypoint_block` — one :class:`factors.reprojection.ReprojectionBlock` per (person,
@@ -46,28 +48,44 @@ from trophies_graph.config import ProblemConfig
 #: σ of the entries a prior leaves free (a regressor's shape prior on an estimation body's offsets).
 FREE_SIGMA = 1e6
 
+def view_mean_theta(theta, sigma, present):
+    """(mean θ (…,69), σ (…) rad; 0 = no estimate) of per-view body-regressor estimates: ``theta``
+    (C,…,69), ``sigma`` (C,…) per-view σ, ``present`` (C,…) bool — the mean over the views that
+    have one, σ = √(Σ σ_v²) / views (independent views). One frame (C,69) or a whole take (C,T,H,69)."""
+    ok = np.asarray(present, bool)
+    n = ok.sum(0)
+    th = np.where(ok[..., None], theta, 0.0).sum(0) / np.maximum(n, 1)[..., None]
+    var = np.where(ok, sigma, 0.0) ** 2
+    sig = np.sqrt(var.sum(0) / np.maximum(n, 1) ** 2)
+    return th, np.where(n > 0, sig, 0.0)
+
 
 def regressed_theta(session, model=None):
     """(mean θ (H,T,69), σ (H,T) rad; 0 = no estimate) of the session's per-view body
-    regressor (``session.body_init``): the mean over the views that have one, σ = the stated
-    per-view σ / √views (independent views), or None without body_init. The regressor's θ
-    (T-pose convention) in ``model``'s convention (:meth:`BodyModel.theta_from_regressor`)."""
+    regressor (``session.body_init``, :func:`view_mean_theta` per frame), or None without
+    body_init. The regressor's θ (T-pose convention) in ``model``'s convention
+    (:meth:`BodyModel.theta_from_regressor`)."""
     bi = session.body_init
     if bi is None:
         return None
-    ok = bi.present  # (C, T, H)
-    n = ok.sum(0)
     theta = bi.theta if model is None else model.theta_from_regressor(bi.theta)
-    th = np.where(ok[..., None], theta, 0.0).sum(0) / np.maximum(n, 1)[..., None]
-    var = np.where(ok, bi.theta_sigma, 0.0) ** 2
-    sig = np.sqrt(var.sum(0) / np.maximum(n, 1) ** 2)
-    return np.transpose(th, (1, 0, 2)), np.where(n > 0, sig, 0.0).T
+    th, sig = view_mean_theta(theta, bi.theta_sigma, bi.present)  # (T,H,69), (T,H)
+    return np.transpose(th, (1, 0, 2)), sig.T
+
+
+def shape_prior_from(betas, sigmas, views_per_frame):
+    """(mean β (B,), σ) of a regressor's shape estimates of one person: ``betas`` (N,B) and
+    ``sigmas`` (N,) of every view and frame with one, ``views_per_frame`` (F,) how many views the
+    frames with an estimate had. Mean over all of them, σ = the median per-view σ / √(mean views
+    per frame) — views are independent, frames of one person are not (a regressor's shape error
+    persists over time), so more frames sharpen the mean but not σ."""
+    views = max(1.0, float(np.mean(views_per_frame)))
+    return np.asarray(betas, dtype=np.float64).mean(0), float(np.median(sigmas)) / np.sqrt(views)
 
 
 def regressed_shape(session, model) -> dict | None:
-    """h → (mean β (B,), σ) of the session's body regressor for people of ``model``: the mean
-    over every view and frame, σ = the stated per-view σ / √(views per frame) — views are
-    independent, frames of one person are not (a regressor's shape error persists over time)."""
+    """h → (mean β (B,), σ) of the session's body regressor for people of ``model``
+    (:func:`shape_prior_from` over every view and frame); None when it speaks of another model."""
     bi = session.body_init
     n_model = model.n_model_betas if isinstance(model, EstimationBody) else model.n_betas
     if bi is None or bi.model != model.name or bi.betas.shape[-1] != n_model:
@@ -77,8 +95,7 @@ def regressed_shape(session, model) -> dict | None:
         ok = bi.present[:, :, h]
         if not ok.any():
             continue
-        views = max(1.0, float(np.mean(ok.sum(0)[ok.any(0)])))
-        out[h] = (bi.betas[:, :, h][ok].mean(0), float(np.median(bi.betas_sigma[:, :, h][ok])) / np.sqrt(views))
+        out[h] = shape_prior_from(bi.betas[:, :, h][ok], bi.betas_sigma[:, :, h][ok], ok.sum(0)[ok.any(0)])
     return out
 
 
@@ -126,7 +143,9 @@ def shape_priors(key: int, model, config: ProblemConfig, regressed=None) -> list
 
 def root_smoothness(h: int, t: int, config: ProblemConfig, units=None):
     """Constant velocity of person h's root over frames (t−1, t, t+1); ``units``: the translation
-    rows in the world's units (``graph.contact.source_units``)."""
+    rows in the world's units (``graph.contact.source_units``) or in body sizes
+    (``graph.contact.BodySize``). In metres, the prior would prefer a smaller world (less motion):
+    with many frames its pull outweighs the camera priors that hold the scale."""
     return pose_second_difference(K.root(h, t - 1), K.root(h, t), K.root(h, t + 1), config.smooth_root_rot,
                                   config.smooth_root_trans, units=units)
 
@@ -172,5 +191,5 @@ def keypoint_block(h: int, t: int, keys, dims, projector, z: np.ndarray, w: np.n
 
 
 __all__ = ["FREE_SIGMA", "displacement_prior", "joint_limits", "keypoint_block", "noise_model_weights",
-           "regressed_shape", "regressed_theta", "root_prior", "root_smoothness", "shape_priors", "theta_priors",
-           "theta_smoothness"]
+           "regressed_shape", "regressed_theta", "root_prior", "root_smoothness", "shape_prior_from", "shape_priors",
+           "theta_priors", "theta_smoothness", "view_mean_theta"]

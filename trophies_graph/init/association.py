@@ -43,7 +43,7 @@ from trophies_graph.camera import Intrinsics, project, undistort_pixels
 from trophies_graph.errors import InputError, check_array
 from trophies_graph.io.openpose import session_cameras, to_session
 
-__all__ = ["Association", "associate", "associated_session", "reprojection_errors", "triangulate_views"]
+__all__ = ["Association", "associate", "associated_session", "nanmedian", "reprojection_errors", "triangulate_views"]
 
 
 @dataclass(frozen=True)
@@ -144,7 +144,7 @@ def reprojection_errors(intrinsics: Intrinsics, w_T_c, points, uv) -> np.ndarray
     return e.reshape(shape)
 
 
-def _nanmedian(a: np.ndarray, axis: int) -> np.ndarray:
+def nanmedian(a: np.ndarray, axis: int) -> np.ndarray:
     """Median along ``axis`` ignoring NaN (NaN where all are NaN); a sort, not np.nanmedian's
     masked-array path, which is 20× slower on the many small arrays here."""
     s = np.sort(np.moveaxis(np.asarray(a, dtype=np.float64), axis, -1), axis=-1)  # NaN sort last
@@ -212,7 +212,7 @@ def _view_errors(F, t, X, sel):
         m = sel[:, i] >= 0
         if m.any():
             err[m, i] = F.errors(t, X[m], i)[np.arange(m.sum()), sel[m, i]]
-    return err, _nanmedian(err, 2), np.isfinite(err).sum(2)
+    return err, nanmedian(err, 2), np.isfinite(err).sum(2)
 
 
 def _refit(F, t, sel, tau):
@@ -234,7 +234,7 @@ def _grow(F, t, sel, X, avail, tau, mk):
             continue
         e = F.errors(t, X[free], i)                                 # (S_f, P, K)
         n = np.isfinite(e).sum(-1)
-        m = np.where((n >= mk) & avail[i][None], _nanmedian(e, 2), np.inf)
+        m = np.where((n >= mk) & avail[i][None], nanmedian(e, 2), np.inf)
         best = m.argmin(1)
         take = m[np.arange(len(best)), best] < tau
         sel[np.flatnonzero(free)[take], i] = best[take]
@@ -284,7 +284,7 @@ def _motion(Xa, Xb):
     """(M, N) displacement (m) between hypotheses: median over the keypoints both triangulated
     of ‖Xa − Xb‖ (Xa (M, K, 3), Xb (N, K, 3)); inf where they share none."""
     d = np.linalg.norm(Xa[:, None] - Xb[None], axis=-1)            # (M, N, K), NaN where either lacks it
-    m = _nanmedian(d, 2)
+    m = nanmedian(d, 2)
     return np.where(np.isfinite(m), m, np.inf)
 
 
@@ -351,7 +351,7 @@ def _merge_fragments(F, t, sel, X, used, cfg):
         if not cand:
             continue
         e = F.errors(t, X[None], i)[0]                              # (P, K)
-        med = _nanmedian(e, 1)
+        med = nanmedian(e, 1)
         for a in sorted(cand, key=lambda a: np.inf if np.isnan(med[a]) else med[a]):
             if not med[a] < tau:
                 break  # sorted: the rest fit worse
@@ -435,7 +435,7 @@ def associate(keypoints, intrinsics, w_T_c, *, n_people: int | None = 1, thresho
 
 
 def _result(F, kp, people) -> Association:
-    C, T, P, K = F.C, F.T, F.P, F.K
+    C, T, K = F.C, F.T, F.K
     H = len(people)
     index = np.full((C, T, H), -1)
     src = np.full((C, T, H, K), -1)
@@ -471,7 +471,7 @@ def _result(F, kp, people) -> Association:
         points[:, h] = triangulate_views(d, w, np.broadcast_to(F.centres, (T, C, 3)))
         for i, k in enumerate(F.intr):
             e = reprojection_errors(k, F.w_T_c[i], points[:, h], uv[i, :, h])
-            verr[i, :, h] = np.where(index[i, :, h] >= 0, _nanmedian(e, 1), np.nan)
+            verr[i, :, h] = np.where(index[i, :, h] >= 0, nanmedian(e, 1), np.nan)
     present = np.isfinite(cost)
     return Association(index, kidx, uv, conf, points, verr, cost, present, merged)
 

@@ -17,8 +17,8 @@ Image maps (``fit``), from a video of w × h px to the calibrated image of W × 
 
 from __future__ import annotations
 
-import os
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence

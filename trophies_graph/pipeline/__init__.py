@@ -1,11 +1,19 @@
-"""Pipelines over whole takes: videos → detection → solve → figures (:mod:`.video`), and batch
-runs over a folder of many takes, locally or on a Dask cluster (:mod:`.batch`).
+"""Pipelines over whole takes: one take end to end, its figures, and batch runs over many takes.
 
-The batch's modules, one job each:
+One take:
+
+- :mod:`.run` — :class:`~trophies_graph.pipeline.run.RunOptions`,
+  :func:`~trophies_graph.pipeline.run.run_take` (videos + calibration → detections, participants,
+  session, batch solve, report in one folder), ``demo_data`` (the vendored two-person demo);
+- :mod:`.report` — the figures a take is judged by (``report.json``) and its picture;
+- :mod:`.uncalibrated` — people matched across views by epipolar geometry (cameras from people);
+- :mod:`.video` — videos → detection → solve with the calibration given → reprojection figures.
+
+Many takes, one job per module:
 
 - :mod:`.config` — ``Config.toml`` files: ROOT's, then every folder's down to the take, the
   nearest file winning key by key (Pose2Sim's convention); sections ``[solve]`` (the options of
-  ``trophies-graph solve``) and ``[run]`` (those of ``trophies-graph run``, once it exists).
+  ``trophies-graph solve``) and ``[run]`` (those of ``trophies-graph run``).
 - :mod:`.takes` — what a take is (a session folder, or videos + a calibration file), where its
   outputs go, and the fingerprint of its inputs and effective configuration.
 - :mod:`.task` — the worker side: one take in, outputs written atomically, a small result dict
@@ -13,9 +21,4 @@ The batch's modules, one job each:
 - :mod:`.engines` — where tasks run: a local spawn process pool (one thread per worker) or Dask
   distributed (optional extra ``cluster``); both retry takes whose worker died.
 - :mod:`.batch` — discovery → plan (skip / run) → engine → report and printed table.
-
-Video takes go through ``trophies_graph.pipeline.run.run_take(videos, calibration, out_dir,
-options) -> dict`` when that module exists (its ``OPTIONS`` mapping, name → default or
-:class:`~trophies_graph.pipeline.config.Option`, defines the ``[run]`` keys); until then they are
-listed as skipped, the reason naming the missing command.
 """
