@@ -44,6 +44,8 @@ def test_bench_options_a_benchmark_lacks_are_named(capsys):
     assert "bench synth: --preset is not an option" in capsys.readouterr().err
     assert main(["bench", "synth", "--quick", "--row", "full"]) == 2
     assert "--row is not an option" in capsys.readouterr().err
+    assert main(["bench", "synth", "--quick", "--seeds", "2"]) == 2
+    assert "--seeds is not an option" in capsys.readouterr().err
 
 
 def test_bench_ablation_rejects_unknown_rows_and_presets():

@@ -40,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="only this row (repeatable; ablation: re-measure one row)")
     p.add_argument("--jobs", type=positive_int, metavar="N",
                    help="run the benchmark's cases in N processes (ablation; wall times then carry the load)")
+    p.add_argument("--seeds", type=positive_int, metavar="N",
+                   help="only the first N seeds (benchmarks with seeds, e.g. model-error)")
 
 
 def run(args) -> None:
@@ -49,7 +51,7 @@ def run(args) -> None:
         mod = importlib.import_module(BENCHMARKS[name])
         kw = {}
         for param, flag, value in (("presets", "--preset", args.preset), ("jobs", "--jobs", args.jobs),
-                                   ("rows", "--row", args.row)):
+                                   ("rows", "--row", args.row), ("seeds", "--seeds", args.seeds)):
             if value and param not in inspect.signature(mod.run).parameters:
                 raise InputError(f"bench {name}: {flag} is not an option of this benchmark")
             if value:
