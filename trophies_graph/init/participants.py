@@ -59,6 +59,7 @@ from trophies_graph.detect.frontend import session_from_detections
 from trophies_graph.detect.protocol import boxes_from_keypoints
 from trophies_graph.errors import InputError
 from trophies_graph.init.association import Association, associate, nanmedian, reprojection_errors, triangulate_views
+from trophies_graph.init.tracklets import link_tracklets, track_centres
 
 __all__ = ["NobodyFound", "People", "find_people", "mirror_permutation", "people_session", "select_people",
            "triangulate_robust"]
@@ -111,15 +112,6 @@ def _ranges(frames) -> str:
     return ", ".join(out)
 
 
-def _centres(points: np.ndarray) -> np.ndarray:
-    """(T, 3) median of each frame's triangulated keypoints (NaN where none); points (T, K, 3)."""
-    out = np.full((points.shape[0], 3), np.nan)
-    ok = np.isfinite(points).all(-1)
-    for t in np.flatnonzero(ok.any(-1)):
-        out[t] = np.median(points[t][ok[t]], axis=0)
-    return out
-
-
 def select_people(assoc, sources) -> object:
     """A new Association whose person h takes, in frame t, person ``sources[h][t]`` of ``assoc``
     (−1: absent). ``sources`` (H, T) int."""
@@ -143,69 +135,31 @@ def select_people(assoc, sources) -> object:
         present=pick(assoc.present, 0, False), merged=pick(assoc.merged, 1, 0))
 
 
-def _move(Pa: np.ndarray, Pb: np.ndarray, min_shared: int = 3, perm=None) -> np.ndarray:
-    """Displacement (m) between keypoint sets Pa, Pb (..., K, 3): the median over the keypoints
-    both have of their distance (the subset a frame triangulates changes, its centre with it),
-    the smaller of Pb as it is and with left and right exchanged (``perm``: a frame whose sides
-    were triangulated the other way round has not moved); the distance of the centres where
-    fewer than ``min_shared`` are shared."""
-    def med_of(Q):
-        d = np.linalg.norm(Pa - Q, axis=-1)                        # (..., K), NaN where either lacks it
-        ok = np.isfinite(d)
-        with np.errstate(all="ignore"):
-            import warnings
+@dataclass
+class _Views:
+    """What :func:`find_people` works on: C calibrated static cameras, T frames, P detections of
+    K keypoints.
 
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                return np.where(ok.sum(-1) >= min_shared, np.nanmedian(np.where(ok, d, np.nan), axis=-1), np.nan)
-
-    med = med_of(Pb)
-    if perm is not None:
-        med = np.fmin(med, med_of(Pb[..., perm, :]))
-    ca = np.nanmedian(np.where(np.isfinite(Pa), Pa, np.nan), axis=-2) if np.isfinite(Pa).any() else np.nan
-    cb = np.nanmedian(np.where(np.isfinite(Pb), Pb, np.nan), axis=-2) if np.isfinite(Pb).any() else np.nan
-    return np.where(np.isfinite(med), med, np.linalg.norm(np.asarray(ca) - np.asarray(cb), axis=-1))
-
-
-def _tracklets(assoc, fps, max_speed, jump_margin, perm=None):
-    """Cut every track at its switches; list of (track h, frames (N,) ascending)."""
-    out = []
-    for h in range(assoc.n_people):
-        c = _centres(assoc.points[:, h])
-        pres = np.flatnonzero(assoc.present[:, h] & np.isfinite(c[:, 0]))
-        if not len(pres):
-            continue
-        start = 0
-        P = assoc.points[:, h]
-        for i in range(1, len(pres)):
-            g = pres[i] - pres[i - 1]
-            if _move(P[pres[i]], P[pres[i - 1]], perm=perm) > max_speed * g / fps + jump_margin:
-                out.append((h, pres[start:i]))
-                start = i
-        out.append((h, pres[start:]))
-    return out
-
-
-def _views(assoc, h, frames) -> np.ndarray:
-    return (assoc.index[:, frames, h] >= 0).sum(0)
-
-
-def find_people(detections, cameras, *, layout: str | None = None, boxes=None, fps: float | None = None, max_people: int | None = None,
-                min_confidence: float = 0.3, threshold_px: float = 60.0, min_keypoints: int = 5,
-                max_speed: float = 3.0, jump_margin: float = 0.25, same_person_m: float = 0.3,
-                max_gap_s: float = 1.0, min_frames: int = 5, volume_views: int | None = None,
-                assign_px: float | None = None, ambiguity: float = 0.7, near_frames: int = 3,
-                drop_outliers: bool = True, association_options: dict | None = None) -> People:
-    """The participants and the bystanders of ``detections`` (module docstring).
-
-    ``detections``: an ``OpenPoseDetections`` (or (C, T, P, K, 3) keypoints) in calibrated
-    pixels; ``cameras``: C ``CameraInfo`` with static poses (their first pose source), in the
-    detections' order. ``layout``: the keypoints' layout (default the detections'; needed to put
-    left/right swaps right). ``boxes`` (C, T, P, 4) or None (the keypoints' boxes). ``fps``: frame
-    rate (default 30). ``min_frames``: frames with ≥ 2 views a participant needs (at most T). ``min_confidence``,
-    ``threshold_px``, ``min_keypoints``: as :func:`~trophies_graph.init.association.associate`
-    (``association_options`` adds others). Speeds in m/s, distances in m, times in s.
+    - ``kp`` (C, T, P, K, 3) [u, v, c] calibrated px; ``layout``: the keypoints' or None.
+    - ``names`` (C,) camera names; ``intr`` (C,) intrinsics; ``w_T_c`` (C, 4, 4) camera → world.
+    - ``seen`` (C, T, P, K) bool: keypoint finite with confidence ≥ ``min_confidence``;
+      ``real`` (C, T, P) bool: a detection with ≥ ``min_keypoints`` seen keypoints.
+    - ``boxes`` (C, T, P, 4) [u_min, v_min, u_max, v_max] px; ``fps`` frames per second.
     """
+
+    kp: np.ndarray
+    layout: str | None
+    names: tuple[str, ...]
+    intr: list
+    w_T_c: np.ndarray
+    seen: np.ndarray
+    real: np.ndarray
+    boxes: np.ndarray
+    fps: float
+
+
+def _read_views(detections, cameras, layout, boxes, fps, max_people, min_confidence, min_keypoints) -> _Views:
+    """The checked input of :func:`find_people` (its arguments of the same names)."""
     kp = np.asarray(getattr(detections, "keypoints", detections), dtype=np.float64)
     layout = getattr(detections, "layout", layout)
     if kp.ndim != 5 or kp.shape[-1] != 3:
@@ -230,134 +184,58 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
     if boxes is None:
         boxes = np.stack([np.stack([boxes_from_keypoints(kp[c, t, :, :, :2]) for t in range(T)]) for c in range(C)])
     boxes = np.asarray(boxes, dtype=np.float64)
+    return _Views(kp, layout, names, intr, w_T_c, seen, real, boxes, fps)
 
-    assoc = associate(kp, intr, w_T_c, n_people=None, min_confidence=min_confidence, threshold_px=threshold_px,
-                      min_keypoints=min_keypoints, min_frames=2, **(association_options or {}))
-    # 2. tracklets: cut at switches, merge duplicates, link over gaps — on robust points (the
-    # association's own triangulation takes every keypoint, wrong ones too)
+
+def _multi_view_tracks(views: _Views, min_confidence, threshold_px, min_keypoints, association_options) -> Association:
+    """Stage 1: every multi-view track of :func:`~trophies_graph.init.association.associate`, its
+    points triangulated robustly (the association's own triangulation takes every keypoint, wrong
+    ones too; inliers within half ``threshold_px``)."""
+    assoc = associate(views.kp, views.intr, views.w_T_c, n_people=None, min_confidence=min_confidence,
+                      threshold_px=threshold_px, min_keypoints=min_keypoints, min_frames=2,
+                      **(association_options or {}))
     if assoc.n_people:
-        assoc = _retriangulate(assoc, intr, w_T_c, 0.5 * threshold_px, min_confidence)
-    perm = mirror_permutation(layout) if layout is not None else None
-    pieces = _tracklets(assoc, fps, max_speed, jump_margin, perm)
-    cen = {h: _centres(assoc.points[:, h]) for h in range(assoc.n_people)}
-    # a person: list of (track h, frames); start with one per tracklet
-    persons = [[(h, f)] for h, f in pieces]
+        assoc = _retriangulate(assoc, views.intr, views.w_T_c, 0.5 * threshold_px, min_confidence)
+    return assoc
 
-    def frames_of(p):
-        return np.unique(np.concatenate([f for _, f in p]))
 
-    def centre_of(p):
-        out = np.full((T, 3), np.nan)
-        for h, f in p:
-            out[f] = cen[h][f]
-        return out
+@dataclass
+class _Candidates:
+    """Stage 3's verdict on the N relinked candidates.
 
-    def points_of(p):
-        out = np.full((T, K, 3), np.nan)
-        for h, f in p:
-            out[f] = assoc.points[f, h]
-        return out
+    - ``info``: per candidate a dict (``frames``, ``views_median``, ``frames_two_views``,
+      ``in_volume_fraction``, ``cameras``, ``centre_m`` (3,) m, ``status``).
+    - ``keep``: the participants (candidate indices); ``outside``: the others seen by ≥ 2 cameras
+      in some frame; ``volume_views``: cameras the centre must project into.
+    """
 
-    merged = True
-    while merged:  # duplicates: overlapping in time, same place
-        merged = False
-        for a in range(len(persons)):
-            for b in range(a + 1, len(persons)):
-                fa, fb = frames_of(persons[a]), frames_of(persons[b])
-                both = np.intersect1d(fa, fb)
-                if not len(both):
-                    continue
-                d = _move(points_of(persons[a])[both], points_of(persons[b])[both], perm=perm)
-                if np.median(d) < same_person_m:
-                    persons[a] = persons[a] + persons[b]
-                    del persons[b]
-                    merged = True
-                    break
-            if merged:
-                break
+    info: list
+    keep: list
+    outside: list
+    volume_views: int
 
-    def per_frame_source(p) -> np.ndarray:
-        """(T,) track per frame: where pieces overlap, the one with more views."""
-        src = np.full(T, -1)
-        best = np.zeros(T)
-        for h, f in p:
-            v = _views(assoc, h, f)
-            better = v > best[f]
-            src[f[better]], best[f[better]] = h, v[better]
-        return src
 
-    srcs = [per_frame_source(p) for p in persons]
-    # link end → start
-    max_gap = max(1, int(round(max_gap_s * fps)))
-    max_overlap = 5
-    order = []
-    for a, sa in enumerate(srcs):
-        fa = np.flatnonzero(sa >= 0)
-        pa = points_of(persons[a])
-        for b, sb in enumerate(srcs):
-            if a == b:
-                continue
-            fb = np.flatnonzero(sb >= 0)
-            # b starts after a starts and ends after a ends, overlapping a's end by ≤ max_overlap frames
-            if not (fb[0] > fa[0] and fb[-1] > fa[-1] and fb[0] > fa[-1] - max_overlap):
-                continue
-            pb = points_of(persons[b])
-            options = []                       # (frame of a, frame of b): just before b starts, just after a ends
-            before = fa[fa < fb[0]]
-            if len(before):
-                options.append((int(before[-1]), int(fb[0])))
-            after = fb[fb > fa[-1]]
-            if len(after):
-                options.append((int(fa[-1]), int(after[0])))
-            for ta, tb in options:
-                g = tb - ta
-                if g > max_gap:
-                    continue
-                d = float(_move(pb[tb], pa[ta], perm=perm))
-                if d <= max_speed * g / fps + jump_margin:
-                    order.append((d, a, b))
-                    break
-    nxt, prv = {}, {}
-    for d, a, b in sorted(order):
-        if a in nxt or b in prv:
-            continue
-        # no cycles possible: links go forward in time
-        nxt[a], prv[b] = b, a
-    chains = []
-    for a in range(len(srcs)):
-        if a in prv:
-            continue
-        chain, x = [a], a
-        while x in nxt:
-            x = nxt[x]
-            chain.append(x)
-        chains.append(chain)
-    sources = []
-    for chain in chains:
-        s = np.full(T, -1)
-        for a in chain:
-            s = np.where(srcs[a] >= 0, srcs[a], s)
-        sources.append(s)
-    sources = np.array(sources).reshape(-1, T)
-    cand = select_people(assoc, sources) if len(sources) else None
-
-    # 3. capture volume and views
+def _capture_volume(cand, sources: np.ndarray, views: _Views, volume_views, min_frames) -> _Candidates:
+    """Stage 3: a candidate (person n of ``cand``, present where ``sources`` (N, T) ≥ 0) is a
+    participant when its centre projects inside ≥ ``volume_views`` images in at least half of its
+    frames and it is seen by ≥ 2 cameras in ≥ min(``min_frames``, T) frames."""
+    C, T = views.kp.shape[:2]
     vv = min(3, C) if volume_views is None else int(volume_views)
     info_people, keep, outside = [], [], []
     for h in range(len(sources)):
         pres = np.flatnonzero(sources[h] >= 0)
-        views = (cand.index[:, pres, h] >= 0).sum(0)
-        c = _centres(cand.points[:, h])
+        views_h = (cand.index[:, pres, h] >= 0).sum(0)
+        c = track_centres(cand.points[:, h])
         inside = np.zeros(len(pres), dtype=int)
-        for i, k in enumerate(intr):
+        for i, k in enumerate(views.intr):
             good = np.isfinite(c[pres]).all(-1)
-            pj = project(k, w_T_c[i], np.where(good[:, None], c[pres], 0.0))
+            pj = project(k, views.w_T_c[i], np.where(good[:, None], c[pres], 0.0))
             u, v = pj.uv[:, 0], pj.uv[:, 1]
             inside += (good & pj.valid & (u >= 0) & (v >= 0) & (u <= k.width - 1) & (v <= k.height - 1)).astype(int)
         in_volume = float(np.mean(inside >= vv)) if len(pres) else 0.0
-        multi = int((views >= 2).sum())
-        cams_seen = [names[i] for i in range(C) if (cand.index[i, pres, h] >= 0).any()]
-        rec = {"frames": [int(f) for f in pres], "views_median": float(np.median(views)) if len(pres) else 0.0,
+        multi = int((views_h >= 2).sum())
+        cams_seen = [views.names[i] for i in range(C) if (cand.index[i, pres, h] >= 0).any()]
+        rec = {"frames": [int(f) for f in pres], "views_median": float(np.median(views_h)) if len(pres) else 0.0,
                "frames_two_views": multi, "in_volume_fraction": in_volume, "cameras": cams_seen,
                "centre_m": np.nanmedian(c[pres], axis=0).tolist() if len(pres) else [np.nan] * 3}
         info_people.append(rec)
@@ -368,10 +246,15 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
             keep.append(h)
         elif multi >= 1:
             outside.append(h)
-    warnings = []
-    # 5. ids: by first appearance; at most max_people
-    keep.sort(key=lambda h: -len(info_people[h]["frames"]))
-    over = []
+    return _Candidates(info_people, keep, outside, vv)
+
+
+def _choose_ids(cands: _Candidates, max_people) -> tuple[list, list, list]:
+    """Stage 6: (participants in id order (by first appearance, ties: more frames first), those
+    over ``max_people`` (the least observed), one warning per person over)."""
+    info_people = cands.info
+    keep = sorted(cands.keep, key=lambda h: -len(info_people[h]["frames"]))
+    over, warnings = [], []
     if max_people is not None and len(keep) > max_people:
         over = keep[max_people:]
         keep = keep[:max_people]
@@ -380,72 +263,154 @@ def find_people(detections, cameras, *, layout: str | None = None, boxes=None, f
             warnings.append(f"more people than max_people={max_people}: a person seen by {', '.join(r['cameras'])} "
                             f"in frames {_ranges(r['frames'])} is not reconstructed (raise --max-people to keep it)")
     keep.sort(key=lambda h: (info_people[h]["frames"][0], -len(info_people[h]["frames"])))
-    ids = tuple(f"p{i}" for i in range(len(keep)))
-    if keep:
-        people = select_people(cand, _identity_sources(sources, keep))
-    else:
-        people = None
-    # 4–5. each view's detections assigned jointly, sides put right, outlier keypoints dropped
-    used = np.zeros((C, T, P), bool)
-    if people is not None and people.n_people:
-        tau = 0.5 * threshold_px if assign_px is None else assign_px
-        filled = flipped = 0
+    return keep, over, warnings
 
-        def unmirror(people):
-            if perm is None:
-                return people, 0
-            return _fix_mirrored(people, perm, intr, w_T_c, 0.5 * threshold_px, min_confidence, min_keypoints)
 
-        for _ in range(2):  # sides, then points from the kept views, then views from the points
-            people, n = unmirror(people)
-            flipped += n
-            people = _retriangulate(people, intr, w_T_c, 0.5 * threshold_px, min_confidence)
-            people, n = _assign_views(people, kp, seen, real, intr, w_T_c, tau, near_frames, min_keypoints, ambiguity,
-                                      perm)
-            filled += n
-        people, n = unmirror(people)
+@dataclass
+class _Assigned:
+    """Stages 4–5: the participants' association (H people, or None without any) after the joint
+    view assignment, side fixes and outlier removal; ``used`` (C, T, P) bool: detections a
+    participant takes (whole or some keypoints); ``near`` (C, T, P) bool: detections nobody took
+    that overlap a participant's projected box; counts of views reassigned, views mirrored and
+    keypoints dropped."""
+
+    people: object
+    used: np.ndarray
+    near: np.ndarray
+    filled: int = 0
+    flipped: int = 0
+    dropped: int = 0
+
+
+def _unmirror(people, perm, views: _Views, tau, min_confidence, min_keypoints):
+    """(association, views flipped) by :func:`_fix_mirrored`; unchanged without a layout."""
+    if perm is None:
+        return people, 0
+    return _fix_mirrored(people, perm, views.intr, views.w_T_c, tau, min_confidence, min_keypoints)
+
+
+def _refine_views(people, views: _Views, perm, *, threshold_px, assign_px, min_confidence, min_keypoints,
+                  near_frames, ambiguity, drop_outliers):
+    """Stages 4–5 on the participants: twice (sides put right, points from the kept views, views
+    from the points), then sides once more and the points with outlier keypoints dropped.
+    Returns (association, views reassigned, views mirrored, keypoints dropped)."""
+    tau = 0.5 * threshold_px if assign_px is None else assign_px
+    half = 0.5 * threshold_px
+    filled = flipped = 0
+    for _ in range(2):  # sides, then points from the kept views, then views from the points
+        people, n = _unmirror(people, perm, views, half, min_confidence, min_keypoints)
         flipped += n
-        people, dropped = _retriangulate(people, intr, w_T_c, 0.5 * threshold_px, min_confidence, True) \
-            if drop_outliers else (_retriangulate(people, intr, w_T_c, 0.5 * threshold_px, min_confidence), 0)
-        for c in range(C):
-            for h in range(people.n_people):
-                for t in np.flatnonzero(people.keypoint_index[c, :, h].max(-1) >= 0):
-                    used[c, t, np.unique(people.keypoint_index[c, t, h][people.keypoint_index[c, t, h] >= 0])] = True
-                ts = np.flatnonzero(people.index[c, :, h] >= 0)
-                used[c, ts, people.index[c, ts, h]] = True
-        # near a participant but nobody's (ambiguous): not a bystander either
-        near = _near_participants(people, boxes, real & ~used, intr, w_T_c)
-    else:
-        filled = flipped = dropped = 0
-        near = np.zeros((C, T, P), bool)
-    # 7. bystanders: what nobody took and no participant is near
-    bystander = real & ~used & ~near
+        people = _retriangulate(people, views.intr, views.w_T_c, half, min_confidence)
+        people, n = _assign_views(people, views.kp, views.seen, views.real, views.intr, views.w_T_c, tau, near_frames,
+                                  min_keypoints, ambiguity, perm)
+        filled += n
+    people, n = _unmirror(people, perm, views, half, min_confidence, min_keypoints)
+    flipped += n
+    people, dropped = _retriangulate(people, views.intr, views.w_T_c, half, min_confidence, True) \
+        if drop_outliers else (_retriangulate(people, views.intr, views.w_T_c, half, min_confidence), 0)
+    return people, filled, flipped, dropped
+
+
+def _taken_detections(people, shape) -> np.ndarray:
+    """(C, T, P) bool: the detections the participants take, whole or some of their keypoints."""
+    C = shape[0]
+    used = np.zeros(shape, bool)
+    for c in range(C):
+        for h in range(people.n_people):
+            for t in np.flatnonzero(people.keypoint_index[c, :, h].max(-1) >= 0):
+                used[c, t, np.unique(people.keypoint_index[c, t, h][people.keypoint_index[c, t, h] >= 0])] = True
+            ts = np.flatnonzero(people.index[c, :, h] >= 0)
+            used[c, ts, people.index[c, ts, h]] = True
+    return used
+
+
+def _assign_participants(people, views: _Views, perm, **options) -> _Assigned:
+    """Stages 4–5 (``options``: :func:`_refine_views`'s), and which detections are then taken or
+    near a participant (ambiguous: nobody's, and no bystander either)."""
+    shape = views.real.shape
+    if people is None or not people.n_people:
+        return _Assigned(people, np.zeros(shape, bool), np.zeros(shape, bool))
+    people, filled, flipped, dropped = _refine_views(people, views, perm, **options)
+    used = _taken_detections(people, shape)
+    # near a participant but nobody's (ambiguous): not a bystander either
+    near = _near_participants(people, views.boxes, views.real & ~used, views.intr, views.w_T_c)
+    return _Assigned(people, used, near, filled, flipped, dropped)
+
+
+def _bystanders(views: _Views, assigned: _Assigned, cand, cands: _Candidates, over, max_people):
+    """Stage 7: (bystander tracks, the bystander detections (C, T, P) bool): what nobody took and
+    no participant is near; a multi-view candidate's detections say why (``cand``: the candidates'
+    association; ``over``: candidates over ``max_people``)."""
+    C = views.real.shape[0]
+    bystander = views.real & ~assigned.used & ~assigned.near
     reason = {}
-    for h in outside + over:
+    for h in cands.outside + over:
         for c in range(C):
             for t in np.flatnonzero(cand.index[c, :, h] >= 0):
                 j = cand.index[c, t, h]
                 if bystander[c, t, j]:
-                    reason[(c, t, j)] = ((info_people[h]["status"] if h in outside else
-                                          f"over max_people={max_people}"), info_people[h]["cameras"])
-    bystanders = _bystander_tracks(bystander, boxes, names, reason)
-    # warnings: frames with nobody, cameras that never see a participant
-    H = len(ids)
-    if H == 0:
+                    reason[(c, t, j)] = ((cands.info[h]["status"] if h in cands.outside else
+                                          f"over max_people={max_people}"), cands.info[h]["cameras"])
+    return _bystander_tracks(bystander, views.boxes, views.names, reason), bystander
+
+
+def _coverage_warnings(people, n_people: int, views: _Views) -> list:
+    """Warnings: nobody at all, frames with no participant, cameras that never see one."""
+    warnings = []
+    if n_people == 0:
         warnings.append("nobody is seen consistently by two or more cameras: no participant to reconstruct")
-    else:
-        nobody = np.flatnonzero(~(people.index >= 0).any(axis=(0, 2)))
-        if len(nobody):
-            warnings.append(f"frames with no participant in any camera: {_ranges(nobody)}")
-        for c in range(C):
-            if not (people.index[c] >= 0).any():
-                warnings.append(f"camera {names[c]!r} never sees a participant"
-                                + (" (no detection at all)" if not real[c].any() else ""))
-    info = {"tracks": assoc.n_people, "ambiguous_detections": int(near.sum()), "tracklets": len(pieces), "links": len(nxt), "views_reassigned": int(filled), "views_mirrored": int(flipped),
-            "outlier_keypoints_dropped": int(dropped),
-            "candidates": info_people, "kept": [int(h) for h in keep], "outside_volume": [int(h) for h in outside],
-            "volume_views": vv}
-    return People(people, ids, bystanders, bystander, warnings, info)
+        return warnings
+    nobody = np.flatnonzero(~(people.index >= 0).any(axis=(0, 2)))
+    if len(nobody):
+        warnings.append(f"frames with no participant in any camera: {_ranges(nobody)}")
+    for c in range(len(views.names)):
+        if not (people.index[c] >= 0).any():
+            warnings.append(f"camera {views.names[c]!r} never sees a participant"
+                            + (" (no detection at all)" if not views.real[c].any() else ""))
+    return warnings
+
+
+def find_people(detections, cameras, *, layout: str | None = None, boxes=None, fps: float | None = None, max_people: int | None = None,
+                min_confidence: float = 0.3, threshold_px: float = 60.0, min_keypoints: int = 5,
+                max_speed: float = 3.0, jump_margin: float = 0.25, same_person_m: float = 0.3,
+                max_gap_s: float = 1.0, min_frames: int = 5, volume_views: int | None = None,
+                assign_px: float | None = None, ambiguity: float = 0.7, near_frames: int = 3,
+                drop_outliers: bool = True, association_options: dict | None = None) -> People:
+    """The participants and the bystanders of ``detections`` (module docstring).
+
+    ``detections``: an ``OpenPoseDetections`` (or (C, T, P, K, 3) keypoints) in calibrated
+    pixels; ``cameras``: C ``CameraInfo`` with static poses (their first pose source), in the
+    detections' order. ``layout``: the keypoints' layout (default the detections'; needed to put
+    left/right swaps right). ``boxes`` (C, T, P, 4) or None (the keypoints' boxes). ``fps``: frame
+    rate (default 30). ``min_frames``: frames with ≥ 2 views a participant needs (at most T). ``min_confidence``,
+    ``threshold_px``, ``min_keypoints``: as :func:`~trophies_graph.init.association.associate`
+    (``association_options`` adds others). Speeds in m/s, distances in m, times in s.
+    """
+    views = _read_views(detections, cameras, layout, boxes, fps, max_people, min_confidence, min_keypoints)
+    # 1. multi-view tracks; 2. cut at switches, duplicates merged, relinked over gaps
+    assoc = _multi_view_tracks(views, min_confidence, threshold_px, min_keypoints, association_options)
+    perm = mirror_permutation(views.layout) if views.layout is not None else None
+    links = link_tracklets(assoc, fps=views.fps, max_speed=max_speed, jump_margin=jump_margin,
+                           same_person_m=same_person_m, max_gap_s=max_gap_s, perm=perm)
+    cand = select_people(assoc, links.sources) if len(links.sources) else None
+    # 3. capture volume; 6. ids (at most max_people)
+    cands = _capture_volume(cand, links.sources, views, volume_views, min_frames)
+    keep, over, warnings = _choose_ids(cands, max_people)
+    ids = tuple(f"p{i}" for i in range(len(keep)))
+    people = select_people(cand, _identity_sources(links.sources, keep)) if keep else None
+    # 4.–5. each view's detections assigned jointly, sides put right, outlier keypoints dropped
+    assigned = _assign_participants(people, views, perm, threshold_px=threshold_px, assign_px=assign_px,
+                                    min_confidence=min_confidence, min_keypoints=min_keypoints,
+                                    near_frames=near_frames, ambiguity=ambiguity, drop_outliers=drop_outliers)
+    # 7. bystanders: what nobody took and no participant is near
+    bystanders, bystander = _bystanders(views, assigned, cand, cands, over, max_people)
+    warnings += _coverage_warnings(assigned.people, len(ids), views)
+    info = {"tracks": assoc.n_people, "ambiguous_detections": int(assigned.near.sum()),
+            "tracklets": links.n_tracklets, "links": links.n_links, "views_reassigned": int(assigned.filled),
+            "views_mirrored": int(assigned.flipped), "outlier_keypoints_dropped": int(assigned.dropped),
+            "candidates": cands.info, "kept": [int(h) for h in keep], "outside_volume": [int(h) for h in cands.outside],
+            "volume_views": cands.volume_views}
+    return People(assigned.people, ids, bystanders, bystander, warnings, info)
 
 
 def people_session(raw, *, min_confidence: float = 0.0, **options):
