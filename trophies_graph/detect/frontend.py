@@ -217,6 +217,209 @@ def _box_to_calibrated(boxes: np.ndarray, A: np.ndarray, image_size) -> np.ndarr
     return out
 
 
+@dataclass
+class _Take:
+    """The videos of one :func:`run_detectors` call and where their pixels go.
+
+    - ``videos`` (C,) paths, ``names`` (C,) camera names, ``synced``: the opened videos;
+      ``frames`` (T,) video frame indices to read; ``fit``; ``mask_stride`` (px per mask cell).
+    - ``calibration``: the matched :class:`~trophies_graph.io.calibration.Calibration` or None.
+    - ``image_maps`` (C, 2, 3): video pixels → calibrated image pixels (identity without a
+      calibration); ``image_sizes`` (C,) calibrated image (w, h) px (the video's without one).
+    """
+
+    videos: list[str]
+    names: tuple[str, ...]
+    synced: SyncedVideos
+    frames: np.ndarray
+    fit: str
+    mask_stride: int
+    calibration: Calibration | None
+    image_maps: np.ndarray
+    image_sizes: list
+
+    @property
+    def n_cameras(self) -> int:
+        return len(self.videos)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frames)
+
+
+@dataclass
+class _Findings:
+    """What the detectors found so far, filled frame by frame (:func:`_detect_frames`).
+
+    - ``found[c]``: one entry per frame read: (uv (P, K, 2) calibrated image px, NaN = missing;
+      conf (P, K), 0 where missing; boxes (P, 4) [u_min, v_min, u_max, v_max] calibrated px).
+    - ``grids[c]``: frame index t → (h, w) uint8 label grid of ``mask_stride`` px cells.
+    - ``failures``: camera index → {"camera", "frame" (video frame index), "error"}.
+    - ``detect_ms`` (T, C), ``decode_ms`` (T,): detector and decoding times (ms).
+    - ``layout``, ``name``, ``settings``: the detectors' (None, "detector", {} until they run).
+    - ``done``: number of frames every camera has been through.
+    """
+
+    found: list
+    grids: list
+    failures: dict
+    detect_ms: np.ndarray
+    decode_ms: np.ndarray
+    layout: str | None = None
+    name: str = "detector"
+    settings: dict = dataclasses.field(default_factory=dict)
+    done: int = 0
+
+    @classmethod
+    def empty(cls, n_cameras: int, n_frames: int) -> _Findings:
+        return cls([[] for _ in range(n_cameras)], [{} for _ in range(n_cameras)], {},
+                   np.zeros((n_frames, n_cameras)), np.zeros(n_frames))
+
+
+def _checked_arguments(videos: Sequence, camera_names, fit: str, mask_stride) -> tuple[list[str], tuple[str, ...], int]:
+    """(video paths (C,), camera names (C,), mask stride px) of :func:`run_detectors`'s
+    arguments; :class:`InputError` for an unknown ``fit``, a stride that is not a positive
+    integer, or camera names that are not one distinct name per video."""
+    if fit not in FITS:
+        raise InputError(f"fit: one of {', '.join(FITS)}, got {fit!r}")
+    stride = int(mask_stride)
+    if stride != mask_stride or stride < 1:
+        raise InputError(f"mask_stride: a positive integer (pixels per mask cell), got {mask_stride!r}")
+    videos = [str(v) for v in videos]
+    names = tuple(camera_names) if camera_names is not None else tuple(Path(v).stem for v in videos)
+    if len(names) != len(videos) or len(set(names)) != len(names):
+        raise InputError(f"camera names {list(names)}: need one distinct name per video ({len(videos)}); "
+                         "pass camera_names (--names)")
+    return videos, names, stride
+
+
+def _open_take(videos: list[str], names: tuple[str, ...], calibration, frames, fit: str, stride: int) -> _Take:
+    """Open the videos, select the frames and pair them with the calibration's cameras (if
+    any): the video pixels → calibrated image pixels map of each camera (:func:`.video.image_map`)."""
+    sv = open_videos(videos, frames)
+    idx = frame_selection(frames, sv.n_frames)
+    calib = None
+    if calibration is not None:
+        calib = calibration if isinstance(calibration, Calibration) else read_calibration(calibration)
+        calib = match_cameras(calib, names, "videos")
+        maps = np.stack([image_map(v, calib, n, fit, f) for v, n, f in zip(sv.infos, names, sv.first_frames)])
+        sizes = [(k.width, k.height) for k in calib.intrinsics]
+    else:
+        maps = np.repeat(np.array([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]]), len(videos), axis=0)
+        sizes = [(v.width, v.height) for v in sv.infos]
+    return _Take(videos, names, sv, idx, fit, stride, calib, maps, sizes)
+
+
+def _start_detectors(make: Callable[[], Detector], detector, n_cameras: int, dets: list, findings: _Findings) -> None:
+    """Make one detector per camera into ``dets`` (appended one by one, so that the caller can
+    close those made before an error), check the protocol and that they share one keypoint
+    layout; record layout, name and settings in ``findings``."""
+    for _ in range(n_cameras):
+        dets.append(make())
+    for d in dets:
+        if not isinstance(d, Detector):
+            raise InputError(f"detector {detector_name(d)}: does not follow the Detector protocol "
+                             "(needs layout, detect(frame_bgr) and close())")
+    layout = dets[0].layout
+    findings.layout = layout
+    check_name(layout, f"keypoint layout of detector {detector_name(dets[0])}", tuple(LAYOUTS))
+    if any(d.layout != layout for d in dets):
+        raise InputError(f"detectors disagree on the layout: {[d.layout for d in dets]}")
+    findings.name = detector_name(dets[0])
+    findings.settings = dict(getattr(dets[0], "settings", {}) or {})
+
+
+def _detect_camera(d: Detector, img: np.ndarray, c: int, t: int, frame_no: int, take: _Take,
+                   findings: _Findings, progress: bool) -> None:
+    """Camera c's detections in its frame t (``img`` BGR, video pixels), mapped to calibrated
+    image pixels and appended to ``findings`` (its mask as a label grid); a detector that
+    raises is recorded in ``findings.failures`` and the camera gets no detections from then on."""
+    name = findings.name
+    t1 = time.perf_counter()
+    try:
+        out = d.detect(img)
+    except Exception as exc:  # this camera's detector broke: keep the others going
+        findings.failures[c] = {"camera": take.names[c], "frame": int(frame_no),
+                                "error": f"{type(exc).__name__}: {exc}"}
+        findings.found[c].append(_no_detections(findings.layout))
+        if progress:
+            print(f"detect: camera {take.names[c]!r}: detector {name} failed on video frame {frame_no} "
+                  f"({type(exc).__name__}: {exc}); this camera stops, the others go on",
+                  file=sys.stderr)
+        return
+    findings.detect_ms[t, c] = 1e3 * (time.perf_counter() - t1)
+    where = f"detector {name} on {take.videos[c]} frame {frame_no}"
+    fd = check_detections(out, findings.layout, img.shape[:2], where)
+    maps, sizes = take.image_maps, take.image_sizes
+    uv_c = _to_calibrated(fd.uv, maps[c], img.shape[1::-1], sizes[c])
+    findings.found[c].append((uv_c, np.where(np.isnan(uv_c[..., 0]), 0.0, fd.conf),
+                              _box_to_calibrated(fd.boxes, maps[c], sizes[c])))
+    if fd.mask is not None:
+        findings.grids[c][t] = downsample_labels(fd.mask, take.mask_stride)
+
+
+def _no_detections(layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An empty ``found`` entry: uv (0, K, 2), conf (0, K), boxes (0, 4)."""
+    K = len(LAYOUTS[layout])
+    return np.zeros((0, K, 2)), np.zeros((0, K)), np.zeros((0, 4))
+
+
+def _detect_frames(dets: list, reader, take: _Take, findings: _Findings, progress: bool) -> None:
+    """Read the T selected frames from ``reader`` (:meth:`.video.SyncedVideos.read`) and run
+    every camera's detector on each (a failed camera gets empty entries), timing decoding and
+    detection; ``findings.done`` counts the frames finished. ``progress``: a tqdm bar on stderr."""
+    from tqdm import tqdm
+
+    C, T = take.n_cameras, take.n_frames
+    bar = tqdm(total=T, desc=f"detect ({findings.name}, {C} cameras)", unit="frame", disable=not progress,
+               file=sys.stderr, dynamic_ncols=True)
+    with bar:
+        for t in range(T):
+            t0 = time.perf_counter()
+            frame_no, imgs = next(reader)
+            findings.decode_ms[t] = 1e3 * (time.perf_counter() - t0)
+            for c, (d, img) in enumerate(zip(dets, imgs)):
+                if c in findings.failures:
+                    findings.found[c].append(_no_detections(findings.layout))
+                    continue
+                _detect_camera(d, img, c, t, frame_no, take, findings, progress)
+            findings.done = t + 1
+            bar.set_postfix_str(f"{findings.detect_ms[:t + 1].mean():.0f} ms/frame/camera", refresh=False)
+            bar.update(1)
+
+
+def _collect(take: _Take, findings: _Findings, n_frames: int) -> RawDetections:
+    """:class:`RawDetections` of the first ``n_frames`` frames of ``findings``: the detections
+    padded to P = the most per camera and frame (at least 1), keypoints (C, n, P, K, 3)
+    [u, v, c] and boxes (C, n, P, 4) in calibrated image pixels, NaN where none."""
+    C, names, idx, maps = take.n_cameras, take.names, take.frames, take.image_maps
+    found, calib = findings.found, take.calibration
+    K = len(LAYOUTS[findings.layout])
+    n_people = np.zeros((C, n_frames), dtype=np.int64)
+    for c in range(C):
+        for t, (uv, _, _) in enumerate(found[c][:n_frames]):
+            n_people[c, t] = len(uv)
+    P = max(int(n_people.max()) if n_people.size else 0, 1)
+    kp = np.full((C, n_frames, P, K, 3), np.nan)
+    bx = np.full((C, n_frames, P, 4), np.nan)
+    for c in range(C):
+        for t, (uv, conf, box) in enumerate(found[c][:n_frames]):
+            kp[c, t, :len(uv), :, :2] = uv
+            kp[c, t, :len(uv), :, 2] = np.where(np.isnan(uv[..., 0]), np.nan, conf)
+            bx[c, t, :len(uv)] = box
+    files = tuple(tuple(f"{v} frame {int(f)}" for f in idx[:n_frames]) for v in take.videos)
+    od = OpenPoseDetections(names, findings.layout, kp, n_people, files, idx[:n_frames].copy())
+    cameras = calib.camera_infos() if calib is not None else _nominal_cameras(take.synced, names)
+    stride = take.mask_stride
+    return RawDetections(names, tuple(take.videos), idx[:n_frames].copy(), take.synced.fps, take.fit, maps, cameras,
+                         None if calib is None else str(calib.source), od, bx,
+                         tuple({t: g for t, g in findings.grids[c].items() if t < n_frames} for c in range(C)),
+                         np.stack([_compose(maps[c], resize_affine(stride)) for c in range(C)]), stride,
+                         findings.detect_ms[:n_frames], findings.decode_ms[:n_frames],
+                         tuple(findings.failures[c] for c in sorted(findings.failures)), findings.name,
+                         findings.settings)
+
+
 def run_detectors(videos: Sequence, detector="mediapipe", calibration=None, *, camera_names: Sequence[str] | None = None,
                   frames=None, fit: str = "exact", mask_stride: int = 8, progress: bool = True,
                   detector_options: dict | None = None, save_to=None) -> RawDetections:
@@ -229,129 +432,29 @@ def run_detectors(videos: Sequence, detector="mediapipe", calibration=None, *, c
     soon as they are complete — also when reading stops early on an error, with the frames read
     so far — before anything else can fail.
     """
-    from tqdm import tqdm
-
-    if fit not in FITS:
-        raise InputError(f"fit: one of {', '.join(FITS)}, got {fit!r}")
-    stride = int(mask_stride)
-    if stride != mask_stride or stride < 1:
-        raise InputError(f"mask_stride: a positive integer (pixels per mask cell), got {mask_stride!r}")
-    videos = [str(v) for v in videos]
-    names = tuple(camera_names) if camera_names is not None else tuple(Path(v).stem for v in videos)
-    if len(names) != len(videos) or len(set(names)) != len(names):
-        raise InputError(f"camera names {list(names)}: need one distinct name per video ({len(videos)}); "
-                         "pass camera_names (--names)")
+    videos, names, stride = _checked_arguments(videos, camera_names, fit, mask_stride)
     make = detector_factory(detector, **(detector_options or {}))
-    sv = open_videos(videos, frames)
-    idx = frame_selection(frames, sv.n_frames)
-    C, T = len(videos), len(idx)
-
-    calib = None
-    if calibration is not None:
-        calib = calibration if isinstance(calibration, Calibration) else read_calibration(calibration)
-        calib = match_cameras(calib, names, "videos")
-        maps = np.stack([image_map(v, calib, n, fit, f) for v, n, f in zip(sv.infos, names, sv.first_frames)])
-        sizes = [(k.width, k.height) for k in calib.intrinsics]
-    else:
-        maps = np.repeat(np.array([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]]), C, axis=0)
-        sizes = [(v.width, v.height) for v in sv.infos]
-
-    dets, reader = [], None
-    found: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [[] for _ in range(C)]
-    grids: list[dict[int, np.ndarray]] = [{} for _ in range(C)]
-    failures: dict[int, dict] = {}
-    detect_ms, decode_ms = np.zeros((T, C)), np.zeros(T)
-    layout, name, settings, done = None, "detector", {}, 0
-
-    def collect(n_frames: int) -> RawDetections:
-        K = len(LAYOUTS[layout])
-        n_people = np.zeros((C, n_frames), dtype=np.int64)
-        for c in range(C):
-            for t, (uv, _, _) in enumerate(found[c][:n_frames]):
-                n_people[c, t] = len(uv)
-        P = max(int(n_people.max()) if n_people.size else 0, 1)
-        kp = np.full((C, n_frames, P, K, 3), np.nan)
-        bx = np.full((C, n_frames, P, 4), np.nan)
-        for c in range(C):
-            for t, (uv, conf, box) in enumerate(found[c][:n_frames]):
-                kp[c, t, :len(uv), :, :2] = uv
-                kp[c, t, :len(uv), :, 2] = np.where(np.isnan(uv[..., 0]), np.nan, conf)
-                bx[c, t, :len(uv)] = box
-        files = tuple(tuple(f"{v} frame {int(f)}" for f in idx[:n_frames]) for v in videos)
-        od = OpenPoseDetections(names, layout, kp, n_people, files, idx[:n_frames].copy())
-        cameras = calib.camera_infos() if calib is not None else _nominal_cameras(sv, names)
-        return RawDetections(names, tuple(videos), idx[:n_frames].copy(), sv.fps, fit, maps, cameras,
-                             None if calib is None else str(calib.source), od, bx,
-                             tuple({t: g for t, g in grids[c].items() if t < n_frames} for c in range(C)),
-                             np.stack([_compose(maps[c], resize_affine(stride)) for c in range(C)]), stride,
-                             detect_ms[:n_frames], decode_ms[:n_frames],
-                             tuple(failures[c] for c in sorted(failures)), name, settings)
-
-    complete = False
+    take = _open_take(videos, names, calibration, frames, fit, stride)
+    findings = _Findings.empty(take.n_cameras, take.n_frames)
+    dets, reader, complete = [], None, False
     try:
-        for _ in range(C):
-            dets.append(make())
-        for d in dets:
-            if not isinstance(d, Detector):
-                raise InputError(f"detector {detector_name(d)}: does not follow the Detector protocol "
-                                 "(needs layout, detect(frame_bgr) and close())")
-        layout = dets[0].layout
-        check_name(layout, f"keypoint layout of detector {detector_name(dets[0])}", tuple(LAYOUTS))
-        if any(d.layout != layout for d in dets):
-            raise InputError(f"detectors disagree on the layout: {[d.layout for d in dets]}")
-        name = detector_name(dets[0])
-        settings = dict(getattr(dets[0], "settings", {}) or {})
-        K = len(LAYOUTS[layout])
-        none = (np.zeros((0, K, 2)), np.zeros((0, K)), np.zeros((0, 4)))
-        reader = sv.read(idx)
-        bar = tqdm(total=T, desc=f"detect ({name}, {C} cameras)", unit="frame", disable=not progress,
-                   file=sys.stderr, dynamic_ncols=True)
-        with bar:
-            for t in range(T):
-                t0 = time.perf_counter()
-                frame_no, imgs = next(reader)
-                decode_ms[t] = 1e3 * (time.perf_counter() - t0)
-                for c, (d, img) in enumerate(zip(dets, imgs)):
-                    if c in failures:
-                        found[c].append(none)
-                        continue
-                    t1 = time.perf_counter()
-                    try:
-                        out = d.detect(img)
-                    except Exception as exc:  # this camera's detector broke: keep the others going
-                        failures[c] = {"camera": names[c], "frame": int(frame_no),
-                                       "error": f"{type(exc).__name__}: {exc}"}
-                        found[c].append(none)
-                        if progress:
-                            print(f"detect: camera {names[c]!r}: detector {name} failed on video frame {frame_no} "
-                                  f"({type(exc).__name__}: {exc}); this camera stops, the others go on",
-                                  file=sys.stderr)
-                        continue
-                    detect_ms[t, c] = 1e3 * (time.perf_counter() - t1)
-                    where = f"detector {name} on {videos[c]} frame {frame_no}"
-                    fd = check_detections(out, layout, img.shape[:2], where)
-                    uv_c = _to_calibrated(fd.uv, maps[c], img.shape[1::-1], sizes[c])
-                    found[c].append((uv_c, np.where(np.isnan(uv_c[..., 0]), 0.0, fd.conf),
-                                     _box_to_calibrated(fd.boxes, maps[c], sizes[c])))
-                    if fd.mask is not None:
-                        grids[c][t] = downsample_labels(fd.mask, stride)
-                done = t + 1
-                bar.set_postfix_str(f"{detect_ms[:t + 1].mean():.0f} ms/frame/camera", refresh=False)
-                bar.update(1)
+        _start_detectors(make, detector, take.n_cameras, dets, findings)
+        reader = take.synced.read(take.frames)
+        _detect_frames(dets, reader, take, findings, progress)
         complete = True
     finally:
         if reader is not None:
             reader.close()
         for d in dets:
             d.close()
-        if save_to is not None and not complete and done > 0 and layout is not None:
-            collect(done).save(save_to)  # the frames read before the error are not lost
-    raw = collect(T)
+        if save_to is not None and not complete and findings.done > 0 and findings.layout is not None:
+            _collect(take, findings, findings.done).save(save_to)  # the frames read before the error are not lost
+    raw = _collect(take, findings, take.n_frames)
     if save_to is not None:
         raw.save(save_to)
-    if len(failures) == C:
+    if len(findings.failures) == take.n_cameras:
         detail = "; ".join(f"{f['camera']} at video frame {f['frame']}: {f['error']}" for f in raw.failures)
-        raise InputError(f"detector {name} failed on every camera ({detail})"
+        raise InputError(f"detector {findings.name} failed on every camera ({detail})"
                          + (f"; the detections before the failures are in {save_to}" if save_to else ""))
     return raw
 

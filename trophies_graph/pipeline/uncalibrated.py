@@ -26,6 +26,9 @@ calibrated association (:func:`trophies_graph.init.participants.find_people`) th
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 import numpy as np
 
 from trophies_graph.camera import undistort_pixels
@@ -113,80 +116,123 @@ def _matchings(A, B, allowed: set, limit: int):
     return out
 
 
-def associate_uncalibrated(raw, people_options: dict | None = None, *, min_confidence: float = 0.5,
-                           threshold_px: float = 8.0, min_inliers: int = 60, margin: float = 1.1,
-                           min_frames: int = 10, max_correspondences: int = 2000, max_matchings: int = 24,
-                           seed: int = 0):
-    """(Session, None): the people of ``raw`` (:class:`~trophies_graph.detect.frontend.RawDetections`)
-    matched across views without camera poses (module docstring); the session's cameras carry
-    the intrinsics only (no pose source)."""
-    import dataclasses
+@dataclass
+class _Tracks:
+    """The 2D tracks of :func:`tracks_2d`, indexed for matching.
 
-    from trophies_graph.init.participants import select_people  # noqa: F401  (same Association layout)
-    dets = raw.detections
-    kp = dets.keypoints
-    C, T, P, K, _ = kp.shape
-    if C < 2:
-        raise InputError("cameras from people: needs at least 2 cameras")
-    tid = tracks_2d(kp, min_confidence)
-    conf = np.nan_to_num(kp[..., 2], nan=0.0)
-    good = np.isfinite(kp[..., :2]).all(-1) & (conf >= min_confidence)
-    norm = np.full(kp.shape[:-1] + (2,), np.nan)
-    for c, cam in enumerate(raw.cameras):
+    - ``ids``: camera c → its track ids (sorted); ``camera``: track id → its camera.
+    - ``frames``: track id → {frame index t: detection index j of that frame}.
+    """
+
+    ids: dict
+    camera: dict
+    frames: dict
+
+    @classmethod
+    def of(cls, tid: np.ndarray) -> _Tracks:
+        """From the (C, T, P) track ids of :func:`tracks_2d` (−1 = no detection)."""
+        C = len(tid)
+        ids = {c: sorted(set(tid[c][tid[c] >= 0].tolist())) for c in range(C)}
+        cam_of = {t_: c for c in range(C) for t_ in ids[c]}
+        frames_of = {}
+        for c in range(C):
+            for t_ in ids[c]:
+                ts, js = np.nonzero(tid[c] == t_)
+                frames_of[t_] = dict(zip(ts.tolist(), js.tolist()))
+        return cls(ids, cam_of, frames_of)
+
+
+def _normalised_keypoints(keypoints: np.ndarray, cameras, min_confidence: float) -> tuple[np.ndarray, np.ndarray]:
+    """(good (C, T, P, K) bool, normalised coordinates (C, T, P, K, 2), NaN where not good):
+    a keypoint is good when finite and at least ``min_confidence``; its pixels (``keypoints``
+    (C, T, P, K, 3) [u, v, c]) undistorted by its camera's intrinsics to x / z, y / z (OpenCV axes)."""
+    conf = np.nan_to_num(keypoints[..., 2], nan=0.0)
+    good = np.isfinite(keypoints[..., :2]).all(-1) & (conf >= min_confidence)
+    norm = np.full(keypoints.shape[:-1] + (2,), np.nan)
+    for c, cam in enumerate(cameras):
         m = good[c]
         if m.any():
-            und = undistort_pixels(cam.intrinsics, kp[c][..., :2][m])
+            und = undistort_pixels(cam.intrinsics, keypoints[c][..., :2][m])
             norm[c][m] = und.rays[:, :2] / und.rays[:, 2:]
-    rng = np.random.default_rng(seed)
-    ids = {c: sorted(set(tid[c][tid[c] >= 0].tolist())) for c in range(C)}
-    cam_of = {t_: c for c in range(C) for t_ in ids[c]}
-    frames_of = {}
-    for c in range(C):
-        for t_ in ids[c]:
-            ts, js = np.nonzero(tid[c] == t_)
-            frames_of[t_] = dict(zip(ts.tolist(), js.tolist()))
-    def correspondences(i, j, a, b):
-        common = sorted(set(frames_of[a]) & set(frames_of[b]))
-        if len(common) < min_frames:
-            return None
-        xa, xb = [], []
-        for t in common:
-            ja, jb = frames_of[a][t], frames_of[b][t]
-            both = good[i, t, ja] & good[j, t, jb]
-            xa.append(norm[i, t, ja][both])
-            xb.append(norm[j, t, jb][both])
-        xa, xb = np.concatenate(xa), np.concatenate(xb)
-        if len(xa) > max_correspondences:
-            pick = rng.choice(len(xa), max_correspondences, replace=False)
-            xa, xb = xa[pick], xb[pick]
-        return xa, xb
+    return good, norm
 
-    # per camera pair, the matching of tracks that one essential matrix explains best
+
+def _correspondences(i: int, j: int, a: int, b: int, tracks: _Tracks, good: np.ndarray, norm: np.ndarray,
+                     min_frames: int, max_correspondences: int, rng: np.random.Generator):
+    """(xa, xb) (N, 2) normalised coordinates of the keypoints track a (camera i) and track b
+    (camera j) both see well in their common frames, at most ``max_correspondences`` of them
+    (a random subset drawn from ``rng``); None with fewer than ``min_frames`` common frames."""
+    fa, fb = tracks.frames[a], tracks.frames[b]
+    common = sorted(set(fa) & set(fb))
+    if len(common) < min_frames:
+        return None
+    xa, xb = [], []
+    for t in common:
+        ja, jb = fa[t], fb[t]
+        both = good[i, t, ja] & good[j, t, jb]
+        xa.append(norm[i, t, ja][both])
+        xb.append(norm[j, t, jb][both])
+    xa, xb = np.concatenate(xa), np.concatenate(xb)
+    if len(xa) > max_correspondences:
+        pick = rng.choice(len(xa), max_correspondences, replace=False)
+        xa, xb = xa[pick], xb[pick]
+    return xa, xb
+
+
+def _best_matching(corr: dict, ids_i: list, ids_j: list, threshold: float, margin: float, max_matchings: int):
+    """(matching, inliers per pair): of the one-to-one matchings of two cameras' tracks
+    (:func:`_matchings` over the pairs of ``corr``, (a, b) → (xa, xb)), the one whose pairs'
+    correspondences one essential matrix explains best (``threshold`` in normalised units);
+    where the runner-up scores within ``margin`` only the pairs both share. None without a matching."""
+    scored = []
+    for m in _matchings(ids_i, ids_j, set(corr), max_matchings):
+        xa = np.concatenate([corr[p][0] for p in m])
+        xb = np.concatenate([corr[p][1] for p in m])
+        n, inl = _inliers(xa, xb, threshold)
+        sizes = np.cumsum([0] + [len(corr[p][0]) for p in m])
+        per = [int(inl[sizes[k]:sizes[k + 1]].sum()) for k in range(len(m))]
+        scored.append((n, m, per))
+    if not scored:
+        return None
+    scored.sort(key=lambda x: -x[0])
+    n, m, per = scored[0]
+    if len(scored) > 1 and n < margin * scored[1][0] and set(m) != set(scored[1][1]):
+        # two matchings explain about as much: keep only the pairs both agree on
+        m_keep = [p for p in m if p in set(scored[1][1])]
+        per = [q for p, q in zip(m, per) if p in m_keep]
+        m = m_keep
+    return m, per
+
+
+def _epipolar_matches(tracks: _Tracks, good: np.ndarray, norm: np.ndarray, cameras, *, threshold_px: float,
+                      min_inliers: int, margin: float, min_frames: int, max_correspondences: int,
+                      max_matchings: int, rng: np.random.Generator) -> list[tuple[int, int, int]]:
+    """(inliers, track a, track b) of every track pair matched by :func:`_best_matching` on
+    every camera pair with ≥ ``min_inliers`` inliers of its own, most inliers first.
+    ``threshold_px`` (px) becomes normalised units by the mean focal length (px) of camera i,
+    the pair's first."""
     edges = []
+    C = len(good)
     for i in range(C):
-        f = np.mean([raw.cameras[i].intrinsics.fx, raw.cameras[i].intrinsics.fy])
+        f = np.mean([cameras[i].intrinsics.fx, cameras[i].intrinsics.fy])
         for j in range(i + 1, C):
-            corr = {(a, b): correspondences(i, j, a, b) for a in ids[i] for b in ids[j]}
+            corr = {(a, b): _correspondences(i, j, a, b, tracks, good, norm, min_frames, max_correspondences, rng)
+                    for a in tracks.ids[i] for b in tracks.ids[j]}
             corr = {k: v for k, v in corr.items() if v is not None and len(v[0]) >= min_inliers // 2}
-            scored = []
-            for m in _matchings(ids[i], ids[j], set(corr), max_matchings):
-                xa = np.concatenate([corr[p][0] for p in m])
-                xb = np.concatenate([corr[p][1] for p in m])
-                n, inl = _inliers(xa, xb, threshold_px / f)
-                sizes = np.cumsum([0] + [len(corr[p][0]) for p in m])
-                per = [int(inl[sizes[k]:sizes[k + 1]].sum()) for k in range(len(m))]
-                scored.append((n, m, per))
-            if not scored:
+            best = _best_matching(corr, tracks.ids[i], tracks.ids[j], threshold_px / f, margin, max_matchings)
+            if best is None:
                 continue
-            scored.sort(key=lambda x: -x[0])
-            n, m, per = scored[0]
-            if len(scored) > 1 and n < margin * scored[1][0] and set(m) != set(scored[1][1]):
-                # two matchings explain about as much: keep only the pairs both agree on
-                m_keep = [p for p in m if p in set(scored[1][1])]
-                per = [q for p, q in zip(m, per) if p in m_keep]
-                m = m_keep
+            m, per = best
             edges += [(q, a, b) for (a, b), q in zip(m, per) if q >= min_inliers]
     edges.sort(reverse=True)
+    return edges
+
+
+def _identities(edges: list, tracks: _Tracks) -> list[list[int]]:
+    """Groups of track ids (each sorted), one per person seen by ≥ 2 cameras: the ``edges``
+    joined in order unless a group would hold two tracks of one camera at the same frame;
+    the groups with the most detections first. :class:`InputError` when there is none."""
+    cam_of, frames_of = tracks.camera, tracks.frames
     group = {t_: {t_} for t_ in cam_of}
 
     def clash(ga, gb):
@@ -209,24 +255,54 @@ def associate_uncalibrated(raw, people_options: dict | None = None, *, min_confi
                          "geometry (too few shared keypoints); check that the cameras see the same people at the "
                          "same time, or give a calibration with camera poses")
     groups.sort(key=lambda g: -sum(len(frames_of[x]) for x in g))
+    return groups
+
+
+def _association(keypoints: np.ndarray, groups: list, tracks: _Tracks) -> Association:
+    """The :class:`~trophies_graph.init.association.Association` of the H ``groups``: person h's
+    detection index (C, T, H) (−1 = none) and its keypoints uv (C, T, H, K, 2) px / conf
+    (C, T, H, K) where seen; no 3D points (NaN), no view errors, cost 0 where present."""
+    C, T, _P, K, _ = keypoints.shape
     H = len(groups)
     index = np.full((C, T, H), -1)
     for h, g in enumerate(groups):
         for x in g:
-            for t, jx in frames_of[x].items():
-                index[cam_of[x], t, h] = jx
+            for t, jx in tracks.frames[x].items():
+                index[tracks.camera[x], t, h] = jx
     cc = np.arange(C)[:, None, None]
     tt = np.arange(T)[None, :, None]
-    sel = kp[cc, tt, np.maximum(index, 0)]                                  # (C, T, H, K, 3)
+    sel = keypoints[cc, tt, np.maximum(index, 0)]                                  # (C, T, H, K, 3)
     ok = (index >= 0)[..., None] & np.isfinite(sel[..., :2]).all(-1) & (np.nan_to_num(sel[..., 2]) > 0)
     uv = np.where(ok[..., None], sel[..., :2], np.nan)
     cf = np.where(ok, np.nan_to_num(sel[..., 2]), 0.0)
-    assoc = Association(index=index, keypoint_index=np.where(ok, index[..., None], -1), uv=uv, conf=cf,
-                        points=np.full((T, H, K, 3), np.nan), view_error_px=np.full((C, T, H), np.nan),
-                        cost=np.where((index >= 0).any(0), 0.0, np.nan), present=(index >= 0).any(0),
-                        merged=np.zeros((C, T, H), int))
+    return Association(index=index, keypoint_index=np.where(ok, index[..., None], -1), uv=uv, conf=cf,
+                       points=np.full((T, H, K, 3), np.nan), view_error_px=np.full((C, T, H), np.nan),
+                       cost=np.where((index >= 0).any(0), 0.0, np.nan), present=(index >= 0).any(0),
+                       merged=np.zeros((C, T, H), int))
+
+
+def associate_uncalibrated(raw, people_options: dict | None = None, *, min_confidence: float = 0.5,
+                           threshold_px: float = 8.0, min_inliers: int = 60, margin: float = 1.1,
+                           min_frames: int = 10, max_correspondences: int = 2000, max_matchings: int = 24,
+                           seed: int = 0):
+    """(Session, None): the people of ``raw`` (:class:`~trophies_graph.detect.frontend.RawDetections`)
+    matched across views without camera poses (module docstring); the session's cameras carry
+    the intrinsics only (no pose source)."""
+    dets = raw.detections
+    kp = dets.keypoints
+    C, _T, _P, _K, _ = kp.shape                                          # (C, T, P, K, 3)
+    if C < 2:
+        raise InputError("cameras from people: needs at least 2 cameras")
+    tracks = _Tracks.of(tracks_2d(kp, min_confidence))
+    good, norm = _normalised_keypoints(kp, raw.cameras, min_confidence)
+    edges = _epipolar_matches(tracks, good, norm, raw.cameras, threshold_px=threshold_px, min_inliers=min_inliers,
+                              margin=margin, min_frames=min_frames, max_correspondences=max_correspondences,
+                              max_matchings=max_matchings, rng=np.random.default_rng(seed))
+    groups = _identities(edges, tracks)
+    H = len(groups)
     cameras = tuple(dataclasses.replace(c, poses=()) for c in raw.cameras)
-    session = to_session(dets, cameras, person=assoc, person_id=tuple(f"g{h}" for h in range(H)), fps=raw.fps,
+    session = to_session(dets, cameras, person=_association(kp, groups, tracks),
+                         person_id=tuple(f"g{h}" for h in range(H)), fps=raw.fps,
                          info={"source": raw.detector, "person_policy": "epipolar tracks (no camera poses)",
-                               "epipolar_matches": len(edges), "tracks_2d": len(cam_of)})
+                               "epipolar_matches": len(edges), "tracks_2d": len(tracks.camera)})
     return session, None
