@@ -170,3 +170,19 @@ def test_frozen_cameras_are_the_given_calibration(scene, model):
                                                              refine_cameras=True))
     assert refined.cameras.refined and np.abs(refined.cameras.w_T_c - rig).max() > 1e-4
     assert not initialize(scene.session, model, ProblemConfig(camera_source="rig", refine_cameras=False)).cameras.refined
+
+
+def test_a_person_without_detections_is_named_and_a_take_without_any_is_refused(model):
+    """One person never detected: the others are solved and that one is named (warning and
+    ``info["refused_people"]``); nobody detected: the take is refused, naming each person."""
+    s = synth.generate("static4-2p", seed=0, frames=12).session
+    uv, conf = s.uv.copy(), s.conf.copy()                     # (C,T,H,K,2), (C,T,H,K)
+    uv[:, :, 1], conf[:, :, 1] = np.nan, 0.0
+    one_blank = dataclasses.replace(s, uv=uv, conf=conf)
+    with pytest.warns(UserWarning, match=r"not reconstructed: person 'person1': no usable detection"):
+        est = solve(one_blank, model, SolverConfig(ProblemConfig(), progress=False)).estimate
+    assert [p.person_id for p in est.people] == ["person0"] and set(est.info["refused_people"]) == {"person1"}
+    assert np.isfinite(est.people[0].joints).all()
+    uv[:], conf[:] = np.nan, 0.0
+    with pytest.raises(InputError, match=r"nothing to reconstruct: person 'person0': .*person 'person1'"):
+        solve(dataclasses.replace(s, uv=uv, conf=conf), model, SolverConfig(ProblemConfig(), progress=False))
