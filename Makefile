@@ -24,8 +24,10 @@ demo: $(STAMP)
 	$(VENV)/bin/trophies-graph run $(DEMO_DATA)/cam01.mp4 $(DEMO_DATA)/cam02.mp4 $(DEMO_DATA)/cam03.mp4 \
 		$(DEMO_DATA)/cam04.mp4 --calibration $(DEMO_DATA)/Calib.qca.txt --out out/demo
 
+# one pytest worker per core (2 here); a file's tests stay on one worker (module fixtures built once)
+TEST_WORKERS ?= 2
 test: $(STAMP) browser
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 fuzz: $(STAMP)
 	FUZZ_EXAMPLES=2000 KILL_MOMENTS=20 $(PY) -m pytest -q tests/test_fuzz.py tests/test_interrupted_writes.py

@@ -29,6 +29,8 @@ from hypothesis import strategies as st
 from trophies_graph.errors import TrophiesGraphError
 
 DATA = Path(__file__).parent / "data" / "pose2sim_demo" / "calibration"
+#: a read's CPU seconds (process time: a loaded machine's waits do not count; a read that blocks
+#: is caught by the test's subprocess timeout)
 MAX_SECONDS = 1.0
 MAX_GROWTH_MB = 500.0
 
@@ -275,16 +277,16 @@ def run(name: str, examples: int, seed: int = 0) -> dict:
         def check(kind, salt):
             rng = random.Random(seed * 7919 + salt)
             read_it = corrupt_and_read(kind, rng, work)
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             try:
                 read_it()
                 stats["ok"] += 1
             except TrophiesGraphError:
                 stats["refused"] += 1
-            dt = time.perf_counter() - t0
+            dt = time.process_time() - t0
             stats["examples"] += 1
             stats["max_seconds"] = max(stats["max_seconds"], dt)
-            assert dt < MAX_SECONDS, f"{name}: a {kind} corruption took {dt:.2f} s to read"
+            assert dt < MAX_SECONDS, f"{name}: a {kind} corruption took {dt:.2f} CPU s to read"
 
         check()
     finally:
