@@ -58,7 +58,12 @@ def test_full_beats_init_and_per_frame(scene, model):
     m_init = evaluate(initial_estimate(scene.session, model), truth)
     full = solve(scene.session, model, _quiet())
     m_full = evaluate(full.estimate, truth)
-    m_pf = evaluate(solve(scene.session, model, _quiet(per_frame=True)).estimate, truth)
+    pf = solve(scene.session, model, _quiet(per_frame=True))
+    m_pf = evaluate(pf.estimate, truth)
+    # per frame holds the initialisation's cameras (refined with the people, as the joint solve starts)
+    np.testing.assert_allclose(pf.estimate.w_T_c, np.broadcast_to(initialize(scene.session, model, ProblemConfig()).cameras.w_T_c, pf.estimate.w_T_c.shape),
+                               atol=1e-12)
+    assert m_pf["w_mpjpe_se3_mm"] < 1.5 * m_init["w_mpjpe_se3_mm"]
     assert m_full["w_mpjpe_se3_mm"] < 20.0 and m_full["pa_mpjpe_mm"] < 10.0  # 60 frames: looser than the bench
     assert m_full["w_mpjpe_se3_mm"] < m_init["w_mpjpe_se3_mm"]
     assert m_full["w_mpjpe_se3_mm"] < 0.8 * m_pf["w_mpjpe_se3_mm"]

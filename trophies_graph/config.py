@@ -31,7 +31,7 @@ class ProblemConfig:
     contact: bool = True               # planted feet do not slide (session contact probabilities)
     contact_sigma: float = 0.005       # m/frame
     contact_threshold: float = 0.5
-    per_frame: bool = False            # frames independent: own shape, cameras frozen, no temporal
+    per_frame: bool = False            # frames independent: own shape, cameras frozen at the initial ones, no temporal
     cameras: str = "variable"          # "variable" | "frozen"
     camera_source: str | None = None    # session pose source; None: the session's own (init.cameras.resolve_source)
     # static metric cameras made consistent with the people before the bodies are initialised (a
@@ -96,9 +96,11 @@ class ProblemConfig:
             self.cameras = "frozen"
 
     def refines_cameras(self, n_cameras: int) -> bool:
-        """Whether the initialisation first makes static metric cameras consistent with the people."""
+        """Whether the initialisation first makes static metric cameras consistent with the people
+        (by default when the cameras are variables, and for ``per_frame``, which holds the initial
+        cameras: the same cameras as the joint solve starts from)."""
         if self.refine_cameras is None:
-            return self.cameras == "variable" and n_cameras >= 2
+            return (self.cameras == "variable" or self.per_frame) and n_cameras >= 2
         return bool(self.refine_cameras) and n_cameras >= 2
 
 
