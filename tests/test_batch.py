@@ -58,7 +58,12 @@ def test_full_beats_init_and_per_frame(scene, model):
     m_init = evaluate(initial_estimate(scene.session, model), truth)
     full = solve(scene.session, model, _quiet())
     m_full = evaluate(full.estimate, truth)
-    m_pf = evaluate(solve(scene.session, model, _quiet(per_frame=True)).estimate, truth)
+    pf = solve(scene.session, model, _quiet(per_frame=True))
+    m_pf = evaluate(pf.estimate, truth)
+    # per frame holds the initialisation's cameras (refined with the people, as the joint solve starts)
+    np.testing.assert_allclose(pf.estimate.w_T_c, np.broadcast_to(initialize(scene.session, model, ProblemConfig()).cameras.w_T_c, pf.estimate.w_T_c.shape),
+                               atol=1e-12)
+    assert m_pf["w_mpjpe_se3_mm"] < 1.5 * m_init["w_mpjpe_se3_mm"]
     assert m_full["w_mpjpe_se3_mm"] < 20.0 and m_full["pa_mpjpe_mm"] < 10.0  # 60 frames: looser than the bench
     assert m_full["w_mpjpe_se3_mm"] < m_init["w_mpjpe_se3_mm"]
     assert m_full["w_mpjpe_se3_mm"] < 0.8 * m_pf["w_mpjpe_se3_mm"]
@@ -170,3 +175,19 @@ def test_frozen_cameras_are_the_given_calibration(scene, model):
                                                              refine_cameras=True))
     assert refined.cameras.refined and np.abs(refined.cameras.w_T_c - rig).max() > 1e-4
     assert not initialize(scene.session, model, ProblemConfig(camera_source="rig", refine_cameras=False)).cameras.refined
+
+
+def test_a_person_without_detections_is_named_and_a_take_without_any_is_refused(model):
+    """One person never detected: the others are solved and that one is named (warning and
+    ``info["refused_people"]``); nobody detected: the take is refused, naming each person."""
+    s = synth.generate("static4-2p", seed=0, frames=12).session
+    uv, conf = s.uv.copy(), s.conf.copy()                     # (C,T,H,K,2), (C,T,H,K)
+    uv[:, :, 1], conf[:, :, 1] = np.nan, 0.0
+    one_blank = dataclasses.replace(s, uv=uv, conf=conf)
+    with pytest.warns(UserWarning, match=r"not reconstructed: person 'person1': no usable detection"):
+        est = solve(one_blank, model, SolverConfig(ProblemConfig(), progress=False)).estimate
+    assert [p.person_id for p in est.people] == ["person0"] and set(est.info["refused_people"]) == {"person1"}
+    assert np.isfinite(est.people[0].joints).all()
+    uv[:], conf[:] = np.nan, 0.0
+    with pytest.raises(InputError, match=r"nothing to reconstruct: person 'person0': .*person 'person1'"):
+        solve(dataclasses.replace(s, uv=uv, conf=conf), model, SolverConfig(ProblemConfig(), progress=False))
