@@ -326,8 +326,15 @@ def test_cameras_variable_stay_out_of_the_cliques(scene, model):
     changed = [t for t in range(1, T) if not np.array_equal(cams[t], cams[t - 1])]
     assert changed == list(range(W, T, 10))         # the steps after frames W−1, W+9, …
     assert not np.allclose(cams[W - 1], cams[-1], atol=1e-4)   # the cameras moved with the information
-    cov = est.isam.marginalCovariance(K.camera(0))
-    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    cov = est.camera_track.covariance()
+    assert cov.shape == (6 * est.C, 6 * est.C) and np.all(np.linalg.eigvalsh(cov) > 0)
+    # the cameras are not iSAM2 variables: the tree holds the bodies only
+    lp = est.isam.getLinearizationPoint()
+    assert not any(lp.exists(K.camera(i)) for i in range(est.C))
+    # finalize gives every frame the cameras it was estimated with, and says which
+    fin = est.finalize()
+    np.testing.assert_array_equal(fin.w_T_c, cams)
+    np.testing.assert_array_equal(fin.info["camera_sets"][fin.info["frame_camera_set"]], cams)
     e_var = evaluate(est.online_estimate(scene.session.times), scene.truth)["w_mpjpe_se3_mm"]
     assert e_var < 40.0
     frozen = OnlineEstimator.from_session(scene.session, model, OnlineConfig(cameras="frozen"))
@@ -349,8 +356,8 @@ def test_window_restarts_change_nothing_but_the_tree_size(scene, model, online):
             np.testing.assert_allclose(r.joints, q.joints, atol=1e-6, rtol=0)
             sizes.append(est.isam.getLinearizationPoint().size())
     assert est.counter["restarts"] == (T - est.cfg.warmup) // 15
-    assert max(sizes[-30:]) <= 2 * (15 + 2) + est.C          # frames since the restart + boundary + cameras
-    assert ref.isam.getLinearizationPoint().size() == 2 * T + est.C
+    assert max(sizes[-30:]) <= 2 * (15 + 2)          # frames since the restart + boundary
+    assert ref.isam.getLinearizationPoint().size() == 2 * T
     np.testing.assert_allclose(est.current_values()["theta"][-1], ref.current_values()["theta"][-1], atol=1e-6)
     assert np.all(np.isfinite(est.current_values()["w_T_root"]))
 
@@ -434,3 +441,110 @@ def test_online_with_up_to_scale_cameras(model, tmp_path):
     np.testing.assert_allclose(again.frozen_cameras(), est.frozen_cameras(), atol=1e-6)
     with pytest.raises(InputError, match=r"depth\[0\]: camera 'nope' is not one of"):
         OnlineEstimator(s.cameras, s.layout, s.people, model, cfg, depth=(dataclasses.replace(s.depth[0], camera="nope"),))
+
+
+# ---------------------------------------------------------------------------- cameras that do not walk
+def _rigid_basis(cams):
+    """(6C, 6) the world's rigid motions in the cameras' right perturbations: Ad(c_i⁻¹) per camera."""
+    return np.vstack([gtsam.Pose3(np.linalg.inv(c)).AdjointMap() for c in cams])
+
+
+def test_transport_keeps_information_off_the_world_motion():
+    """A quadratic with no information on the world's rigid motions at ``at`` has none at ``to``
+    once transported (the identity map would leak some), and it equals the original to first
+    order at the same cameras."""
+    from trophies_graph.solvers.online.cameras import transport
+
+    rng = np.random.default_rng(0)
+    at = np.stack([gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, 1, 3)), rng.normal(0, 4, 3)).matrix() for _ in range(3)])
+    V = _rigid_basis(at)
+    P = np.eye(18) - V @ np.linalg.pinv(V)             # projector off the rigid motions
+    L = rng.normal(size=(30, 18)) @ P
+    S, s = L.T @ L, P.T @ rng.normal(size=18)
+    to = np.stack([c @ gtsam.Pose3.Expmap(rng.normal(0, 0.02, 6)).matrix() for c in at])
+    S2, s2, f2 = transport(S, s, 1.0, at, to)
+    V2 = _rigid_basis(to)
+    assert np.abs(S2 @ V2).max() < 1e-9 * np.abs(S2).max() and np.abs(V2.T @ s2).max() < 1e-9 * np.abs(s2).max()
+    leak = np.abs(S @ V2).max() / np.abs(S).max()       # the identity map's leak, for scale
+    assert leak > 1e-3
+    # same cost at the same cameras (first order in the small motion between the two points)
+    x = rng.normal(0, 1e-3, 18)
+    cams = [to[i] @ gtsam.Pose3.Expmap(x[6 * i:6 * i + 6]).matrix() for i in range(3)]
+    xi = np.concatenate([gtsam.Pose3.Logmap(gtsam.Pose3(at[i]).between(gtsam.Pose3(cams[i]))) for i in range(3)])
+    e1 = 0.5 * (1.0 - 2 * xi @ s + xi @ S @ xi)
+    e2 = 0.5 * (f2 - 2 * x @ s2 + x @ S2 @ x)
+    assert abs(e1 - e2) < 2e-2 * abs(e1)
+
+
+def test_frame_camera_information_has_none_on_the_world_motion(scene, model):
+    """A frame's camera information (its body marginalised, the root prior left out) says
+    nothing about moving the whole world: S·V ≈ 0 and Vᵀs ≈ 0."""
+    est = OnlineEstimator.from_session(scene.session, model)
+    seen = []
+    orig = est.camera_track.add
+    est.camera_track.add = lambda info: (seen.append((info, est.camera_track.current.copy())), orig(info))[1]
+    _feed(est, scene.session, range(40))
+    (S, s, _), cams = seen[-1]
+    V = _rigid_basis(cams)
+    assert np.abs(S @ V).max() < 1e-8 * np.abs(S).max() and np.abs(V.T @ s).max() < 1e-8 * np.abs(s).max()
+
+
+@pytest.fixture(scope="module")
+def real_trial():
+    from trophies_graph.bench.real_pose2sim import load_trial
+
+    return load_trial(frames=80)
+
+
+def _world_motion_to_prior(cams, measured, sigmas):
+    """The rigid motion m (6,) of the whole world that best moves ``cams`` onto the camera prior
+    (one Gauss–Newton step in the prior's metric): 0 when nothing but the prior places the rig."""
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigmas[0]] * 3 + [sigmas[1]] * 3))
+    H, g = np.zeros((6, 6)), np.zeros(6)
+    for c, m in zip(cams, measured):
+        point = gtsam.Values()
+        point.insert(K.camera(0), gtsam.Pose3(c))
+        A, b = gtsam.PriorFactorPose3(K.camera(0), gtsam.Pose3(m), noise).linearize(point).jacobian()
+        AV = np.asarray(A) @ gtsam.Pose3(np.linalg.inv(c)).AdjointMap()
+        H += AV.T @ AV
+        g += AV.T @ np.asarray(b).reshape(-1)
+    return np.linalg.solve(H, g)
+
+
+def test_cameras_do_not_walk_on_real_detections(real_trial, model):
+    """The real Pose2Sim trial (biased detections) with a least-squares loss, where the camera
+    information is largest and least consistent: the frames' information does not move the
+    whole rig — the prior alone places it, so the world motion that would fit the prior better
+    is nil (it was 41 cm and 3.8° at 100 frames when each frame's information leaked into it) —
+    and the frames' reprojection does not grow."""
+    s = real_trial.session
+    cfg = OnlineConfig(problem=ProblemConfig(camera_source="calibration", sigma_px=3, loss="l2"))
+    est = OnlineEstimator.from_session(s, model, cfg)
+    _feed(est, s, range(s.n_frames))
+    assert est.counter["camera_steps"] >= 5
+    m = _world_motion_to_prior(est.frozen_cameras(), est.measured, est.cam_sigmas)
+    assert np.linalg.norm(m[:3]) < np.radians(0.01) and np.linalg.norm(m[3:]) < 0.002, m
+    px = est.reprojection_px
+    W0 = est.first + est.warm.start + cfg.warmup
+    assert np.median([px[t] for t in range(s.n_frames - 20, s.n_frames)]) < 1.5 * np.median(
+        [px[t] for t in range(W0, W0 + 20)])
+    c = est.online_estimate().info["self_check"]
+    assert c is not None and c["ratio"] < est.cfg.check_ratio and not est.warnings
+
+
+def test_self_check_warns_when_the_reprojection_grows(scene, model, caplog):
+    """Detections that stop matching the model after frame 45 (every camera's shifted by 40 px):
+    the self-check warns once, in the log and in the estimate's info; before, nothing."""
+    s = scene.session
+    uv = s.uv.copy()
+    uv[:, 45:] += 40.0
+    est = OnlineEstimator.from_session(s, model, OnlineConfig(cameras="frozen"))
+    with caplog.at_level(logging.WARNING, logger="trophies_graph.solvers.online"):
+        for t in range(T):
+            est.add_frame(t, uv[:, t], s.conf[:, t])
+            if t == 44:
+                assert not est.warnings and est.self_check()["ratio"] < 1.3
+    assert len(est.warnings) == 1 and 45 < est.warnings[0]["frame"] < T
+    assert sum("self-check" in r.message for r in caplog.records) == 1
+    info = est.finalize().info
+    assert info["warnings"] == est.warnings and info["self_check"]["ratio"] > est.cfg.check_ratio

@@ -32,7 +32,7 @@ class OnlineConfig:
     - ``problem``: the model (σ, loss, priors, camera source) shared with the batch graph;
     - ``warmup`` frames solved in batch (``warmup_iterations`` LM iterations at most);
     - ``cameras`` after warm-up: "variable" (re-estimated every ``camera_every`` frames from
-      every frame's keypoints) or "frozen" (the warm-up's, constants);
+      every frame's keypoints, :mod:`.cameras`) or "frozen" (the warm-up's, constants);
     - ``reinit_px``: when the prediction's median reprojection error exceeds it (pixels; normal
       frames measured ≤ 9 px) and ≥ 2 views see ≥ 6 keypoints, the frame is first re-fitted to
       its own detections (0 disables): after a gap the coasting prediction is so far off that the
@@ -41,6 +41,9 @@ class OnlineConfig:
       (≥ 2 views with ≥ 6 keypoints) within the last 3 × ``entry_frames`` frames;
     - ``lost_frames``: a tracked person undetected for more than this many frames is dropped
       (its coasted frames are marked absent); it re-enters like a new person, shape kept;
+    - ``check_ratio``: the self-check warns when the median reprojection of the last
+      ``check_frames`` frames exceeds this × the warm-up window's (pixels at each frame's
+      linearisation point);
     - ``window`` (frames): every ``window`` frames iSAM2 restarts from the exact marginal of the
       variables the next frames connect to (bounded iSAM2 tree, flat cost; older frames keep
       their values at the restart); None keeps one tree for the whole stream.
@@ -55,6 +58,8 @@ class OnlineConfig:
     reinit_px: float = 15.0
     entry_frames: int = 10
     lost_frames: int = 15
+    check_ratio: float = 2.0
+    check_frames: int = 30
 
     def __post_init__(self):
         if not isinstance(self.problem, ProblemConfig):
@@ -62,10 +67,13 @@ class OnlineConfig:
         if self.cameras not in ("frozen", "variable"):
             raise InputError(f"online config cameras: 'frozen' or 'variable', got {self.cameras!r}")
         for name, low in (("warmup", 3), ("warmup_iterations", 1), ("camera_every", 1), ("entry_frames", 3),
-                          ("lost_frames", 1)):
+                          ("lost_frames", 1), ("check_frames", 1)):
             _integer(name, getattr(self, name), low)
         if self.window is not None:
             _integer("window", self.window, 3, " (or None)")
+        if isinstance(self.check_ratio, bool) or not isinstance(self.check_ratio, (int, float)) \
+                or not np.isfinite(self.check_ratio) or self.check_ratio <= 1:
+            raise InputError(f"online config check_ratio: a number > 1, got {self.check_ratio!r}")
         if isinstance(self.reinit_px, bool) or not isinstance(self.reinit_px, (int, float)) \
                 or not np.isfinite(self.reinit_px) or self.reinit_px < 0:
             raise InputError(f"online config reinit_px: a number ≥ 0 (pixels; 0 disables), got {self.reinit_px!r}")

@@ -128,7 +128,11 @@ class OnlineEstimator:
         self._live: list[tuple[int, int]] = []   # person-frames with a variable in the current ISAM2
         self._final: dict[int, np.ndarray] = {}   # values of variables no longer in it (after a restart)
         self._restart_at = 0
-        # per frame after warm-up: seconds in (predict, prefit, linearise, iSAM2 update, estimate)
+        self._px: dict[int, list] = {}            # frame → per-keypoint pixel errors at the linearisation point
+        self.reprojection_px: dict[int, float] = {}   # frame → median of those (the self-check's input)
+        self.warnings: list[dict] = []            # self-check warnings: {"frame", "recent_px", "warmup_px", "ratio"}
+        self._warned = False
+        # per frame after warm-up: seconds in (predict, prefit, linearise, iSAM2 update, cameras, estimate)
         self.timing: list[tuple[float, float, float, float, float]] = []
 
     @classmethod
@@ -284,7 +288,7 @@ class OnlineEstimator:
             self.cam_sigmas = tuple(float(x) for x in w.cam_sigmas)
         self.smoother = Smoother(self.counter)
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        self.camera_track.start(w.cams, self.measured, self.cam_sigmas, graph, values)
+        self.camera_track.start(w.cams, self.measured, self.cam_sigmas)
         W = self.cfg.warmup
         frames = range(self.first + w.start, self.first + w.start + W)
         for h in np.flatnonzero(w.part):
@@ -295,6 +299,8 @@ class OnlineEstimator:
         for h in np.flatnonzero(w.part):
             self._set_history(h, frames, w.roots[h], w.thetas[h])
         self.smoother.update(graph, values)
+        for s in list(self._px):
+            self._close_px(s)
         self._restart_at = self.last
         if self.camera_track.keys is not None:
             self._camera_step(self.last, force=True)
@@ -345,6 +351,7 @@ class OnlineEstimator:
             if np.isfinite(z).any():
                 blocks = self._blocks(h, t, cams, z, w, self.cfg.problem.loss, self.camera_track.keys is not None)
             self.camera_track.add(self.factors.linear(point, terms, blocks, [K.root(h, t), K.theta(h, t)], graph))
+            self._record_px(t, blocks, point, z, w)
             values.insert(K.root(h, t), gtsam.Pose3(roots[n]))
             values.insert(K.theta(h, t), np.asarray(thetas[n], dtype=np.float64))
             self._live.append((h, t))
@@ -365,20 +372,21 @@ class OnlineEstimator:
             self._person_step(h, t, uv[:, h], conf[:, h], cams, graph, values, tp)
         c1 = time.perf_counter()
         self.smoother.update(graph, values)
+        c2 = time.perf_counter()
         if self.camera_track.keys is not None and t - self.camera_track.step_at >= self.cfg.camera_every:
             self._camera_step(t)
-        c2 = time.perf_counter()
+        c3 = time.perf_counter()
         self.log.append_history()
         for h in np.flatnonzero(ro.tracked):
             root = self.isam.calculateEstimatePose3(K.root(h, t)).matrix()
             theta = np.asarray(self.isam.calculateEstimateVector(K.theta(h, t)))
             self._set_history(h, [t], root[None], theta[None])
         self._enter_people(t)
+        self._self_check(t)
         if self.cfg.window is not None and t - self._restart_at >= self.cfg.window:
             self._restart()
         out = self.log.frame_estimate(t)
-        c3 = time.perf_counter()
-        self.timing.append((tp[0], tp[1], tp[2], c2 - c1, c3 - c2))
+        self.timing.append((tp[0], tp[1], tp[2], c2 - c1, c3 - c2, time.perf_counter() - c3))
         return out
 
     def _person_step(self, h, t, z, w, cams, graph, values, tp):
@@ -406,6 +414,7 @@ class OnlineEstimator:
         for b in blocks:
             b.loss = self.cfg.problem.loss   # the same residual models with the graph's loss
         self.camera_track.add(self.factors.linear(point, terms, blocks, [xk, qk], graph))
+        self._record_px(t, blocks, point, z, w)
         values.insert(xk, point.atPose3(xk))
         values.insert(qk, point.atVector(qk))
         self._live.append((h, t))
@@ -457,15 +466,13 @@ class OnlineEstimator:
 
     def _restart(self):
         """A new ISAM2 holding only what the next frames connect to — per tracked person the
-        roots of the last two frames and θ of the last one, and the cameras — with the old one's
-        exact marginal on them; the other variables keep their current estimate
-        (:meth:`current_values`)."""
+        roots of the last two frames and θ of the last one — with the old one's exact marginal on
+        them; the other variables keep their current estimate (:meth:`current_values`). The
+        cameras are not in iSAM2 (:mod:`.cameras`): their prior and information carry on."""
         t = self.last
         lp = self.isam.getLinearizationPoint()
         groups = [[K.root(h, s) for s in (t - 1, t) if lp.exists(K.root(h, s))] + [K.theta(h, t)]
                   for h in np.flatnonzero(self.roster.tracked) if lp.exists(K.theta(h, t))]
-        if self.camera_track.keys is not None:
-            groups.append(list(self.camera_track.keys))
         moved = {k for keys in groups for k in keys}
         est = self.smoother.restart(groups)
         for (h, s) in self._live:
@@ -478,8 +485,57 @@ class OnlineEstimator:
         self._restart_at = t
 
     def _camera_step(self, t: int, force: bool = False):
-        if self.camera_track.step(self.smoother, t, force):
+        if self.camera_track.step(t, force):
             self.counter["camera_steps"] += 1
+
+    # ------------------------------------------------------------------ self-check
+    def _record_px(self, t: int, blocks, point, z, w) -> None:
+        """Pixel errors of person-frame t's detections at its linearisation point (the keypoint
+        block's cached projection: no kernel call)."""
+        if not blocks:
+            return
+        uv, valid, _ = blocks[0].projector(point, t, False)
+        zz, ww = z.reshape(-1, 2), w.reshape(-1)
+        ok = np.isfinite(zz).all(-1) & (ww > 0) & np.asarray(valid, bool)
+        self._px.setdefault(t, []).append(np.linalg.norm(uv[ok] - zz[ok], axis=1))
+
+    def _close_px(self, t: int) -> None:
+        """Frame t's median (once: a person entering later does not rewrite its past frames)."""
+        errs = self._px.pop(t, None)
+        if errs is not None and t not in self.reprojection_px and sum(len(e) for e in errs):
+            self.reprojection_px[t] = float(np.median(np.concatenate(errs)))
+
+    def _self_check(self, t: int) -> None:
+        """Warn (log and :attr:`warnings`) when the median reprojection of the last
+        ``check_frames`` frames exceeds ``check_ratio`` × the warm-up window's."""
+        for s in list(self._px):
+            self._close_px(s)
+        c = self.self_check()
+        if c is None:
+            return
+        if c["ratio"] > self.cfg.check_ratio and not self._warned:
+            self._warned = True
+            self.warnings.append({"frame": t, **c})
+            log.warning("online self-check at frame %d: the last %d frames' median reprojection %.1f px is %.1f× "
+                        "the warm-up's %.1f px; the estimate is drifting away from the detections", t,
+                        self.cfg.check_frames, c["recent_px"], c["ratio"], c["warmup_px"])
+        elif c["ratio"] <= self.cfg.check_ratio:
+            self._warned = False
+
+    def self_check(self) -> dict | None:
+        """{"warmup_px", "recent_px", "ratio"}: median reprojection (pixels, each frame at its
+        linearisation point) of the warm-up window's frames and of the last ``check_frames``
+        frames after it, and their ratio; None before there are both."""
+        if self.warm is None:
+            return None
+        w0 = self.first + self.warm.start
+        warm = [v for s, v in self.reprojection_px.items() if w0 <= s < w0 + self.cfg.warmup]
+        lo = max(w0 + self.cfg.warmup, self.last - self.cfg.check_frames + 1)
+        recent = [self.reprojection_px[s] for s in range(lo, self.last + 1) if s in self.reprojection_px]
+        if not warm or len(recent) < min(self.cfg.check_frames, 10):
+            return None
+        a, b = float(np.median(warm)), float(np.median(recent))
+        return {"warmup_px": a, "recent_px": b, "ratio": b / a if a > 0 else float("inf")}
 
     # ------------------------------------------------------------------ people entering and leaving
     def _lose(self, h: int, t: int):
@@ -608,9 +664,15 @@ class OnlineEstimator:
         """The per-frame estimates as returned right after each update, as one :class:`Estimate`
         (each frame with the cameras it was estimated with)."""
         hist = self.history()
-        cams = np.stack(self.camera_track.sets)[self._frame_camera_sets()]
-        return self._estimate(hist["w_T_root"], hist["theta"], hist["present"], cams, times,
-                              {"kind": "online, as returned"})
+        idx = self._frame_camera_sets()
+        return self._estimate(hist["w_T_root"], hist["theta"], hist["present"], np.stack(self.camera_track.sets)[idx],
+                              times, {"kind": "online, as returned", **self._info(idx)})
+
+    def _info(self, idx) -> dict:
+        """What an estimate says about the stream: the camera sets and which one each frame used,
+        the self-check and its warnings."""
+        return {"camera_sets": np.stack(self.camera_track.sets), "frame_camera_set": np.asarray(idx, np.int64),
+                "cameras": self.cfg.cameras, "self_check": self.self_check(), "warnings": list(self.warnings)}
 
     def nonlinear_graph(self, cams: np.ndarray | None = None) -> gtsam.NonlinearFactorGraph:
         """The nonlinear factors behind every person-frame with variables (rebuilt from the log),
@@ -623,8 +685,11 @@ class OnlineEstimator:
         return graph
 
     def finalize(self, batch: bool = False, max_iterations: int = 10, times=None) -> Estimate:
-        """The whole-session estimate: iSAM2's smoothed values, or (``batch``) those refined by
-        our LM over the same nonlinear factors (shapes frozen; cameras the latest estimate)."""
+        """The whole-session estimate: iSAM2's smoothed values, each frame with the cameras it was
+        linearised with (those its body was estimated with), or (``batch``) the bodies refined by
+        our LM over the same nonlinear factors with the latest cameras for every frame (shapes
+        frozen). ``info``: ``camera_sets`` (S,C,4,4) and ``frame_camera_set`` (T,) (which set
+        each frame has), the self-check and its warnings."""
         if self.warm is None:
             raise InputError(f"finalize: the warm-up needs {self.cfg.warmup} frames, got {len(self.log)}")
         cur = self.current_values()
@@ -632,6 +697,7 @@ class OnlineEstimator:
         present = self.history()["present"]
         T = len(roots)
         cams = self.frozen_cameras()
+        idx = self._frame_camera_sets()
         info = {"kind": "online, smoothed"}
         if batch and self._vars:
             values, ordering = gtsam.Values(), gtsam.Ordering()
@@ -646,9 +712,11 @@ class OnlineEstimator:
                 roots[t - self.first, h] = values.atPose3(K.root(h, t)).matrix()
                 red[t - self.first, h] = values.atVector(K.theta(h, t))
             info = {"kind": "online + batch LM", "iterations": rep.iterations}
+            idx = np.full(T, self.camera_track.index)
         full = np.zeros(red.shape[:-1] + (N_THETA,))
         full[..., self.active] = np.nan_to_num(red)
-        return self._estimate(roots, full, present, np.repeat(cams[None], T, axis=0), times, info)
+        return self._estimate(roots, full, present, np.stack(self.camera_track.sets)[idx], times,
+                              {**info, **self._info(idx)})
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, path) -> None:

@@ -190,8 +190,23 @@ class FrameFactors:
             graph.add(step_f)
             n += 1
         self.counter["factors_added"] += n
-        if cam is None:
-            return None
+        return None if cam is None else self._camera_schur(point, terms, G, g, f, cam)
+
+    def camera_information(self, point, terms, blocks):
+        """The frame's camera information at ``point`` (the cameras of ``blocks``' projector):
+        (S, s, f) over the 6C camera coordinates, or None without a camera block."""
+        G, g, f, cam = self.system(point, terms, blocks)
+        return None if cam is None else self._camera_schur(point, terms, G, g, f, cam)
+
+    def _camera_schur(self, point, terms, G, g, f, cam):
+        """Schur complement of the body in the single-frame system without the root prior (a
+        regulariser centred on the prediction, no measurement of where the world is)."""
+        A, r0 = rows(terms[0], point)
+        G = G.copy()
+        G[:6, :6] += 1e-6 * np.eye(6) - A.T @ A
+        g = g.copy()
+        g[:6] += A.T @ r0
+        f -= float(r0 @ r0)
         J, Jc, r = cam
         Hbc = J.T @ Jc
         X = np.linalg.solve(G, np.column_stack([Hbc, g]))
