@@ -364,8 +364,11 @@ def test_window_restarts_change_nothing_but_the_tree_size(scene, model, online):
 
 def test_moving_cameras_and_bad_config_are_refused(model):
     ego = synth.generate("ego4", seed=0, frames=10).session
-    with pytest.raises(InputError, match="static cameras only.*batch solve"):
-        OnlineEstimator.from_session(ego, model)
+    with pytest.raises(InputError, match="variables per frame"):
+        OnlineEstimator.from_session(ego, model, OnlineConfig(cameras="frozen"))
+    rig = synth.generate("static4", seed=0, frames=10).session
+    with pytest.raises(InputError, match="static cameras or moving ones, not both"):
+        OnlineEstimator(ego.cameras[:3] + rig.cameras[:1], ego.layout, ego.people, model)
     with pytest.raises(InputError, match="cameras"):
         OnlineConfig(cameras="sometimes")
     with pytest.raises(InputError, match="entry_frames"):

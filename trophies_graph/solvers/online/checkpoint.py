@@ -56,7 +56,7 @@ def load_checkpoint(cls, path, cameras, model=None, check: bool = True, depth=()
         if k not in a:
             raise InputError(f"{path}: online checkpoint has no {k!r} array")
     est.log.first = first
-    frames = list(zip(a["uv"], a["conf"]))
+    frames = list(zip(a["uv"], a["conf"], a["slam"], a["gravity"])) if "slam" in a else list(zip(a["uv"], a["conf"]))
     warm = WarmUp.from_arrays({k[5:]: v for k, v in a.items() if k.startswith("warm_")}) if warmed else None
     W = warm.start + est.cfg.warmup if warm is not None else len(frames)
     est._replay(frames, warm, W)

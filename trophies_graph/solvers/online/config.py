@@ -100,7 +100,8 @@ class FrameEstimate:
     """The estimate of frame ``t`` right after its update: ``w_T_root`` (H,4,4), ``theta``
     (H,69) rad, ``joints`` (H,J,3) world metres, ``present`` (H,) bool (NaN rows for people not
     tracked in this frame); ``accepted`` False for a rejected frame (the latest accepted frame's
-    estimate is returned); ``update_ms`` wall time of the call."""
+    estimate is returned); ``update_ms`` wall time of the call; ``w_T_c`` (C,4,4) the frame's
+    cameras with moving cameras (None for a static rig: ``OnlineEstimator.frozen_cameras``)."""
 
     t: int
     w_T_root: np.ndarray
@@ -109,6 +110,7 @@ class FrameEstimate:
     present: np.ndarray
     accepted: bool = True
     update_ms: float = 0.0
+    w_T_c: np.ndarray | None = None
 
 
 __all__ = ["ENTRY_ITERATIONS", "FrameEstimate", "MIN_VIEW_KEYPOINTS", "OnlineConfig", "PREFIT_LOSS",

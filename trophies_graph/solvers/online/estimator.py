@@ -65,8 +65,9 @@ from trophies_graph.solvers.online.config import (
     FrameEstimate,
     OnlineConfig,
 )
-from trophies_graph.solvers.online.frames import FrameFactors
+from trophies_graph.solvers.online.frames import FrameFactors, hessian_factor
 from trophies_graph.solvers.online.log import StreamLog, good_people
+from trophies_graph.solvers.online.moving import MovingRig, frame_inputs, window_cameras, window_depth
 from trophies_graph.solvers.online.people import Roster, WarmUp, solve_window, warmup_depth
 from trophies_graph.solvers.online.smoother import Smoother
 
@@ -94,13 +95,11 @@ class OnlineEstimator:
     def __init__(self, cameras, layout: str, people: Sequence[str], model: BodyModel | None = None,
                  config: OnlineConfig | None = None, depth: Sequence = ()):
         self.cameras = tuple(cameras)
-        if not all(bool(c.static) for c in self.cameras):
-            raise InputError("online estimation handles static cameras only (metric, or up to scale and "
-                             "placed by the warm-up's alignment stage); for moving cameras use the batch solve")
-        self.depth = warmup_depth(depth, self.cameras)
         self.layout, self.people = layout, tuple(people)
         self.model = model or BuiltinBody()
         self.cfg = config or OnlineConfig()
+        moving = not all(bool(c.static) for c in self.cameras)
+        self.depth = tuple(depth) if moving else warmup_depth(depth, self.cameras)
         self.C, self.H = len(self.cameras), len(self.people)
         self.Kp = len(self.model.keypoints(layout).names)
         self.J = len(self.model.joint_names)
@@ -109,6 +108,16 @@ class OnlineEstimator:
         self.A = len(self.active)
         self.source = resolve_source(self.cameras, self.cfg.problem.camera_source)
         self.up_to_scale = is_up_to_scale(self.cameras, self.source)
+        self.rig = None
+        if moving:
+            if not self.up_to_scale:
+                raise InputError("online with moving cameras: their poses come from an up-to-scale camera source "
+                                 "with per-frame trajectories (e.g. camera_source='dust3r' and 'slam'), placed by "
+                                 "the warm-up's alignment stage")
+            if self.cfg.cameras != "variable":
+                raise InputError("online with moving cameras: they are variables per frame; cameras='frozen' is "
+                                 "for static rigs")
+            self.rig = MovingRig(self.cameras, self.people, self.model, self.cfg.problem, self.active)
         if self.up_to_scale:  # placed in the metric world by the warm-up's alignment stage
             self.measured, self.cam_sigmas = None, None
         else:
@@ -116,9 +125,9 @@ class OnlineEstimator:
         self.counter = {"kernel_calls": 0, "factors_added": 0, "updates": 0, "reinit": 0, "entries": 0,
                         "lost": 0, "camera_steps": 0, "restarts": 0}
         self.factors = FrameFactors(self.cfg.problem, self.intr, self.active, self.counter)
-        self.log = StreamLog(self.H, self.J)
+        self.log = StreamLog(self.H, self.J, self.C if moving else None)
         self.roster = Roster(self.H, self.model, layout)
-        self.camera_track = CameraTrack(self.C, self.cfg.cameras == "variable")
+        self.camera_track = CameraTrack(self.C, self.cfg.cameras == "variable" and self.rig is None)
         self.smoother: Smoother | None = None
         self.warm: WarmUp | None = None
         self._ws: int | None = None    # log row of the warm-up window's first frame (first good detection)
@@ -132,6 +141,7 @@ class OnlineEstimator:
         self.reprojection_px: dict[int, float] = {}   # frame → median of those (the self-check's input)
         self.warnings: list[dict] = []            # self-check warnings: {"frame", "recent_px", "warmup_px", "ratio"}
         self._warned = False
+        self._cam_hist: list[np.ndarray] = []       # moving: per log row the cameras (C,4,4) as returned
         # per frame after warm-up: seconds in (predict, prefit, linearise, iSAM2 update, cameras, estimate)
         self.timing: list[tuple[float, float, float, float, float]] = []
 
@@ -158,14 +168,18 @@ class OnlineEstimator:
     def last(self) -> int:
         return self.log.last
 
-    def add_frame(self, t: int, uv, conf) -> FrameEstimate | None:
-        """Feed frame ``t``: ``uv`` (C,H,K,2) pixels (NaN = missing), ``conf`` (C,H,K) in [0,1].
+    def add_frame(self, t: int, uv, conf, slam=None, gravity=None) -> FrameEstimate | None:
+        """Feed frame ``t``: ``uv`` (C,H,K,2) pixels (NaN = missing), ``conf`` (C,H,K) in [0,1];
+        moving cameras also ``slam`` (C,4,4) their trajectory poses of frame t (each in its own
+        frame, up to scale; NaN = tracking lost) and ``gravity`` (C,3) IMU gravity in the camera
+        frame (NaN = no reading) — None takes them from the cameras' records.
 
         Returns the estimate of frame t right after its update, ``None`` while the warm-up
         buffer is filling, or the latest estimate with ``accepted=False`` for a rejected frame.
         """
         t0 = time.perf_counter()
         uv, conf = self._sanitize(uv, conf)
+        slam, gravity = self._sanitize_cameras(int(t), slam, gravity)
         t = int(t)
         if self.log.first is None:
             self.log.first = t
@@ -177,8 +191,8 @@ class OnlineEstimator:
         if t > self.last + 1 and self.last >= 0:
             log.warning("online: frames %d–%d missing; inserted with no detections", self.last + 1, t - 1)
             for s in range(self.last + 1, t):
-                self._ingest(s, np.full_like(uv, np.nan), np.zeros_like(conf))
-        est = self._ingest(t, uv, conf)
+                self._ingest(s, np.full_like(uv, np.nan), np.zeros_like(conf), *self._sanitize_cameras(s, None, None))
+        est = self._ingest(t, uv, conf, slam, gravity)
         if est is not None:
             est.update_ms = 1e3 * (time.perf_counter() - t0)
             self._latest = est
@@ -188,7 +202,8 @@ class OnlineEstimator:
         """Feed the frames of ``session`` (default all, in order); yields each add_frame result."""
         frames = range(session.n_frames) if frames is None else frames
         for t in frames:
-            yield self.add_frame(t, session.uv[:, t], session.conf[:, t])
+            slam, grav = frame_inputs(session.cameras, t) if self.rig is not None else (None, None)
+            yield self.add_frame(t, session.uv[:, t], session.conf[:, t], slam, grav)
 
     def frame_count(self) -> int:
         return self.log.frame_count()
@@ -211,7 +226,9 @@ class OnlineEstimator:
 
     def frame_cameras(self, t: int) -> np.ndarray:
         """(C,4,4) the cameras frame ``t``'s factors were linearised with (the latest for frames
-        without people)."""
+        without people; moving cameras: frame t's prediction, as returned after its update)."""
+        if self.rig is not None:
+            return self._cam_hist[self.log.row(t)].copy()
         idx = [c for (h, s), (_, c) in self._vars.items() if s == t]
         return self.camera_track.sets[idx[0] if idx else -1].copy()
 
@@ -228,8 +245,23 @@ class OnlineEstimator:
         conf = np.where(bad, 0.0, np.clip(conf, 0.0, 1.0))
         return uv, conf
 
-    def _ingest(self, t: int, uv, conf):
-        self.log.append(t, uv, conf)
+    def _sanitize_cameras(self, t: int, slam, gravity):
+        """(slam (C,4,4), gravity (C,3)) of frame t for moving cameras (None, None for static)."""
+        if self.rig is None:
+            return None, None
+        rec = frame_inputs(self.cameras, t) if slam is None or gravity is None else None
+        slam = rec[0] if slam is None else np.array(slam, dtype=np.float64)
+        gravity = rec[1] if gravity is None else np.array(gravity, dtype=np.float64)
+        if slam.shape != (self.C, 4, 4):
+            raise InputError(f"add_frame slam: expected shape (C,4,4) = {(self.C, 4, 4)}, got {slam.shape}")
+        if gravity.shape != (self.C, 3):
+            raise InputError(f"add_frame gravity: expected shape (C,3) = {(self.C, 3)}, got {gravity.shape}")
+        slam[~np.isfinite(slam).all(axis=(1, 2))] = np.nan
+        gravity[~np.isfinite(gravity).all(axis=1)] = np.nan
+        return slam, gravity
+
+    def _ingest(self, t: int, uv, conf, slam=None, gravity=None):
+        self.log.append(t, uv, conf, slam, gravity)
         if self.warm is None:
             if self._ws is None and self.log.good[-1].any():
                 self._ws = len(self.log) - 1
@@ -240,7 +272,7 @@ class OnlineEstimator:
             self._start()
             self._enter_people(t)
             return self.log.frame_estimate(t)
-        return self._step(t, uv, conf)
+        return self._step(t, uv, conf, slam, gravity)
 
     # ------------------------------------------------------------------ warm-up (batch)
     def _warmup(self) -> bool:
@@ -253,9 +285,15 @@ class OnlineEstimator:
         idx = np.flatnonzero(part)
         if len(idx):
             uv, conf = self.log.window(slice(ws, ws + W), idx)
+            cameras, depth = self.cameras, self.depth if self.up_to_scale else ()
+            if self.rig is not None:   # the window's records as a session of W frames holds them
+                t0 = self.first + ws
+                cameras = window_cameras(self.cameras, t0, W, np.stack(self.log.slam[ws:ws + W]),
+                                         np.stack(self.log.gravity[ws:ws + W]))
+                depth = window_depth(self.depth, cameras, t0, W)
             try:
-                sol = solve_window(self.cameras, self.layout, [self.people[h] for h in idx], self.model, self.cfg,
-                                   uv, conf, None, self.depth if self.up_to_scale else ())
+                sol = solve_window(cameras, self.layout, [self.people[h] for h in idx], self.model, self.cfg,
+                                   uv, conf, None, depth)
             except _SOLVE_ERRORS as exc:
                 if self.up_to_scale:
                     return self._retry_warmup(f"the warm-up's alignment stage failed ({exc})")
@@ -265,8 +303,11 @@ class OnlineEstimator:
                 w.cams = sol["cams"]
                 for k in ("betas", "roots", "thetas", "prior"):
                     getattr(w, k)[idx] = sol[k]
-                if self.up_to_scale:
+                if self.up_to_scale and self.rig is None:
                     w.measured, w.cam_sigmas = sol["measured"], sol["cam_sigmas"]
+                for k in ("cam_frames", "slam_scale", "head_offset", "src_R", "src_t", "src_s"):
+                    if k in sol:
+                        setattr(w, k, sol[k])
         elif self.up_to_scale:
             return self._retry_warmup("nobody was seen well enough in the warm-up window to place the cameras")
         self.warm = w
@@ -283,7 +324,7 @@ class OnlineEstimator:
     def _start(self):
         """Make iSAM2 from the warm-up result (deterministic in ``self.warm`` and the frames)."""
         w = self.warm
-        if self.up_to_scale:  # the warm-up placed the cameras (also when resuming a checkpoint)
+        if self.up_to_scale and w.measured is not None:  # the warm-up placed them (also on resume)
             self.measured = np.asarray(w.measured, dtype=np.float64)
             self.cam_sigmas = tuple(float(x) for x in w.cam_sigmas)
         self.smoother = Smoother(self.counter)
@@ -291,9 +332,15 @@ class OnlineEstimator:
         self.camera_track.start(w.cams, self.measured, self.cam_sigmas)
         W = self.cfg.warmup
         frames = range(self.first + w.start, self.first + w.start + W)
+        acc = None
+        if self.rig is not None:
+            acc = self._start_moving(w, frames, graph, values)
         for h in np.flatnonzero(w.part):
             self.roster.set_shape(h, w.betas[h])
-            self._insert_segment(h, frames, w.roots[h], w.thetas[h], w.prior[h], graph, values)
+            self._insert_segment(h, frames, w.roots[h], w.thetas[h], w.prior[h], graph, values, acc)
+        if acc is not None:
+            for n, t in enumerate(frames):
+                self._add_camera_information(t, acc.get(t), w.cam_frames[n], graph)
         for _ in range(len(self.log)):
             self.log.append_history()
         for h in np.flatnonzero(w.part):
@@ -314,13 +361,76 @@ class OnlineEstimator:
             if self.last - ro.last_seen[h] > self.cfg.lost_frames:
                 self._lose(h, self.last + 1)
 
+    def _start_moving(self, w, frames, graph, values) -> dict:
+        """Moving cameras: the warm-up frames' camera variables at the warm-up's solution and their
+        factors (SLAM, gravity, keyframes; a weak prior — the alignment stage's gauge σ — on the
+        first frame's, in case no keyframe places them); the camera history of the logged frames.
+        Returns the (empty) accumulators of the people's camera information per frame."""
+        rig, pc = self.rig, self.cfg.problem
+        rig.start(w.slam_scale, w.head_offset, w.src_R, w.src_t, w.src_s)
+        gauge = gtsam.noiseModel.Diagonal.Sigmas(np.array([pc.gauge_sigma_rot] * 3 + [pc.gauge_sigma_trans] * 3))
+        for n, t in enumerate(frames):
+            row = self.log.row(t)
+            for i in range(self.C):
+                values.insert(K.camera(i, t), gtsam.Pose3(w.cam_frames[n, i]))
+                if n == 0:
+                    graph.add(gtsam.PriorFactorPose3(K.camera(i, t), gtsam.Pose3(w.cam_frames[0, i]), gauge))
+            rel = rig.predict(self.log.slam[row - 1], self.log.slam[row], w.cam_frames[n - 1], None)[1] if n else None
+            rig.camera_factors(t, rel, self.log.gravity[row], n > 0, graph)
+        self._cam_hist = [w.cam_frames[0].copy() for _ in range(self.log.row(frames[0]))] + \
+            [w.cam_frames[n].copy() for n in range(len(frames))]
+        return {}
+
+    def _add_camera_information(self, t: int, acc, cams, graph) -> None:
+        """The people's camera information of frame t (their sum (S, s, f) at cameras ``cams``
+        (C,4,4)) as one HessianFactor over the frame's camera keys."""
+        if acc is None:
+            return
+        keys = [K.camera(i, t) for i in range(self.C)]
+        point = gtsam.Values()
+        for i, k in enumerate(keys):
+            point.insert(k, gtsam.Pose3(cams[i]))
+        graph.add(gtsam.LinearContainerFactor(hessian_factor(keys, [6] * self.C, *acc), point))
+
+    @staticmethod
+    def _accumulate(acc: dict, t: int, info) -> None:
+        if info is None:
+            return
+        if t not in acc:
+            acc[t] = [info[0].copy(), info[1].copy(), info[2]]
+        else:
+            acc[t][0] += info[0]
+            acc[t][1] += info[1]
+            acc[t][2] += info[2]
+
+    def _frame_cams(self, t: int) -> np.ndarray:
+        """(C,4,4) the cameras person-frames of frame t are linearised with: the current set
+        (static), or that frame's in the camera history (moving)."""
+        if self.rig is None:
+            return self.camera_track.current
+        return self._cam_hist[self.log.row(t)]
+
+    def _head_rows(self, h: int, t: int, point, cams):
+        """Person h's head tie in frame t (moving cameras it wears), or None."""
+        if self.rig is None:
+            return None
+        rows = self.rig.head_rows(h, t, self.roster.joint_kernels[h], point, cams[self.rig.worn[h]]
+                                  if h in self.rig.worn else None)
+        if rows is None:
+            return None
+        Jb, Jc1, r, i = rows
+        Jc = np.zeros((6, 6 * self.C))
+        Jc[:, 6 * i:6 * i + 6] = Jc1
+        return Jb, Jc, r
+
     # ------------------------------------------------------------------ factors of one person and frame
     def _has(self, h: int, t: int) -> bool:
         return (h, t) in self._vars
 
     def _blocks(self, h, t, cams, z, w, loss: str, with_cameras: bool) -> list:
         proj = self.factors.projector(self.roster.bodies[h], h, t, cams)
-        return self.factors.blocks(h, t, proj, z, w, loss, self.camera_track.keys if with_cameras else None)
+        keys = self.camera_track.keys or [K.camera(i) for i in range(self.C)]
+        return self.factors.blocks(h, t, proj, z, w, loss, keys if with_cameras else None)
 
     def nonlinear_factors(self, h: int, t: int, prior_root, cams, z=None, w=None, loss=None, has=None) -> list:
         """Person h's factors of frame t as a gtsam graph holds them (cameras ``cams`` (C,4,4) and
@@ -333,11 +443,12 @@ class OnlineEstimator:
             block = self._blocks(h, t, cams, z, w, loss or self.cfg.problem.loss, False)[0]
         return self.factors.nonlinear(terms, block)
 
-    def _insert_segment(self, h, frames, roots, thetas, priors, graph, values):
+    def _insert_segment(self, h, frames, roots, thetas, priors, graph, values, acc=None):
         """Person h's variables and linearised factors of consecutive ``frames`` at the given
-        values (root (L,4,4), reduced θ (L,A)), root priors centred on ``priors`` (L,4,4)."""
+        values (root (L,4,4), reduced θ (L,A)), root priors centred on ``priors`` (L,4,4).
+        Moving cameras: each frame with its cameras, the camera information into ``acc`` (frame →
+        sum; None: not given to the cameras — an entry's frames)."""
         cam = self.camera_track.index
-        cams = self.camera_track.current
         frames = list(frames)
         point = gtsam.Values()
         for n, t in enumerate(frames):
@@ -345,12 +456,19 @@ class OnlineEstimator:
             point.insert(K.theta(h, t), np.asarray(thetas[n], dtype=np.float64))
         for n, t in enumerate(frames):
             self._vars[(h, t)] = (np.asarray(priors[n], dtype=np.float64), cam)
+            cams = self._frame_cams(t)
             z, w = self.log.meas(t, h)
             terms = self.factors.terms(h, t, priors[n], lambda s: self._has(h, s))
+            with_cams = self.camera_track.keys is not None or acc is not None
             blocks = []
             if np.isfinite(z).any():
-                blocks = self._blocks(h, t, cams, z, w, self.cfg.problem.loss, self.camera_track.keys is not None)
-            self.camera_track.add(self.factors.linear(point, terms, blocks, [K.root(h, t), K.theta(h, t)], graph))
+                blocks = self._blocks(h, t, cams, z, w, self.cfg.problem.loss, with_cams)
+            extra = self._head_rows(h, t, point, cams)
+            info = self.factors.linear(point, terms, blocks, [K.root(h, t), K.theta(h, t)], graph, extra)
+            if self.rig is None:
+                self.camera_track.add(info)
+            elif acc is not None:
+                self._accumulate(acc, t, info)
             self._record_px(t, blocks, point, z, w)
             values.insert(K.root(h, t), gtsam.Pose3(roots[n]))
             values.insert(K.theta(h, t), np.asarray(thetas[n], dtype=np.float64))
@@ -358,10 +476,19 @@ class OnlineEstimator:
         self.roster.seg_end[h] = frames[-1]
 
     # ------------------------------------------------------------------ per frame
-    def _step(self, t: int, uv, conf) -> FrameEstimate:
+    def _step(self, t: int, uv, conf, slam=None, gravity=None) -> FrameEstimate:
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         tp = [0.0, 0.0, 0.0]
-        cams = self.camera_track.current
+        acc = None
+        if self.rig is None:
+            cams = self.camera_track.current
+        else:   # the predicted cameras: constants of the bodies' factors, initial values of the frame's
+            n = self.log.row(t)
+            cams, rel = self.rig.predict(self.log.slam[n - 1], slam, self._cam_hist[n - 1],
+                                         self._cam_hist[n - 2] if n >= 2 else None)
+            self.rig.track_status(t, rel)
+            self._cam_hist.append(cams)
+            acc = {}
         ro = self.roster
         for h in np.flatnonzero(ro.tracked):
             if self.log.seen(h, t):
@@ -369,7 +496,12 @@ class OnlineEstimator:
             elif t - ro.last_seen[h] > self.cfg.lost_frames:
                 self._lose(h, t)
                 continue
-            self._person_step(h, t, uv[:, h], conf[:, h], cams, graph, values, tp)
+            self._person_step(h, t, uv[:, h], conf[:, h], cams, graph, values, tp, acc)
+        if self.rig is not None:
+            for i in range(self.C):
+                values.insert(K.camera(i, t), gtsam.Pose3(cams[i]))
+            self.rig.camera_factors(t, rel, gravity, True, graph)
+            self._add_camera_information(t, acc.get(t), cams, graph)
         c1 = time.perf_counter()
         self.smoother.update(graph, values)
         c2 = time.perf_counter()
@@ -377,6 +509,9 @@ class OnlineEstimator:
             self._camera_step(t)
         c3 = time.perf_counter()
         self.log.append_history()
+        if self.rig is not None:
+            self._cam_hist[-1] = np.stack([self.isam.calculateEstimatePose3(K.camera(i, t)).matrix()
+                                           for i in range(self.C)])
         for h in np.flatnonzero(ro.tracked):
             root = self.isam.calculateEstimatePose3(K.root(h, t)).matrix()
             theta = np.asarray(self.isam.calculateEstimateVector(K.theta(h, t)))
@@ -386,11 +521,15 @@ class OnlineEstimator:
         if self.cfg.window is not None and t - self._restart_at >= self.cfg.window:
             self._restart()
         out = self.log.frame_estimate(t)
+        if self.rig is not None:
+            out.w_T_c = self._cam_hist[-1].copy()
         self.timing.append((tp[0], tp[1], tp[2], c2 - c1, c3 - c2, time.perf_counter() - c3))
         return out
 
-    def _person_step(self, h, t, z, w, cams, graph, values, tp):
-        """Predict, pre-fit and linearise person h's frame t; add its factors and values."""
+    def _person_step(self, h, t, z, w, cams, graph, values, tp, acc=None):
+        """Predict, pre-fit and linearise person h's frame t; add its factors and values (moving
+        cameras: its camera information into ``acc``; the detections of cameras whose tracking is
+        lost left out, a wearer's head tie given to its lost camera only)."""
         c0 = time.perf_counter()
         xk, qk = K.root(h, t), K.theta(h, t)
         prior_root, theta = self._predict(h, t)
@@ -403,17 +542,31 @@ class OnlineEstimator:
             point.insert(K.theta(h, s), self.log.theta[row][h][self.active])
         point.insert(xk, gtsam.Pose3(prior_root))
         point.insert(qk, theta)
+        lost_wearer = False
+        if self.rig is not None and self.rig.lost.any():
+            z, w = z.copy(), w.copy()
+            z[self.rig.lost], w[self.rig.lost] = np.nan, 0.0
+            lost_wearer = h in self.rig.worn and bool(self.rig.lost[self.rig.worn[h]])
+        with_cams = self.camera_track.keys is not None or self.rig is not None
         blocks = []
         if np.isfinite(z).any():
-            blocks = self._blocks(h, t, cams, z, w, PREFIT_LOSS, self.camera_track.keys is not None)
+            blocks = self._blocks(h, t, cams, z, w, PREFIT_LOSS, with_cams)
             if self.cfg.reinit_px > 0:
                 self._maybe_reinit(blocks[0].projector, h, t, point, z, w, cams)
         c1 = time.perf_counter()
-        self.factors.prefit(point, terms, blocks[:1], (xk, qk))
+        extra = self._head_rows(h, t, point, cams)
+        self.factors.prefit(point, terms, blocks[:1], (xk, qk), None if lost_wearer else extra)
         c2 = time.perf_counter()
         for b in blocks:
             b.loss = self.cfg.problem.loss   # the same residual models with the graph's loss
-        self.camera_track.add(self.factors.linear(point, terms, blocks, [xk, qk], graph))
+        extra = self._head_rows(h, t, point, cams)
+        info = self.factors.linear(point, terms, blocks, [xk, qk], graph, None if lost_wearer else extra)
+        if acc is None:
+            self.camera_track.add(info)
+        else:
+            if lost_wearer:
+                info = self.factors.camera_information(point, terms, blocks, extra)
+            self._accumulate(acc, t, info)
         self._record_px(t, blocks, point, z, w)
         values.insert(xk, point.atPose3(xk))
         values.insert(qk, point.atVector(qk))
@@ -473,8 +626,16 @@ class OnlineEstimator:
         lp = self.isam.getLinearizationPoint()
         groups = [[K.root(h, s) for s in (t - 1, t) if lp.exists(K.root(h, s))] + [K.theta(h, t)]
                   for h in np.flatnonzero(self.roster.tracked) if lp.exists(K.theta(h, t))]
+        if self.rig is not None:
+            groups.append([K.camera(i, t) for i in range(self.C)])
         moved = {k for keys in groups for k in keys}
         est = self.smoother.restart(groups)
+        if self.rig is not None:
+            for s in range(max(self.first, self._restart_at - 1), t):
+                for i in range(self.C):
+                    k = K.camera(i, s)
+                    if k not in moved and est.exists(k):
+                        self._final[k] = est.atPose3(k).matrix()
         for (h, s) in self._live:
             rk, qk = K.root(h, s), K.theta(h, s)
             if rk not in moved and est.exists(rk):
@@ -563,12 +724,13 @@ class OnlineEstimator:
         """Person h's entry over ``frames`` (cameras constants): a new person is solved like the
         warm-up (β a variable); a returning one keeps its β. The frames are then inserted into
         iSAM2 at the solution."""
-        cams, ro = self.camera_track.current, self.roster
+        ro = self.roster
         frames = list(frames)
         n0 = frames[0] - self.first
         uv, conf = self.log.window(slice(n0, n0 + len(frames)), [h])
+        cams = self.camera_track.current if self.rig is None else np.stack([self._frame_cams(s) for s in frames])
         try:
-            if ro.shape_known[h]:
+            if ro.shape_known[h] or self.rig is not None:
                 roots, thetas, prior = self._refit_known_shape(h, frames, uv, conf, cams)
             else:
                 sol = solve_window(self.cameras, self.layout, [self.people[h]], self.model, self.cfg, uv, conf, cams)
@@ -590,16 +752,26 @@ class OnlineEstimator:
                  frames[0], frames[-1])
 
     def _refit_known_shape(self, h, frames, uv, conf, cams):
-        """Returning person h: skeleton fit with its β fixed, then LM over the online graph's
-        factors of ``frames``; (roots (L,4,4), reduced θ (L,A), root prior centres (L,4,4))."""
-        sub = Session(self.cameras, (self.people[h],), self.layout, uv, conf)
-        person = initialize_people(sub, self.model, cams, fit_options={"betas": self.roster.betas[h],
-                                                                        "fit_betas": False})[0]
+        """Returning person h (or any new one with moving cameras, ``cams`` (L,C,4,4)): skeleton
+        fit with its β fixed (a new person's fitted), then LM over the online graph's factors of
+        ``frames``; (roots (L,4,4), reduced θ (L,A), root prior centres (L,4,4))."""
+        known = self.roster.shape_known[h]
+        cameras = self.cameras
+        if self.rig is not None:
+            n0 = self.log.row(frames[0])
+            cameras = window_cameras(self.cameras, frames[0], len(frames), np.stack(self.log.slam[n0:n0 + len(frames)]),
+                                     np.stack(self.log.gravity[n0:n0 + len(frames)]))
+        sub = Session(cameras, (self.people[h],), self.layout, uv, conf)
+        opts = {"betas": self.roster.betas[h], "fit_betas": False} if known else None
+        person = initialize_people(sub, self.model, cams, fit_options=opts)[0]
+        if not known:
+            self.roster.set_shape(h, person.betas)
         roots0, th0 = np.asarray(person.w_T_root), np.asarray(person.theta)[:, self.active]
         g, v, order = gtsam.NonlinearFactorGraph(), gtsam.Values(), gtsam.Ordering()
         for n, t in enumerate(frames):
             z, w = self.log.meas(t, h)
-            for f in self.nonlinear_factors(h, t, roots0[n], cams, z, w, has=lambda s: s >= frames[0]):
+            cam_t = cams if cams.ndim == 3 else cams[n]
+            for f in self.nonlinear_factors(h, t, roots0[n], cam_t, z, w, has=lambda s: s >= frames[0]):
                 g.add(f)
             v.insert(K.root(h, t), gtsam.Pose3(roots0[n]))
             v.insert(K.theta(h, t), th0[n])
@@ -627,14 +799,25 @@ class OnlineEstimator:
         T = self.frame_count() if self.warm is not None else 0
         roots = np.full((T, self.H, 4, 4), np.nan)
         thetas = np.full((T, self.H, self.A), np.nan)
+        out = {"w_T_root": roots, "theta": thetas}
         if T == 0:
-            return {"w_T_root": roots, "theta": thetas}
+            return out
         est = self.isam.calculateEstimate()
         for (h, t) in self._vars:
             n, rk, qk = t - self.first, K.root(h, t), K.theta(h, t)
             roots[n, h] = est.atPose3(rk).matrix() if est.exists(rk) else self._final[rk]
             thetas[n, h] = est.atVector(qk) if est.exists(qk) else self._final[qk]
-        return {"w_T_root": roots, "theta": thetas}
+        if self.rig is not None:   # the cameras' smoothed values (frames before the warm-up: as logged)
+            cams = np.stack(self._cam_hist).copy()
+            for n in range(T):
+                for i in range(self.C):
+                    k = K.camera(i, self.first + n)
+                    if est.exists(k):
+                        cams[n, i] = est.atPose3(k).matrix()
+                    elif k in self._final:
+                        cams[n, i] = self._final[k]
+            out["w_T_c"] = cams
+        return out
 
     def _estimate(self, roots, thetas_full, present, w_T_c, times=None, info=None) -> Estimate:
         T = len(roots)
@@ -665,14 +848,18 @@ class OnlineEstimator:
         (each frame with the cameras it was estimated with)."""
         hist = self.history()
         idx = self._frame_camera_sets()
-        return self._estimate(hist["w_T_root"], hist["theta"], hist["present"], np.stack(self.camera_track.sets)[idx],
-                              times, {"kind": "online, as returned", **self._info(idx)})
+        cams = np.stack(self._cam_hist) if self.rig is not None else np.stack(self.camera_track.sets)[idx]
+        return self._estimate(hist["w_T_root"], hist["theta"], hist["present"], cams, times,
+                              {"kind": "online, as returned", **self._info(idx)})
 
     def _info(self, idx) -> dict:
         """What an estimate says about the stream: the camera sets and which one each frame used,
         the self-check and its warnings."""
+        check = {"self_check": self.self_check(), "warnings": list(self.warnings)}
+        if self.rig is not None:
+            return {"cameras": "moving: one pose per frame", **check}
         return {"camera_sets": np.stack(self.camera_track.sets), "frame_camera_set": np.asarray(idx, np.int64),
-                "cameras": self.cfg.cameras, "self_check": self.self_check(), "warnings": list(self.warnings)}
+                "cameras": self.cfg.cameras, **check}
 
     def nonlinear_graph(self, cams: np.ndarray | None = None) -> gtsam.NonlinearFactorGraph:
         """The nonlinear factors behind every person-frame with variables (rebuilt from the log),
@@ -680,7 +867,11 @@ class OnlineEstimator:
         graph = gtsam.NonlinearFactorGraph()
         for (h, t), (prior, c) in sorted(self._vars.items(), key=lambda kv: (kv[0][1], kv[0][0])):
             z, w = self.log.meas(t, h)
-            for f in self.nonlinear_factors(h, t, prior, self.camera_track.sets[c] if cams is None else cams, z, w):
+            if cams is None:
+                cam_t = self._frame_cams(t) if self.rig is not None else self.camera_track.sets[c]
+            else:
+                cam_t = cams if cams.ndim == 3 else cams[t - self.first]
+            for f in self.nonlinear_factors(h, t, prior, cam_t, z, w):
                 graph.add(f)
         return graph
 
@@ -696,7 +887,7 @@ class OnlineEstimator:
         roots, red = cur["w_T_root"], cur["theta"]
         present = self.history()["present"]
         T = len(roots)
-        cams = self.frozen_cameras()
+        cams = self.frozen_cameras() if self.rig is None else cur["w_T_c"]
         idx = self._frame_camera_sets()
         info = {"kind": "online, smoothed"}
         if batch and self._vars:
@@ -715,8 +906,8 @@ class OnlineEstimator:
             idx = np.full(T, self.camera_track.index)
         full = np.zeros(red.shape[:-1] + (N_THETA,))
         full[..., self.active] = np.nan_to_num(red)
-        return self._estimate(roots, full, present, np.stack(self.camera_track.sets)[idx], times,
-                              {**info, **self._info(idx)})
+        w_T_c = cams if self.rig is not None else np.stack(self.camera_track.sets)[idx]
+        return self._estimate(roots, full, present, w_T_c, times, {**info, **self._info(idx)})
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, path) -> None:
@@ -734,10 +925,8 @@ class OnlineEstimator:
     def _replay(self, frames, warm: WarmUp | None, W: int) -> None:
         """Rebuild the state of a checkpoint: the first ``W`` logged frames (the warm-up window's
         and those before it), the warm-up result, then every later frame through ``_ingest``."""
-        for uv, conf in frames[:W]:
-            self.log.uv.append(uv)
-            self.log.conf.append(conf)
-            self.log.good.append(good_people(conf))
+        for n, fr in enumerate(frames[:W]):
+            self.log.append(self.first + n, *fr)
         self.log.last = self.first + W - 1 if W else -1
         good = [n for n, g in enumerate(self.log.good) if g.any()]
         self._ws = good[0] if good else None
@@ -746,8 +935,8 @@ class OnlineEstimator:
         self.warm = warm
         self._start()
         self._enter_people(self.last)
-        for n, (uv, conf) in enumerate(frames[W:]):
-            self._ingest(self.first + W + n, uv, conf)
+        for n, fr in enumerate(frames[W:]):
+            self._ingest(self.first + W + n, *fr)
         self._latest = self.log.frame_estimate(self.last)
 
 

@@ -149,10 +149,12 @@ class FrameFactors:
             out.append(block.factor())
         return out
 
-    def system(self, point, terms, blocks):
+    def system(self, point, terms, blocks, extra=None):
         """Gauss–Newton system of the single-frame terms (keypoint block, root prior, θ priors,
-        joint limits) at ``point`` over [root (6), θ (A)]: G (n,n), g (n,) and f with error ≈
-        ½(f − 2δᵀg + δᵀGδ); with a camera block also (J_body, J_cam, r) of the keypoints."""
+        joint limits, ``extra``) at ``point`` over [root (6), θ (A)]: G (n,n), g (n,) and f with
+        error ≈ ½(f − 2δᵀg + δᵀGδ); with a camera block also (J_body, J_cam, r) of the keypoints
+        (and ``extra``). ``extra``: whitened rows (J_body (m,n), J_cam (m,6C), r (m,)) of another
+        single-frame term over the body and the cameras (a worn camera's head tie)."""
         prior_f, theta_fs, hinge_f, _, _ = terms
         n = 6 + self.A
         G, g, f = np.zeros((n, n)), np.zeros(n), 0.0
@@ -165,6 +167,13 @@ class FrameFactors:
             f = float(r @ r)
             if len(blocks) > 1:
                 cam = (J, np.hstack(blocks[1].evaluate(point, True)[1]), r)
+        if extra is not None:
+            Jx, Jxc, rx = extra
+            G, g, f = G + Jx.T @ Jx, g - Jx.T @ rx, f + float(rx @ rx)
+            if cam is not None:
+                cam = (np.vstack([cam[0], Jx]), np.vstack([cam[1], Jxc]), np.concatenate([cam[2], rx]))
+            elif len(blocks) > 1 or not blocks:
+                cam = (Jx, Jxc, rx)
         for fac, cols in [(prior_f, slice(0, 6))] + [(q, slice(6, n)) for q in theta_fs] + \
                 ([(hinge_f, slice(6, n))] if hinge_f is not None else []):
             A, r = rows(fac, point)
@@ -173,14 +182,14 @@ class FrameFactors:
             f += float(r @ r)
         return G, g, f, cam
 
-    def linear(self, point, terms, blocks, keys, graph):
+    def linear(self, point, terms, blocks, keys, graph, extra=None):
         """Add the frame's factors linearised at ``point`` to ``graph`` as native factors: one
         HessianFactor over (root, θ) of the single-frame terms (measured: iSAM2 eliminates Hessian
         factors ≈ 1.6× faster than the same Jacobian factors), the root second difference as a
         HessianFactor, the θ step (native, linear). Returns the frame's camera information (its
         body marginalised: (S, s, f) over the 6C camera coordinates) or None."""
         _, _, _, pose2_f, step_f = terms
-        G, g, f, cam = self.system(point, terms, blocks)
+        G, g, f, cam = self.system(point, terms, blocks, extra)
         graph.add(gtsam.LinearContainerFactor(hessian_factor(keys, [6, self.A], G, g, f), point))
         n = 1
         if pose2_f is not None:
@@ -192,10 +201,10 @@ class FrameFactors:
         self.counter["factors_added"] += n
         return None if cam is None else self._camera_schur(point, terms, G, g, f, cam)
 
-    def camera_information(self, point, terms, blocks):
+    def camera_information(self, point, terms, blocks, extra=None):
         """The frame's camera information at ``point`` (the cameras of ``blocks``' projector):
         (S, s, f) over the 6C camera coordinates, or None without a camera block."""
-        G, g, f, cam = self.system(point, terms, blocks)
+        G, g, f, cam = self.system(point, terms, blocks, extra)
         return None if cam is None else self._camera_schur(point, terms, G, g, f, cam)
 
     def _camera_schur(self, point, terms, G, g, f, cam):
@@ -214,13 +223,13 @@ class FrameFactors:
         s = -(Jc.T @ r) - Hbc.T @ X[:, -1]
         return S, s, f - float(g @ X[:, -1])
 
-    def prefit(self, point, terms, blocks, keys) -> None:
+    def prefit(self, point, terms, blocks, keys, extra=None) -> None:
         """One Gauss–Newton step on the frame's variables ``keys`` (root, θ) with frames t−1, t−2
         held at their returned estimates (a better linearisation point for iSAM2; the caller's
         keypoint loss is the pre-fit's). Updates ``point`` in place."""
         xk, qk = keys
         _, _, _, pose2_f, step_f = terms
-        Lam, eta, _, _ = self.system(point, terms, blocks)
+        Lam, eta, _, _ = self.system(point, terms, blocks, extra)
         if pose2_f is not None:
             A, r2 = rows(pose2_f, point)
             A3 = A[:, 12:18]   # columns of x_t (keys t−2, t−1, t)

@@ -19,22 +19,27 @@ def good_people(conf) -> np.ndarray:
 
 
 class StreamLog:
-    """Measurements (uv (C,H,K,2) px, conf (C,H,K)) of every frame since the first, which people
-    were seen well in each, and the per-frame history of returned estimates."""
+    """Measurements (uv (C,H,K,2) px, conf (C,H,K); moving cameras (``C`` given) also their
+    trajectory poses slam (C,4,4) and gravity (C,3), NaN = none) of every frame since the first,
+    which people were seen well in each, and the per-frame history of returned estimates."""
 
-    def __init__(self, H: int, J: int):
-        self.H, self.J = H, J
+    def __init__(self, H: int, J: int, C: int | None = None):
+        self.H, self.J, self.C = H, J, C
         self.first: int | None = None
         self.last = -1
         self.uv, self.conf, self.good = [], [], []
+        self.slam, self.gravity = [], []
         self.root, self.theta, self.joints, self.present = [], [], [], []
 
     # ------------------------------------------------------------------ measurements
-    def append(self, t: int, uv, conf) -> None:
+    def append(self, t: int, uv, conf, slam=None, gravity=None) -> None:
         self.last = t
         self.uv.append(uv)
         self.conf.append(conf)
         self.good.append(good_people(conf))
+        if self.C is not None:
+            self.slam.append(slam)
+            self.gravity.append(gravity)
 
     def __len__(self) -> int:
         return len(self.uv)
@@ -91,8 +96,12 @@ class StreamLog:
     # ------------------------------------------------------------------ checkpoint arrays
     def arrays(self, C: int, K: int) -> dict:
         """The measurement log as arrays (``uv`` (N,C,H,K,2), ``conf`` (N,C,H,K))."""
-        return {"uv": np.stack(self.uv) if self.uv else np.zeros((0, C, self.H, K, 2)),
-                "conf": np.stack(self.conf) if self.conf else np.zeros((0, C, self.H, K))}
+        out = {"uv": np.stack(self.uv) if self.uv else np.zeros((0, C, self.H, K, 2)),
+               "conf": np.stack(self.conf) if self.conf else np.zeros((0, C, self.H, K))}
+        if self.C is not None:
+            out["slam"] = np.stack(self.slam) if self.slam else np.zeros((0, C, 4, 4))
+            out["gravity"] = np.stack(self.gravity) if self.gravity else np.zeros((0, C, 3))
+        return out
 
 
 __all__ = ["StreamLog", "good_people"]

@@ -36,7 +36,9 @@ class WarmUp:
     (C,4,4) (None before a failed warm-up of metric cameras: the rig's are kept), per person β
     (H,B), roots (H,W,4,4), reduced θ (H,W,A) and the root priors' centres (H,W,4,4); for
     up-to-scale cameras also the camera prior of the later camera steps (``measured`` (C,4,4),
-    ``cam_sigmas`` (2,))."""
+    ``cam_sigmas`` (2,)); for moving cameras the window's cameras ``cam_frames`` (W,C,4,4), each
+    trajectory's scale ``slam_scale`` (C,), the head-to-camera offsets ``head_offset`` (C,4,4)
+    and the camera source's Sim(3) (``src_R`` (3,3), ``src_t`` (3,), ``src_s`` (1,))."""
 
     start: int
     part: np.ndarray
@@ -47,6 +49,12 @@ class WarmUp:
     prior: np.ndarray
     measured: np.ndarray | None = None
     cam_sigmas: np.ndarray | None = None
+    cam_frames: np.ndarray | None = None
+    slam_scale: np.ndarray | None = None
+    head_offset: np.ndarray | None = None
+    src_R: np.ndarray | None = None
+    src_t: np.ndarray | None = None
+    src_s: np.ndarray | None = None
 
     @classmethod
     def empty(cls, start: int, part, cams, H: int, W: int, B: int, A: int) -> "WarmUp":
@@ -82,11 +90,10 @@ def solve_window(cameras, layout, people, model, config, uv, conf, cams=None, de
     prob = build_problem(session, model, init, pc)
     values, *_ = optimize(prob, SolverConfig(problem=pc, max_iterations=config.warmup_iterations, progress=False))
     L, P, C = uv.shape[1], len(people), len(cameras)
+    if cams is None and not all(c.static for c in cameras):
+        return {**_people(values, init, L, P), **_moving(values, prob, init, session)}
     out = {"cams": cams if cams is not None else np.stack([values.atPose3(K.camera(i, 0)).matrix() for i in range(C)]),
-           "betas": np.stack([values.atVector(K.shape(n)) for n in range(P)]),
-           "roots": np.stack([[values.atPose3(K.root(n, s)).matrix() for s in range(L)] for n in range(P)]),
-           "thetas": np.stack([[values.atVector(K.theta(n, s)) for s in range(L)] for n in range(P)]),
-           "prior": np.stack([np.asarray(init.people[n].w_T_root[:L], dtype=np.float64) for n in range(P)])}
+           **_people(values, init, L, P)}
     if init.world is not None:
         S = values.atSimilarity3(prob.world.sim3[init.world.cameras_frame])
         recs = [c.pose(init.cameras.source) for c in cameras]
@@ -115,6 +122,30 @@ class Roster:
         self.shape_known[h] = True
         self.bodies[h] = prepare_body(self.model, self.layout, self.betas[h])
         self.joint_kernels[h] = prepare_body(self.model, "joints", self.betas[h])
+
+
+def _people(values, init, L: int, P: int) -> dict:
+    return {"betas": np.stack([values.atVector(K.shape(n)) for n in range(P)]),
+            "roots": np.stack([[values.atPose3(K.root(n, s)).matrix() for s in range(L)] for n in range(P)]),
+            "thetas": np.stack([[values.atVector(K.theta(n, s)) for s in range(L)] for n in range(P)]),
+            "prior": np.stack([np.asarray(init.people[n].w_T_root[:L], dtype=np.float64) for n in range(P)])}
+
+
+def _moving(values, prob, init, session) -> dict:
+    """The window's moving cameras as the stream continues them (:class:`WarmUp` fields)."""
+    C, L = session.n_cameras, session.n_frames
+    cams = np.stack([[values.atPose3(K.camera(i, s)).matrix() for i in range(C)] for s in range(L)])
+    scale = np.ones(C)
+    for i, cam in enumerate(session.cameras):
+        traj = [p for p in cam.poses if p.per_frame and p.frames is None]
+        if traj and traj[-1].frame in prob.world.sim3:
+            scale[i] = values.atSimilarity3(prob.world.sim3[traj[-1].frame]).scale()
+    offset = np.tile(np.eye(4), (C, 1, 1))
+    for i, k in prob.world.head_camera.items():
+        offset[i] = values.atPose3(k).matrix()
+    S = values.atSimilarity3(prob.world.sim3[init.world.cameras_frame])
+    return {"cams": cams[-1], "cam_frames": cams, "slam_scale": scale, "head_offset": offset,
+            "src_R": S.rotation().matrix(), "src_t": np.asarray(S.translation()), "src_s": np.array([S.scale()])}
 
 
 def warmup_depth(depth, cameras) -> tuple:

@@ -1,0 +1,223 @@
+"""Moving cameras in the stream (head-mounted, SLAM-tracked): one pose variable per camera and frame.
+
+Camera i in frame t is ``c(i,t)`` = ``K.camera(i, t)`` (``w_T_c``), in a component of iSAM2 of its
+own (the cameras of a frame and the next), never in a body's clique:
+
+- **SLAM**: c(i,t−1)⁻¹·c(i,t) = the trajectory's relative pose (R_rel, s_i·t_rel), s_i the
+  trajectory's scale from the warm-up's alignment stage, σ = ``trajectory_step`` × the
+  trajectory's stated σ (translation × s_i): ``BetweenFactorPose3``;
+- **gravity**: the frame's IMU reading, ``AttitudeFactorPose3`` (σ the camera's ``gravity_sigma``);
+- **keyframes** of the camera source (DUSt3R): its pose through the warm-up's Sim(3) of that
+  source, σ the source's (translation × the Sim(3)'s scale): ``PriorFactorPose3``;
+- **the people**: each person-frame's camera information over the frame's C cameras (its body
+  marginalised, the Schur complement of its keypoints and, for a wearer, its head tie), one
+  HessianFactor per frame at the predicted cameras.
+
+The bodies see the predicted cameras — the last estimate moved by the SLAM relative pose — as
+constants: their keypoint blocks, and a wearer's head tie r = Log(E⁻¹·G⁻¹·C) (E the warm-up's
+head-to-camera offset, G the head joint's pose) as a HessianFactor on (root, θ).
+
+**Tracking lost** (a NaN SLAM pose for t−1 or t): no SLAM factor; the prediction is constant
+velocity and a weak tie (σ ``LOST_SIGMA`` per frame) holds c(t) near c(t−1); the camera then follows its
+wearer's head and the people it sees; its own detections leave the bodies' blocks (they would
+pull them towards a camera that is only predicted) but inform the camera. A warning names the
+camera and the frame, another when tracking is back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import gtsam
+import numpy as np
+
+from factors.head_camera import HeadCameraFactor
+from trophies_graph import keys as K
+from trophies_graph.errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: (rad, m) per frame: how far a camera whose tracking is lost may move from constant velocity.
+LOST_SIGMA = (0.05, 0.05)
+
+
+def window_cameras(cameras, t0: int, n: int, slam, gravity) -> tuple:
+    """The CameraInfo records of the log rows ``t0 … t0+n−1`` as a session of n frames would hold
+    them: per-frame trajectories (``slam`` (n,C,4,4) of the streamed poses), the camera source's
+    keyframes in the window (re-indexed), gravity ``gravity`` (n,C,3) (NaN rows: none)."""
+    out = []
+    for i, cam in enumerate(cameras):
+        if cam.static:
+            out.append(cam)
+            continue
+        poses = []
+        for p in cam.poses:
+            if p.frames is None:   # a per-frame trajectory: the streamed poses
+                poses.append(dataclasses.replace(p, w_T_c=np.ascontiguousarray(slam[:, i])))
+            else:
+                keep = (p.frames >= t0) & (p.frames < t0 + n)
+                if keep.any():
+                    poses.append(dataclasses.replace(p, w_T_c=p.w_T_c[keep], frames=p.frames[keep] - t0))
+        g = None if cam.gravity is None else np.ascontiguousarray(gravity[:, i])
+        out.append(dataclasses.replace(cam, poses=tuple(poses), gravity=g,
+                                       gravity_sigma=cam.gravity_sigma if g is not None else None))
+    return tuple(out)
+
+
+def window_depth(depth, cameras, t0: int, n: int) -> tuple:
+    """The depth sources' views of frames t0 … t0+n−1, re-indexed to the window (sources of
+    cameras not in ``cameras`` or without a view in it are left out)."""
+    names = {c.name for c in cameras}
+    out = []
+    for d in depth:
+        keep = (d.frames >= t0) & (d.frames < t0 + n)
+        if d.camera in names and keep.any():
+            out.append(dataclasses.replace(d, frames=d.frames[keep] - t0, values=d.values[keep], conf=d.conf[keep]))
+    return tuple(out)
+
+
+def frame_inputs(cameras, t: int) -> tuple[np.ndarray, np.ndarray]:
+    """(slam (C,4,4), gravity (C,3)) of frame t from the cameras' records (NaN where none): the
+    per-frame trajectory of each moving camera and its IMU gravity."""
+    C = len(cameras)
+    slam, grav = np.full((C, 4, 4), np.nan), np.full((C, 3), np.nan)
+    for i, cam in enumerate(cameras):
+        if cam.static:
+            continue
+        traj = [p for p in cam.poses if p.per_frame and p.frames is None]
+        if traj and t < len(traj[-1].w_T_c):
+            slam[i] = traj[-1].w_T_c[t]
+        if cam.gravity is not None:
+            g = np.atleast_2d(cam.gravity)
+            r = 0 if len(g) == 1 else t
+            if r < len(g):
+                grav[i] = g[r]
+    return slam, grav
+
+
+class MovingRig:
+    """The moving cameras of an estimator: their per-frame factors, predictions and the head ties.
+
+    ``cameras``: CameraInfo tuple (every camera moving); ``people``: person ids (wearers);
+    ``model``: body model (its ``head`` joint); ``config``: the ProblemConfig (σ's)."""
+
+    def __init__(self, cameras, people, model, config, active):
+        if any(c.static for c in cameras):
+            raise InputError("online estimation takes static cameras or moving ones, not both; the batch "
+                             "solve handles a mixed rig")
+        self.cameras, self.C, self.pc = tuple(cameras), len(cameras), config
+        self.wearer = np.array([people.index(c.worn_by) if c.worn_by in people else -1 for c in cameras])
+        self.worn = {int(h): i for i, h in enumerate(self.wearer) if h >= 0}   # person → camera
+        names = list(model.joint_names)
+        self.head = names.index("head") if "head" in names else None
+        self.parents, self.active = model.parents, np.asarray(active)
+        self.n_theta = 3 * (len(names) - 1)
+        self.scale = np.ones(self.C)          # trajectory scale s_i (source units → m)
+        self.offset = np.tile(np.eye(4), (self.C, 1, 1))   # head-to-camera offsets E_i
+        self.src = None                       # (R (3,3), t (3,), s): the camera source's Sim(3)
+        self.lost = np.zeros(self.C, bool)
+        self._traj_sigma = []
+        for cam in cameras:
+            traj = [p for p in cam.poses if p.per_frame and p.frames is None]
+            if not traj:
+                raise InputError(f"moving camera {cam.name!r}: no per-frame trajectory (e.g. 'slam') to stream with")
+            self._traj_sigma.append((traj[-1].sigma_rot, traj[-1].sigma_trans))
+
+    # ------------------------------------------------------------------ warm-up result
+    def start(self, scale, offset, src_R, src_t, src_s) -> None:
+        self.scale = np.asarray(scale, dtype=np.float64)
+        self.offset = np.asarray(offset, dtype=np.float64)
+        self.src = (np.asarray(src_R, dtype=np.float64), np.asarray(src_t, dtype=np.float64),
+                    float(np.asarray(src_s).reshape(-1)[0]))
+
+    # ------------------------------------------------------------------ per frame
+    def predict(self, slam_prev, slam, c1, c2) -> tuple[np.ndarray, np.ndarray]:
+        """Cameras of frame t (C,4,4) from the returned ones of t−1 (``c1``) and t−2 (``c2``, or
+        None): moved by the SLAM relative pose (metric), or at constant velocity where tracking is
+        lost. Returns (cameras, relative poses (C,4,4), NaN where lost)."""
+        out, rel = np.empty((self.C, 4, 4)), np.full((self.C, 4, 4), np.nan)
+        for i in range(self.C):
+            if np.isfinite(slam[i]).all() and np.isfinite(slam_prev[i]).all():
+                r = np.linalg.inv(slam_prev[i]) @ slam[i]
+                r[:3, 3] *= self.scale[i]
+                rel[i] = r
+                out[i] = c1[i] @ r
+            elif c2 is not None:
+                out[i] = c1[i] @ (np.linalg.inv(c2[i]) @ c1[i])
+                out[i][:3, :3] = gtsam.Rot3.ClosestTo(out[i][:3, :3]).matrix()
+            else:
+                out[i] = c1[i]
+        return out, rel
+
+    def track_status(self, t: int, rel) -> None:
+        """Warn when a camera's tracking is lost or back (``rel`` NaN = lost)."""
+        lost = ~np.isfinite(rel).all(axis=(1, 2))
+        for i in np.flatnonzero(lost & ~self.lost):
+            log.warning("online: camera %r: SLAM tracking lost at frame %d; it follows its wearer's head and the "
+                        "people it sees", self.cameras[i].name, t)
+        for i in np.flatnonzero(~lost & self.lost):
+            log.warning("online: camera %r: SLAM tracking back at frame %d", self.cameras[i].name, t)
+        self.lost = lost
+
+    def camera_factors(self, t: int, rel, gravity, has_prev: bool, graph) -> None:
+        """Frame t's camera factors (module docstring) except the people's information."""
+        pc = self.pc
+        for i in range(self.C):
+            k = K.camera(i, t)
+            if has_prev:
+                if np.isfinite(rel[i]).all():
+                    s_rot, s_tr = self._traj_sigma[i]
+                    sig = pc.trajectory_step * np.array([s_rot] * 3 + [self.scale[i] * s_tr] * 3)
+                    graph.add(gtsam.BetweenFactorPose3(K.camera(i, t - 1), k, gtsam.Pose3(rel[i]),
+                                                       gtsam.noiseModel.Diagonal.Sigmas(sig)))
+                else:
+                    sig = np.array([LOST_SIGMA[0]] * 3 + [LOST_SIGMA[1]] * 3)
+                    graph.add(gtsam.BetweenFactorPose3(K.camera(i, t - 1), k, gtsam.Pose3(),
+                                                       gtsam.noiseModel.Diagonal.Sigmas(sig)))
+            cam = self.cameras[i]
+            if pc.gravity and cam.gravity is not None and np.isfinite(gravity[i]).all():
+                noise = gtsam.noiseModel.Isotropic.Sigma(2, float(cam.gravity_sigma or np.radians(1.0)))
+                graph.add(gtsam.AttitudeFactorPose3(k, gtsam.Unit3(np.array([0.0, 0.0, -1.0])), noise,
+                                                    gtsam.Unit3(gravity[i] / np.linalg.norm(gravity[i]))))
+            key = self.keyframe(i, t)
+            if key is not None:
+                graph.add(gtsam.PriorFactorPose3(k, gtsam.Pose3(key[0]), gtsam.noiseModel.Diagonal.Sigmas(key[1])))
+
+    def keyframe(self, i: int, t: int):
+        """(world pose (4,4), σ (6,)) of camera i's camera-source keyframe at frame t, or None."""
+        if self.src is None:
+            return None
+        R, tr, s = self.src
+        for p in self.cameras[i].poses:
+            if p.frames is None or not p.up_to_scale:
+                continue
+            m = np.flatnonzero(p.frames == t)
+            if len(m):
+                S = gtsam.Similarity3(gtsam.Rot3(R), tr, s)
+                pose = S.transformFrom(gtsam.Pose3(p.w_T_c[m[0]])).matrix()
+                return pose, np.array([p.sigma_rot] * 3 + [s * p.sigma_trans] * 3)
+        return None
+
+    # ------------------------------------------------------------------ head tie
+    def head_rows(self, h: int, t: int, kernel, point, cam: np.ndarray):
+        """Person h's head tie to the camera it wears in frame t, at ``point`` (root, θ of h) and
+        camera pose ``cam`` (4,4): whitened (J_body (6, 6+A), J_camera (6,6), r (6,)), or None
+        (h wears no camera, or the model has no head)."""
+        i = self.worn.get(int(h))
+        if i is None or self.head is None or not self.pc.head_camera:
+            return None
+        bk, ck, ek = K.shape(h), K.camera(i, t), K.head_camera(i)
+        f = HeadCameraFactor([K.root(h, t), K.theta(h, t), bk, ck, ek], lambda b: kernel, self.head, self.parents,
+                             self.active, self.n_theta, self.pc.head_camera_sigma_rot, self.pc.head_camera_sigma_trans)
+        v = gtsam.Values()
+        v.insert(K.root(h, t), point.atPose3(K.root(h, t)))
+        v.insert(K.theta(h, t), point.atVector(K.theta(h, t)))
+        v.insert(bk, np.zeros(1))
+        v.insert(ck, gtsam.Pose3(cam))
+        v.insert(ek, gtsam.Pose3(self.offset[i]))
+        r, J = f.evaluate(v, True)
+        return np.hstack([J[0], J[1]]), J[3], r, i
+
+
+__all__ = ["LOST_SIGMA", "MovingRig", "frame_inputs", "window_cameras", "window_depth"]
