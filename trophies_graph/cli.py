@@ -19,6 +19,7 @@ from trophies_graph.config import ProblemConfig
 from trophies_graph.detect.command import add_parser as add_detect_parser  # trophies-graph detect
 from trophies_graph.errors import TrophiesGraphError
 from trophies_graph.frontends import cli as frontends_cli  # trophies-graph import (logic in frontends)
+from trophies_graph.pipeline.online import add_parser as add_online_parser  # trophies-graph online
 from trophies_graph.session import Session
 from trophies_graph.solvers.batch import SolverConfig, solve
 
@@ -144,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=lambda a: print(frontends_cli.run_import(a)))
 
     add_detect_parser(sub)
+    add_online_parser(sub)
     return parser
 
 

@@ -271,7 +271,7 @@ class OnlineEstimator:
                 return None
             self._start()
             self._enter_people(t)
-            return self.log.frame_estimate(t)
+            return self._frame_estimate(t)
         return self._step(t, uv, conf, slam, gravity)
 
     # ------------------------------------------------------------------ warm-up (batch)
@@ -289,7 +289,7 @@ class OnlineEstimator:
             if self.rig is not None:   # the window's records as a session of W frames holds them
                 t0 = self.first + ws
                 cameras = window_cameras(self.cameras, t0, W, np.stack(self.log.slam[ws:ws + W]),
-                                         np.stack(self.log.gravity[ws:ws + W]))
+                                         np.stack(self.log.gravity[ws:ws + W]), [self.people[h] for h in idx])
                 depth = window_depth(self.depth, cameras, t0, W)
             try:
                 sol = solve_window(cameras, self.layout, [self.people[h] for h in idx], self.model, self.cfg,
@@ -520,9 +520,7 @@ class OnlineEstimator:
         self._self_check(t)
         if self.cfg.window is not None and t - self._restart_at >= self.cfg.window:
             self._restart()
-        out = self.log.frame_estimate(t)
-        if self.rig is not None:
-            out.w_T_c = self._cam_hist[-1].copy()
+        out = self._frame_estimate(t)
         self.timing.append((tp[0], tp[1], tp[2], c2 - c1, c3 - c2, time.perf_counter() - c3))
         return out
 
@@ -554,8 +552,7 @@ class OnlineEstimator:
             if self.cfg.reinit_px > 0:
                 self._maybe_reinit(blocks[0].projector, h, t, point, z, w, cams)
         c1 = time.perf_counter()
-        extra = self._head_rows(h, t, point, cams)
-        self.factors.prefit(point, terms, blocks[:1], (xk, qk), None if lost_wearer else extra)
+        self.factors.prefit(point, terms, blocks[:1], (xk, qk))   # the head tie enters the linearisation
         c2 = time.perf_counter()
         for b in blocks:
             b.loss = self.cfg.problem.loss   # the same residual models with the graph's loss
@@ -741,6 +738,8 @@ class OnlineEstimator:
             log.warning("online: person %d could not be initialised over frames %d–%d (%s); retrying later",
                         h, frames[0], frames[-1], exc)
             return
+        if self.rig is not None and h in self.rig.worn:
+            self._learn_offset(h, frames, roots, thetas, cams[:, self.rig.worn[h]])
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         self._insert_segment(h, frames, roots, thetas, prior, graph, values)
         self.smoother.update(graph, values)
@@ -751,6 +750,17 @@ class OnlineEstimator:
         log.info("online: person %d entered at frame %d (initialised over frames %d–%d)", h, frames[-1],
                  frames[0], frames[-1])
 
+    def _learn_offset(self, h, frames, roots, thetas, cams):
+        """The head-to-camera offset of the camera h wears from its entry frames (if not known)."""
+        if self.rig.head is None:
+            return
+        full = np.zeros((len(frames), N_THETA))
+        full[:, self.active] = thetas
+        fk = self.roster.joint_kernels[h].forward_kinematics(np.ascontiguousarray(roots), full)
+        G = np.tile(np.eye(4), (len(frames), 1, 1))
+        G[:, :3, :3], G[:, :3, 3] = fk.rotations[:, self.rig.head], fk.joints[:, self.rig.head]
+        self.rig.learn_offset(h, G, cams)
+
     def _refit_known_shape(self, h, frames, uv, conf, cams):
         """Returning person h (or any new one with moving cameras, ``cams`` (L,C,4,4)): skeleton
         fit with its β fixed (a new person's fitted), then LM over the online graph's factors of
@@ -760,7 +770,7 @@ class OnlineEstimator:
         if self.rig is not None:
             n0 = self.log.row(frames[0])
             cameras = window_cameras(self.cameras, frames[0], len(frames), np.stack(self.log.slam[n0:n0 + len(frames)]),
-                                     np.stack(self.log.gravity[n0:n0 + len(frames)]))
+                                     np.stack(self.log.gravity[n0:n0 + len(frames)]), [self.people[h]])
         sub = Session(cameras, (self.people[h],), self.layout, uv, conf)
         opts = {"betas": self.roster.betas[h], "fit_betas": False} if known else None
         person = initialize_people(sub, self.model, cams, fit_options=opts)[0]
@@ -783,6 +793,12 @@ class OnlineEstimator:
         return roots, thetas, roots0
 
     # ------------------------------------------------------------------ history
+    def _frame_estimate(self, t: int) -> FrameEstimate:
+        out = self.log.frame_estimate(t)
+        if self.rig is not None:
+            out.w_T_c = self._cam_hist[self.log.row(t)].copy()
+        return out
+
     def _set_history(self, h, frames, roots, thetas_reduced):
         frames = list(frames)
         full = np.zeros((len(frames), N_THETA))
@@ -937,7 +953,7 @@ class OnlineEstimator:
         self._enter_people(self.last)
         for n, fr in enumerate(frames[W:]):
             self._ingest(self.first + W + n, *fr)
-        self._latest = self.log.frame_estimate(self.last)
+        self._latest = self._frame_estimate(self.last)
 
 
 def run_session(session, model: BodyModel | None = None, config: OnlineConfig | None = None,

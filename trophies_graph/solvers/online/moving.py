@@ -32,7 +32,7 @@ import logging
 import gtsam
 import numpy as np
 
-from factors.head_camera import HeadCameraFactor
+from factors.head_camera import HeadCameraFactor, mean_offset
 from trophies_graph import keys as K
 from trophies_graph.errors import InputError
 
@@ -42,15 +42,18 @@ log = logging.getLogger(__name__)
 LOST_SIGMA = (0.05, 0.05)
 
 
-def window_cameras(cameras, t0: int, n: int, slam, gravity) -> tuple:
-    """The CameraInfo records of the log rows ``t0 … t0+n−1`` as a session of n frames would hold
-    them: per-frame trajectories (``slam`` (n,C,4,4) of the streamed poses), the camera source's
-    keyframes in the window (re-indexed), gravity ``gravity`` (n,C,3) (NaN rows: none)."""
+def window_cameras(cameras, t0: int, n: int, slam, gravity, people) -> tuple:
+    """The CameraInfo records of frames ``t0 … t0+n−1`` as a session of n frames of ``people``
+    would hold them: per-frame trajectories (``slam`` (n,C,4,4) of the streamed poses), the camera
+    source's keyframes in the window (re-indexed), gravity ``gravity`` (n,C,3) (NaN rows: none),
+    no wearer who is not one of ``people``."""
     out = []
     for i, cam in enumerate(cameras):
         if cam.static:
             out.append(cam)
             continue
+        if cam.worn_by is not None and cam.worn_by not in people:
+            cam = dataclasses.replace(cam, worn_by=None)
         poses = []
         for p in cam.poses:
             if p.frames is None:   # a per-frame trajectory: the streamed poses
@@ -114,9 +117,10 @@ class MovingRig:
         self.parents, self.active = model.parents, np.asarray(active)
         self.n_theta = 3 * (len(names) - 1)
         self.scale = np.ones(self.C)          # trajectory scale s_i (source units → m)
-        self.offset = np.tile(np.eye(4), (self.C, 1, 1))   # head-to-camera offsets E_i
+        self.offset = np.full((self.C, 4, 4), np.nan)      # head-to-camera offsets E_i (NaN: not known yet)
         self.src = None                       # (R (3,3), t (3,), s): the camera source's Sim(3)
         self.lost = np.zeros(self.C, bool)
+        self._ties: dict = {}                 # person → (HeadCameraFactor, its body kernel)
         self._traj_sigma = []
         for cam in cameras:
             traj = [p for p in cam.poses if p.per_frame and p.frames is None]
@@ -200,22 +204,34 @@ class MovingRig:
         return None
 
     # ------------------------------------------------------------------ head tie
+    def learn_offset(self, h: int, heads, cams) -> None:
+        """The offset of the camera person h wears, when the warm-up did not have it (h entered
+        later): the mean of G⁻¹·C over the frames of its entry (head poses (L,4,4), the worn
+        camera's poses (L,4,4))."""
+        i = self.worn.get(int(h))
+        if i is not None and not np.isfinite(self.offset[i]).all() and len(heads):
+            self.offset[i] = mean_offset(heads, cams)
+
     def head_rows(self, h: int, t: int, kernel, point, cam: np.ndarray):
         """Person h's head tie to the camera it wears in frame t, at ``point`` (root, θ of h) and
         camera pose ``cam`` (4,4): whitened (J_body (6, 6+A), J_camera (6,6), r (6,)), or None
         (h wears no camera, or the model has no head)."""
         i = self.worn.get(int(h))
-        if i is None or self.head is None or not self.pc.head_camera:
+        if i is None or self.head is None or not self.pc.head_camera or not np.isfinite(self.offset[i]).all():
             return None
-        bk, ck, ek = K.shape(h), K.camera(i, t), K.head_camera(i)
-        f = HeadCameraFactor([K.root(h, t), K.theta(h, t), bk, ck, ek], lambda b: kernel, self.head, self.parents,
-                             self.active, self.n_theta, self.pc.head_camera_sigma_rot, self.pc.head_camera_sigma_trans)
+        f = self._ties.get(h)
+        if f is None or f[1] is not kernel:   # one factor per wearer (and kernel), evaluated with its keys of frame t
+            f = (HeadCameraFactor([K.root(h, 0), K.theta(h, 0), K.shape(h), K.camera(i, 0), K.head_camera(i)],
+                                  lambda b: kernel, self.head, self.parents, self.active, self.n_theta,
+                                  self.pc.head_camera_sigma_rot, self.pc.head_camera_sigma_trans), kernel)
+            self._ties[h] = f
+        f = f[0]
         v = gtsam.Values()
-        v.insert(K.root(h, t), point.atPose3(K.root(h, t)))
-        v.insert(K.theta(h, t), point.atVector(K.theta(h, t)))
-        v.insert(bk, np.zeros(1))
-        v.insert(ck, gtsam.Pose3(cam))
-        v.insert(ek, gtsam.Pose3(self.offset[i]))
+        v.insert(f.keys[0], point.atPose3(K.root(h, t)))
+        v.insert(f.keys[1], point.atVector(K.theta(h, t)))
+        v.insert(f.keys[2], np.zeros(1))
+        v.insert(f.keys[3], gtsam.Pose3(cam))
+        v.insert(f.keys[4], gtsam.Pose3(self.offset[i]))
         r, J = f.evaluate(v, True)
         return np.hstack([J[0], J[1]]), J[3], r, i
 

@@ -140,7 +140,7 @@ def _moving(values, prob, init, session) -> dict:
         traj = [p for p in cam.poses if p.per_frame and p.frames is None]
         if traj and traj[-1].frame in prob.world.sim3:
             scale[i] = values.atSimilarity3(prob.world.sim3[traj[-1].frame]).scale()
-    offset = np.tile(np.eye(4), (C, 1, 1))
+    offset = np.full((C, 4, 4), np.nan)     # a camera whose wearer is not in the window: not known
     for i, k in prob.world.head_camera.items():
         offset[i] = values.atPose3(k).matrix()
     S = values.atSimilarity3(prob.world.sim3[init.world.cameras_frame])

@@ -1,0 +1,1 @@
+"""Runs over whole takes: a session streamed through the online estimator (:mod:`.online`)."""
