@@ -551,3 +551,52 @@ def test_self_check_warns_when_the_reprojection_grows(scene, model, caplog):
     assert sum("self-check" in r.message for r in caplog.records) == 1
     info = est.finalize().info
     assert info["warnings"] == est.warnings and info["self_check"]["ratio"] > est.cfg.check_ratio
+
+
+# ---------------------------------------------------------------------------- moving cameras
+@pytest.fixture(scope="module")
+def ego():
+    return synth.generate("ego4", seed=1, frames=36)
+
+
+def test_moving_cameras_stream_resume_and_lose_tracking(ego, model, tmp_path, caplog):
+    """ego4 (4 people wearing 4 SLAM-tracked cameras): every frame after the warm-up returns the
+    bodies and the frame's cameras, near the truth; a checkpoint (restarts every 8 frames in
+    between) resumes to the same estimates; a camera whose SLAM stops keeps streaming — a
+    warning, no frame lost, the camera still near the uninterrupted run's."""
+    s = ego.session
+    cfg = OnlineConfig(problem=ProblemConfig(camera_source="dust3r", body_prior=False), warmup=16,
+                       warmup_iterations=4, window=8)
+    ref = OnlineEstimator.from_session(s, model, cfg)
+    out = list(ref.stream(s))
+    W = ref.first + ref.warm.start + cfg.warmup
+    assert all(r is not None and r.w_T_c.shape == (4, 4, 4) for r in out[W - 1:]) and ref.counter["restarts"] >= 2
+    m = evaluate(ref.online_estimate(s.times), ego.truth)
+    assert m["te_m"] < 0.1 and m["rra_5"] > 0.9, m
+    est = OnlineEstimator.from_session(s, model, cfg)
+    list(est.stream(s, range(26)))
+    path = tmp_path / "ego.npz"
+    est.save_checkpoint(path)
+    again = OnlineEstimator.resume(path, s.cameras, model, depth=s.depth)
+    for r, q in zip(again.stream(s, range(26, 36)), out[26:]):
+        np.testing.assert_allclose(r.joints, q.joints, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(r.w_T_c, q.w_T_c, atol=1e-6, rtol=0)
+    from trophies_graph.solvers.online.moving import frame_inputs
+
+    lost = OnlineEstimator.resume(path, s.cameras, model, depth=s.depth)
+    i = next(i for h, i in sorted(lost.rig.worn.items()) if lost.roster.tracked[h])   # its wearer is tracked
+    with caplog.at_level(logging.WARNING, logger="trophies_graph.solvers.online"):
+        res = []
+        for t in range(26, 36):
+            slam, grav = frame_inputs(s.cameras, t)
+            slam[i] = np.nan
+            res.append(lost.add_frame(t, s.uv[:, t], s.conf[:, t], slam, grav))
+    assert sum("tracking lost at frame 26" in r.message for r in caplog.records) == 1
+    for r, q in zip(res, out[26:]):
+        assert r is not None and r.accepted and np.isfinite(r.w_T_c).all()
+        np.testing.assert_array_equal(r.present, q.present)
+        assert np.isfinite(r.joints[r.present]).all()
+    gap = [np.linalg.norm(r.w_T_c[i, :3, 3] - q.w_T_c[i, :3, 3]) for r, q in zip(res, out[26:])]
+    assert max(gap) < 0.15, gap      # it follows its wearer (who walks ≈ 5 cm a frame)
+    with pytest.raises(InputError, match="slam"):
+        lost.add_frame(36, s.uv[:, 0], s.conf[:, 0], np.zeros((3, 4, 4)))

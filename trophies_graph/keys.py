@@ -7,7 +7,8 @@ never the limit. ``describe(key)`` inverts every key (tested round trip).
 Letters: ``x`` root pose (person h, frame t) · ``q`` joint rotations θ (h, t) · ``b`` shape β
 (h, or h and t for per-frame shape) · ``c`` camera pose (camera i, frame t; t = 0 for static) ·
 ``p`` scene point j · ``s`` Sim(3) of a source · ``g`` ground plane · ``o`` keypoint offsets (h)
-· ``e`` head-to-camera offset (camera i) · ``a`` log-scale of a depth view (depth source, frame).
+· ``e`` head-to-camera offset (camera i) · ``a`` log-scale of a depth view (depth source, frame)
+· ``l`` log-scale of a camera's trajectory (camera i; the online estimator's moving cameras).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from trophies_graph.errors import InputError
 
 _KINDS = {"x": "root", "q": "theta", "b": "shape", "c": "camera", "p": "point", "s": "sim3",
           "g": "plane", "o": "offsets", "e": "head_camera",
-          "a": "depth_scale"}
+          "a": "depth_scale", "l": "trajectory_scale"}
 _LETTER = {v: k for k, v in _KINDS.items()}
 _FRAME_BITS = 32
 _MAX_FRAME = (1 << _FRAME_BITS) - 1
@@ -69,6 +70,10 @@ def head_camera(i: int) -> int:
 
 def depth_scale(source: int, t: int = 0) -> int:
     return _pack("depth_scale", source, t)
+
+
+def trajectory_scale(i: int) -> int:
+    return _pack("trajectory_scale", i)
 
 
 def describe(key: int) -> tuple[str, int, int]:

@@ -1,4 +1,5 @@
-"""``trophies-graph bench online``: per-frame iSAM2 updates on ``static4`` and ``static4-2p``.
+"""``trophies-graph bench online``: per-frame iSAM2 updates on ``static4``, ``static4-2p``, ``ego4``
+and the real Pose2Sim trial.
 
 Timings are the wall time of ``OnlineEstimator.add_frame`` (update + newest estimate, joints
 included) for frames after the warm-up, measured in this process after a warm-up run (numba
@@ -14,9 +15,15 @@ Accuracy (default configuration, cameras variable; ``_cams_frozen``: frozen afte
 ``w_mpjpe_se3_mm_online`` evaluates each frame's estimate as returned right after its update
 (HSfM convention: SE(3) alignment of the cameras), ``_smoothed`` the final iSAM2 values, ``_lm``
 those refined by a batch LM pass over the online graph, ``w_mpjpe_se3_mm_batch`` the batch
-solve of the same session. ``load_1min``: the machine's load average before and after (2 shared
+solve of the same session. ``load_1min``: the machine's load average before, after the static timings and at the end (2 shared
 cores: absolute times move with it, ratios within one run much less).
-Full run: T=1000; ``quick``: T=200.
+``_ego4``: 4 people wearing 4 moving cameras (DUSt3R-like keyframes, SLAM-like trajectories,
+IMU gravity; :mod:`trophies_graph.solvers.online.moving`), keypoints only (no body regressor, no
+contact: what the stream carries); latency over ``T`` frames (``growth_p95_last_over_first_ego4``
+as for static4), W-MPJPE (HSfM convention) of the estimates as returned and of the batch solve
+of the same measurements over ``T_EGO_ACCURACY`` frames (the batch of ego4 takes minutes).
+``real_*``: the Pose2Sim balancing trial, :mod:`trophies_graph.bench.online_real`.
+Full run: T=1000; ``quick``: T=200 (ego4: 100 frames, real loop 300).
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ import numpy as np
 
 from trophies_graph import keys as K
 from trophies_graph import synth
+from trophies_graph.bench import online_real
 from trophies_graph.config import ProblemConfig
 from trophies_graph.evaluate import evaluate
 from trophies_graph.solvers.batch import SolverConfig, solve
@@ -72,6 +80,40 @@ def _entry(T: int) -> dict:
             "update_ms_median_after_entry": float(np.median(after))}
 
 
+T_EGO_ACCURACY = 300
+
+
+def _ego4(quick: bool) -> dict:
+    """ego4: latency over T frames, accuracy against the batch over ``T_EGO_ACCURACY``."""
+    T = 100 if quick else 1000
+    Ta = 100 if quick else T_EGO_ACCURACY
+    pc = ProblemConfig(camera_source="dust3r", body_prior=False, contact=False)
+    cfg = OnlineConfig(problem=pc, warmup_iterations=10)
+    scene = synth.generate("ego4", seed=0, frames=T)
+    t0 = time.perf_counter()
+    est, res = run_session(scene.session, config=cfg)
+    out = {"frames_ego4": T, "wall_s_online_ego4": time.perf_counter() - t0}
+    tm = _timings(res, T)
+    out["update_ms_median_ego4"], out["update_ms_p95_ego4"] = tm["median"], tm["p95"]
+    out["update_ms_max_ego4"] = tm["max"]
+    out["growth_p95_last_over_first_ego4"] = tm["p95_last"] / tm["p95_first"] if T >= 300 else None
+    parts = np.array(est.timing)[10:] * 1e3
+    for n, name in enumerate(("predict", "prefit", "linearize", "isam2_update", "cameras", "estimate")):
+        out[f"ms_median_{name}_ego4"] = float(np.median(parts[:, n]))
+    acc = scene if Ta == T else synth.generate("ego4", seed=0, frames=Ta)
+    est_a = est if Ta == T else run_session(acc.session, config=cfg)[0]
+    w = lambda e: float(evaluate(e, acc.truth)["w_mpjpe_se3_mm"])  # noqa: E731
+    out["frames_ego4_accuracy"] = Ta
+    out["w_mpjpe_se3_mm_online_ego4"] = w(est_a.online_estimate(acc.session.times))
+    out["w_mpjpe_se3_mm_online_smoothed_ego4"] = w(est_a.finalize(times=acc.session.times))
+    t0 = time.perf_counter()
+    batch = solve(acc.session, config=SolverConfig(pc, progress=False))
+    out["wall_s_batch_ego4"] = time.perf_counter() - t0
+    out["w_mpjpe_se3_mm_batch_ego4"] = w(batch.estimate)
+    out["online_over_batch_ego4"] = out["w_mpjpe_se3_mm_online_ego4"] / out["w_mpjpe_se3_mm_batch_ego4"]
+    return out
+
+
 def run(quick: bool = False) -> dict:
     T = 200 if quick else 1000
     load0 = os.getloadavg()[0]
@@ -90,7 +132,7 @@ def run(quick: bool = False) -> dict:
     out["marginal_newest_ms"] = float(np.median(cov_ms))
     out["kernel_calls_per_frame"] = est_f.counter["kernel_calls"] / T
     parts = np.array(est_f.timing)[70:] * 1e3
-    for n, name in enumerate(("predict", "prefit", "linearize", "isam2_update", "estimate")):
+    for n, name in enumerate(("predict", "prefit", "linearize", "isam2_update", "cameras", "estimate")):
         out[f"ms_median_{name}"] = float(np.median(parts[:, n]))
     t0 = time.perf_counter()
     est, res_v = run_session(scene.session)          # the default: cameras variable
@@ -126,22 +168,28 @@ def run(quick: bool = False) -> dict:
     out["w_mpjpe_se3_mm_batch"] = w(batch.estimate)
     out["online_over_batch"] = out["w_mpjpe_se3_mm_online"] / out["w_mpjpe_se3_mm_batch"]
     out["online_over_batch_cams_frozen"] = out["w_mpjpe_se3_mm_online_cams_frozen"] / out["w_mpjpe_se3_mm_batch"]
+    out.update(online_real.run(quick))
+    out.update(_ego4(quick))
+    out["load_1min"].append(os.getloadavg()[0])
     return out
 
 
 TARGETS = (("update_ms_median", "≤ 3"), ("update_ms_p95", "≤ 6"), ("growth_p95_last_over_first", "≤ 1.3"),
            ("update_ms_median_2p", "≤ 6"), ("update_ms_p95_2p", "≤ 12"), ("update_ms_p95_cams_variable", "≤ 15"),
            ("online_over_batch", "≤ 1.25"),
-           ("marginal_newest_ms", "≤ 2"))
+           ("marginal_newest_ms", "≤ 2"),
+           ("update_ms_median_ego4", "≤ 15"), ("update_ms_p95_ego4", "≤ 30"), ("growth_p95_last_over_first_ego4", "≤ 1.3"),
+           ("online_over_batch_ego4", "≤ 1.3"))
 
 
 def format_table(result: dict) -> str:
     lines = [f"bench online: static4 / static4-2p, T={result['frames']}, 30-frame batch warm-up; timings with "
              "the cameras frozen after it unless stated, accuracy with the default (cameras variable); "
              "ms per add_frame (update + newest estimate); "
-             f"load {result['load_1min'][0]:.2f} → {result['load_1min'][1]:.2f}"]
+             f"load {' → '.join(f'{x:.2f}' for x in result['load_1min'])}"]
     for k, target in TARGETS:
-        lines.append(f"  {k:<34} {result[k]:>9.3f}   target {target}")
+        v = result[k]
+        lines.append(f"  {k:<34} {'—' if v is None else format(v, '>9.3f'):>9}   target {target}")
     for k in ("update_ms_p95_first", "update_ms_p95_last", "update_ms_max", "update_ms_median_cams_variable",
               "update_ms_max_cams_variable", "update_ms_max_2p", "update_ms_median_2p_cams_variable",
               "update_ms_p95_2p_cams_variable", "update_ms_entry", "update_ms_median_after_entry",
@@ -150,8 +198,13 @@ def format_table(result: dict) -> str:
               "w_mpjpe_se3_mm_batch", "w_mpjpe_se3_mm_online_2p", "wall_s_online", "wall_s_online_cams_frozen",
               "wall_s_online_lm", "wall_s_batch",
               "ms_median_predict", "ms_median_prefit", "ms_median_linearize", "ms_median_isam2_update",
-              "ms_median_estimate"):
+              "ms_median_cameras", "ms_median_estimate",
+              "update_ms_max_ego4", "w_mpjpe_se3_mm_online_ego4", "w_mpjpe_se3_mm_online_smoothed_ego4",
+              "w_mpjpe_se3_mm_batch_ego4", "wall_s_online_ego4", "wall_s_batch_ego4",
+              "ms_median_predict_ego4", "ms_median_prefit_ego4", "ms_median_linearize_ego4",
+              "ms_median_isam2_update_ego4", "ms_median_estimate_ego4"):
         lines.append(f"  {k:<34} {result[k]:>9.3f}")
+    lines += online_real.format_lines(result)
     return "\n".join(lines)
 
 

@@ -66,7 +66,7 @@ from trophies_graph.solvers.online.config import (
     OnlineConfig,
 )
 from trophies_graph.solvers.online.frames import FrameFactors, hessian_factor
-from trophies_graph.solvers.online.log import StreamLog, good_people
+from trophies_graph.solvers.online.log import StreamLog, triangulable_people
 from trophies_graph.solvers.online.moving import MovingRig, frame_inputs, window_cameras, window_depth
 from trophies_graph.solvers.online.people import Roster, WarmUp, solve_window, warmup_depth
 from trophies_graph.solvers.online.smoother import Smoother
@@ -142,6 +142,7 @@ class OnlineEstimator:
         self.warnings: list[dict] = []            # self-check warnings: {"frame", "recent_px", "warmup_px", "ratio"}
         self._warned = False
         self._cam_hist: list[np.ndarray] = []       # moving: per log row the cameras (C,4,4) as returned
+        self._cam_lin: list[np.ndarray] = []        # moving: per log row their linearisation point (C,4,4)
         # per frame after warm-up: seconds in (predict, prefit, linearise, iSAM2 update, cameras, estimate)
         self.timing: list[tuple[float, float, float, float, float]] = []
 
@@ -279,7 +280,9 @@ class OnlineEstimator:
         """Batch solve of the warm-up window (cameras, shapes, bodies of the people with enough
         good frames in it); the others enter later. On failure the rig cameras are kept."""
         W, ws = self.cfg.warmup, self._ws
-        part = np.stack(self.log.good[ws:ws + W]).sum(0) >= min(self.cfg.entry_frames, W)
+        # who takes part: enough frames where a body can be triangulated
+        part = np.stack([triangulable_people(c) for c in self.log.conf[ws:ws + W]]).sum(0) >= \
+            min(self.cfg.entry_frames, W)
         w = WarmUp.empty(ws, part, None if self.measured is None else self.measured.copy(), self.H, W,
                          self.model.n_betas, self.A)
         idx = np.flatnonzero(part)
@@ -369,6 +372,10 @@ class OnlineEstimator:
         rig, pc = self.rig, self.cfg.problem
         rig.start(w.slam_scale, w.head_offset, w.src_R, w.src_t, w.src_s)
         gauge = gtsam.noiseModel.Diagonal.Sigmas(np.array([pc.gauge_sigma_rot] * 3 + [pc.gauge_sigma_trans] * 3))
+        for i in range(self.C):
+            values.insert(K.trajectory_scale(i), np.array([rig.log_scale_lin[i]]))
+            graph.add(gtsam.PriorFactorVector(K.trajectory_scale(i), np.array([rig.log_scale_lin[i]]),
+                                              gtsam.noiseModel.Isotropic.Sigma(1, 1.0)))
         for n, t in enumerate(frames):
             row = self.log.row(t)
             for i in range(self.C):
@@ -376,9 +383,11 @@ class OnlineEstimator:
                 if n == 0:
                     graph.add(gtsam.PriorFactorPose3(K.camera(i, t), gtsam.Pose3(w.cam_frames[0, i]), gauge))
             rel = rig.predict(self.log.slam[row - 1], self.log.slam[row], w.cam_frames[n - 1], None)[1] if n else None
-            rig.camera_factors(t, rel, self.log.gravity[row], n > 0, graph)
+            rig.camera_factors(t, rel, self.log.gravity[row], w.cam_frames[n - 1] if n else None, w.cam_frames[n],
+                               graph)
         self._cam_hist = [w.cam_frames[0].copy() for _ in range(self.log.row(frames[0]))] + \
             [w.cam_frames[n].copy() for n in range(len(frames))]
+        self._cam_lin = [c.copy() for c in self._cam_hist]
         return {}
 
     def _add_camera_information(self, t: int, acc, cams, graph) -> None:
@@ -488,6 +497,7 @@ class OnlineEstimator:
                                          self._cam_hist[n - 2] if n >= 2 else None)
             self.rig.track_status(t, rel)
             self._cam_hist.append(cams)
+            self._cam_lin.append(cams)
             acc = {}
         ro = self.roster
         for h in np.flatnonzero(ro.tracked):
@@ -500,7 +510,7 @@ class OnlineEstimator:
         if self.rig is not None:
             for i in range(self.C):
                 values.insert(K.camera(i, t), gtsam.Pose3(cams[i]))
-            self.rig.camera_factors(t, rel, gravity, True, graph)
+            self.rig.camera_factors(t, rel, gravity, self._cam_lin[n - 1], cams, graph)
             self._add_camera_information(t, acc.get(t), cams, graph)
         c1 = time.perf_counter()
         self.smoother.update(graph, values)
@@ -512,6 +522,8 @@ class OnlineEstimator:
         if self.rig is not None:
             self._cam_hist[-1] = np.stack([self.isam.calculateEstimatePose3(K.camera(i, t)).matrix()
                                            for i in range(self.C)])
+            self.rig.scale = np.exp([float(self.isam.calculateEstimateVector(K.trajectory_scale(i))[0])
+                                     for i in range(self.C)])
         for h in np.flatnonzero(ro.tracked):
             root = self.isam.calculateEstimatePose3(K.root(h, t)).matrix()
             theta = np.asarray(self.isam.calculateEstimateVector(K.theta(h, t)))
@@ -624,7 +636,7 @@ class OnlineEstimator:
         groups = [[K.root(h, s) for s in (t - 1, t) if lp.exists(K.root(h, s))] + [K.theta(h, t)]
                   for h in np.flatnonzero(self.roster.tracked) if lp.exists(K.theta(h, t))]
         if self.rig is not None:
-            groups.append([K.camera(i, t) for i in range(self.C)])
+            groups.append([K.camera(i, t) for i in range(self.C)] + [K.trajectory_scale(i) for i in range(self.C)])
         moved = {k for keys in groups for k in keys}
         est = self.smoother.restart(groups)
         if self.rig is not None:

@@ -18,6 +18,12 @@ def good_people(conf) -> np.ndarray:
     return ((np.asarray(conf) > 0).sum(-1) >= MIN_VIEW_KEYPOINTS).sum(0) >= 2
 
 
+def triangulable_people(conf) -> np.ndarray:
+    """(H,) bool from conf (C,H,K): ≥ ``MIN_VIEW_KEYPOINTS`` keypoints each detected in ≥ 2 views
+    (what the initialisation needs to triangulate a body in a frame)."""
+    return ((np.asarray(conf) > 0).sum(0) >= 2).sum(-1) >= MIN_VIEW_KEYPOINTS
+
+
 class StreamLog:
     """Measurements (uv (C,H,K,2) px, conf (C,H,K); moving cameras (``C`` given) also their
     trajectory poses slam (C,4,4) and gravity (C,3), NaN = none) of every frame since the first,
@@ -104,4 +110,4 @@ class StreamLog:
         return out
 
 
-__all__ = ["StreamLog", "good_people"]
+__all__ = ["StreamLog", "good_people", "triangulable_people"]

@@ -3,9 +3,12 @@
 Camera i in frame t is ``c(i,t)`` = ``K.camera(i, t)`` (``w_T_c``), in a component of iSAM2 of its
 own (the cameras of a frame and the next), never in a body's clique:
 
-- **SLAM**: c(i,t−1)⁻¹·c(i,t) = the trajectory's relative pose (R_rel, s_i·t_rel), s_i the
-  trajectory's scale from the warm-up's alignment stage, σ = ``trajectory_step`` × the
-  trajectory's stated σ (translation × s_i): ``BetweenFactorPose3``;
+- **SLAM**: c(i,t−1)⁻¹·c(i,t) = the trajectory's relative pose (R_rel, s_i·t_rel) with its
+  scale s_i = e^λ_i a variable (``K.trajectory_scale(i)``, from the warm-up's alignment stage, a
+  weak prior σ_λ = 1 there), σ = ``trajectory_step`` × the trajectory's stated σ (the batch's
+  ``factors.alignment.scaled_between_factor``, linearised at the variables' linearisation
+  points into a HessianFactor on (λ_i, c(i,t−1), c(i,t)): a scale fixed after the warm-up walks
+  every camera off by its error times the distance walked);
 - **gravity**: the frame's IMU reading, ``AttitudeFactorPose3`` (σ the camera's ``gravity_sigma``);
 - **keyframes** of the camera source (DUSt3R): its pose through the warm-up's Sim(3) of that
   source, σ the source's (translation × the Sim(3)'s scale): ``PriorFactorPose3``;
@@ -32,9 +35,11 @@ import logging
 import gtsam
 import numpy as np
 
+from factors.alignment import scaled_between_factor
 from factors.head_camera import HeadCameraFactor, mean_offset
 from trophies_graph import keys as K
 from trophies_graph.errors import InputError
+from trophies_graph.solvers.online.frames import hessian_factor
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +136,7 @@ class MovingRig:
     # ------------------------------------------------------------------ warm-up result
     def start(self, scale, offset, src_R, src_t, src_s) -> None:
         self.scale = np.asarray(scale, dtype=np.float64)
+        self.log_scale_lin = np.log(self.scale)     # the log-scale variables' linearisation point
         self.offset = np.asarray(offset, dtype=np.float64)
         self.src = (np.asarray(src_R, dtype=np.float64), np.asarray(src_t, dtype=np.float64),
                     float(np.asarray(src_s).reshape(-1)[0]))
@@ -138,14 +144,15 @@ class MovingRig:
     # ------------------------------------------------------------------ per frame
     def predict(self, slam_prev, slam, c1, c2) -> tuple[np.ndarray, np.ndarray]:
         """Cameras of frame t (C,4,4) from the returned ones of t−1 (``c1``) and t−2 (``c2``, or
-        None): moved by the SLAM relative pose (metric), or at constant velocity where tracking is
-        lost. Returns (cameras, relative poses (C,4,4), NaN where lost)."""
+        None): moved by the SLAM relative pose (metric with the current scales ``scale``), or at
+        constant velocity where tracking is lost. Returns (cameras, the trajectories' relative
+        poses in their own units (C,4,4), NaN where lost)."""
         out, rel = np.empty((self.C, 4, 4)), np.full((self.C, 4, 4), np.nan)
         for i in range(self.C):
             if np.isfinite(slam[i]).all() and np.isfinite(slam_prev[i]).all():
-                r = np.linalg.inv(slam_prev[i]) @ slam[i]
+                rel[i] = np.linalg.inv(slam_prev[i]) @ slam[i]
+                r = rel[i].copy()
                 r[:3, 3] *= self.scale[i]
-                rel[i] = r
                 out[i] = c1[i] @ r
             elif c2 is not None:
                 out[i] = c1[i] @ (np.linalg.inv(c2[i]) @ c1[i])
@@ -164,17 +171,17 @@ class MovingRig:
             log.warning("online: camera %r: SLAM tracking back at frame %d", self.cameras[i].name, t)
         self.lost = lost
 
-    def camera_factors(self, t: int, rel, gravity, has_prev: bool, graph) -> None:
-        """Frame t's camera factors (module docstring) except the people's information."""
+    def camera_factors(self, t: int, slam_rel, gravity, lin_prev, lin, graph) -> None:
+        """Frame t's camera factors (module docstring) except the people's information;
+        ``slam_rel`` (C,4,4) the trajectories' relative poses t−1 → t in their own units (NaN:
+        lost; None: no frame t−1), ``lin_prev`` / ``lin`` (C,4,4) the linearisation points of the
+        cameras of t−1 and t."""
         pc = self.pc
         for i in range(self.C):
             k = K.camera(i, t)
-            if has_prev:
-                if np.isfinite(rel[i]).all():
-                    s_rot, s_tr = self._traj_sigma[i]
-                    sig = pc.trajectory_step * np.array([s_rot] * 3 + [self.scale[i] * s_tr] * 3)
-                    graph.add(gtsam.BetweenFactorPose3(K.camera(i, t - 1), k, gtsam.Pose3(rel[i]),
-                                                       gtsam.noiseModel.Diagonal.Sigmas(sig)))
+            if slam_rel is not None:
+                if np.isfinite(slam_rel[i]).all():
+                    graph.add(self._scaled_between(i, t, slam_rel[i], lin_prev[i], lin[i]))
                 else:
                     sig = np.array([LOST_SIGMA[0]] * 3 + [LOST_SIGMA[1]] * 3)
                     graph.add(gtsam.BetweenFactorPose3(K.camera(i, t - 1), k, gtsam.Pose3(),
@@ -187,6 +194,26 @@ class MovingRig:
             key = self.keyframe(i, t)
             if key is not None:
                 graph.add(gtsam.PriorFactorPose3(k, gtsam.Pose3(key[0]), gtsam.noiseModel.Diagonal.Sigmas(key[1])))
+
+    def _scaled_between(self, i: int, t: int, rel, c1, c2):
+        """The SLAM relative pose of camera i, t−1 → t, linearised at (λ_i, c1, c2) as a
+        LinearContainerFactor on (λ_i, c(i,t−1), c(i,t))."""
+        s_rot, s_tr = self._traj_sigma[i]
+        S, k1, k2, kl = K.sim3(0), K.camera(i, t - 1), K.camera(i, t), K.trajectory_scale(i)
+        f = scaled_between_factor(S, k1, k2, rel, self.pc.trajectory_step * s_rot, self.pc.trajectory_step * s_tr)
+        v = gtsam.Values()
+        v.insert(S, gtsam.Similarity3(gtsam.Rot3(), np.zeros(3), float(np.exp(self.log_scale_lin[i]))))
+        v.insert(k1, gtsam.Pose3(c1))
+        v.insert(k2, gtsam.Pose3(c2))
+        A, b = f.linearize(v).jacobian()
+        A, b = np.asarray(A), np.asarray(b).reshape(-1)
+        A = np.hstack([A[:, 6:7], A[:, 7:]])      # the Sim(3)'s log-scale column, then c1, c2
+        point = gtsam.Values()
+        point.insert(kl, np.array([self.log_scale_lin[i]]))
+        point.insert(k1, gtsam.Pose3(c1))
+        point.insert(k2, gtsam.Pose3(c2))
+        G, g = A.T @ A, A.T @ b
+        return gtsam.LinearContainerFactor(hessian_factor([kl, k1, k2], [1, 6, 6], G, g, float(b @ b)), point)
 
     def keyframe(self, i: int, t: int):
         """(world pose (4,4), σ (6,)) of camera i's camera-source keyframe at frame t, or None."""

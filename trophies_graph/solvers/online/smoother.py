@@ -16,6 +16,7 @@ from trophies_graph.solvers.online.config import WILDFIRE_THRESHOLD
 from trophies_graph.solvers.online.frames import hessian_factor
 
 _POSE_LETTERS = (ord("x"), ord("c"))  # keys of Pose3 variables among the restart groups (roots, cameras)
+# the others are vectors: θ, trajectory log-scales
 
 
 def new_isam() -> gtsam.ISAM2:
