@@ -3,6 +3,7 @@
     .venv/bin/python scripts/make_docs_figures.py            # both
     .venv/bin/python scripts/make_docs_figures.py real       # docs/real_pose2sim.png only
     .venv/bin/python scripts/make_docs_figures.py before-after   # docs/before_after_{static4,ego4}.png only
+    .venv/bin/python scripts/make_docs_figures.py online-real    # docs/online_real_pose2sim.png only
 
 - ``docs/real_pose2sim.png``: the vendored Pose2Sim balancing trial solved by
   :func:`trophies_graph.bench.real_pose2sim.solve_ours` (calibration given, cameras frozen), in
@@ -12,6 +13,10 @@
   (seed 0, 100 frames) from the DUSt3R-like up-to-scale cameras (ego4: with SLAM-like
   trajectories): the initial estimate (the front-end cameras through the closed-form Sim(3)s)
   and the batch solve, each SE(3)-aligned to the truth by its cameras.
+- ``docs/online_real_pose2sim.png``: the online estimator on the balancing trial
+  (:mod:`trophies_graph.bench.online_real`): the per-frame median reprojection as returned, cameras
+  variable and frozen, beside the batch solve with the cameras refined; the trial looped forward
+  and back to 1000 frames (median per 100 frames).
 """
 
 from __future__ import annotations
@@ -92,7 +97,42 @@ def before_after_both() -> list[Path]:
     return [before_after("static4"), before_after("ego4")]
 
 
-FIGURES = {"real": real_pose2sim, "before-after": before_after_both}
+def online_real(path=DOCS / "online_real_pose2sim.png", figures: dict | None = None) -> Path:
+    """Per-frame reprojection of the online estimate on the balancing trial (``figures``: the
+    ``real_*`` keys of ``bench online``; None computes them)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from trophies_graph.bench import online_real
+
+    r = online_real.run() if figures is None else figures
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [2, 1]})
+    for key, label, style in (("real_curve_px", "online, cameras variable", "-"),
+                              ("real_curve_px_frozen", "online, cameras frozen after the warm-up", "--"),
+                              ("real_curve_px_batch", "batch, cameras refined", ":")):
+        a.plot(r[key], style, label=f"{label} (median {np.median(r[key]):.2f} px)")
+    a.axvspan(0, 29.5, color="0.9", label="warm-up window (batch)")
+    a.set_xlabel("frame")
+    a.set_ylabel("median reprojection (px)")
+    a.set_title(f"as returned right after each frame; drift (last 20 ÷ first 20) {r['real_drift']:.2f}, "
+                f"batch {r['real_drift_batch']:.2f}", fontsize=9)
+    a.legend(fontsize=8)
+    per = r["real_loop_reproj_px_per_100"]
+    b.bar(np.arange(len(per)) * 100 + 50, per, width=80)
+    b.set_xlabel("frame of the looped trial")
+    b.set_ylabel("median reprojection (px)")
+    b.set_title(f"trial looped forward and back, {r['real_loop_frames']} frames: drift {r['real_loop_drift']:.2f}, "
+                f"cameras ≤ {r['real_loop_camera_max_sigma']:.1f} σ of the calibration", fontsize=9)
+    fig.suptitle("Online (iSAM2) on the Pose2Sim balancing trial, 4 calibrated cameras, BODY_25B detections")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+FIGURES = {"real": real_pose2sim, "before-after": before_after_both, "online-real": online_real}
 
 
 def main(argv=None) -> None:
