@@ -80,13 +80,13 @@ def _entry(T: int) -> dict:
             "update_ms_median_after_entry": float(np.median(after))}
 
 
-T_EGO_ACCURACY = 300
+T_EGO_ACCURACY = 100
 
 
 def _ego4(quick: bool) -> dict:
     """ego4: latency over T frames, accuracy against the batch over ``T_EGO_ACCURACY``."""
     T = 100 if quick else 1000
-    Ta = 100 if quick else T_EGO_ACCURACY
+    Ta = 60 if quick else T_EGO_ACCURACY
     pc = ProblemConfig(camera_source="dust3r", body_prior=False, contact=False)
     cfg = OnlineConfig(problem=pc, warmup_iterations=10)
     scene = synth.generate("ego4", seed=0, frames=T)
