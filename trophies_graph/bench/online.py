@@ -15,8 +15,8 @@ Accuracy (default configuration, cameras variable; ``_cams_frozen``: frozen afte
 ``w_mpjpe_se3_mm_online`` evaluates each frame's estimate as returned right after its update
 (HSfM convention: SE(3) alignment of the cameras), ``_smoothed`` the final iSAM2 values, ``_lm``
 those refined by a batch LM pass over the online graph, ``w_mpjpe_se3_mm_batch`` the batch
-solve of the same session. ``load_1min``: the machine's load average before, after the static timings and at the end (2 shared
-cores: absolute times move with it, ratios within one run much less).
+solve of the same session. ``load_1min``: the machine's load average before, after the static
+timings and at the end (2 shared cores: absolute times move with it, ratios within one run much less).
 ``_ego4``: 4 people wearing 4 moving cameras (DUSt3R-like keyframes, SLAM-like trajectories,
 IMU gravity; :mod:`trophies_graph.solvers.online.moving`), keypoints only (no body regressor, no
 contact: what the stream carries); latency over ``T`` frames (``growth_p95_last_over_first_ego4``
@@ -178,7 +178,8 @@ TARGETS = (("update_ms_median", "≤ 3"), ("update_ms_p95", "≤ 6"), ("growth_p
            ("update_ms_median_2p", "≤ 6"), ("update_ms_p95_2p", "≤ 12"), ("update_ms_p95_cams_variable", "≤ 15"),
            ("online_over_batch", "≤ 1.25"),
            ("marginal_newest_ms", "≤ 2"),
-           ("update_ms_median_ego4", "≤ 15"), ("update_ms_p95_ego4", "≤ 30"), ("growth_p95_last_over_first_ego4", "≤ 1.3"),
+           ("update_ms_median_ego4", "≤ 15"), ("update_ms_p95_ego4", "≤ 30"),
+           ("growth_p95_last_over_first_ego4", "≤ 1.3"),
            ("online_over_batch_ego4", "≤ 1.3"))
 
 

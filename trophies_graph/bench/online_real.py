@@ -111,7 +111,8 @@ def run(quick: bool = False) -> dict:
             c = est.self_check()
             out["real_self_check_ratio"] = None if c is None else c["ratio"]
             out["real_self_check_warnings"] = len(est.warnings)
-            out["real_camera_vs_calibration_cm"], out["real_camera_vs_calibration_deg"] = _camera_change(cams, cal.w_T_c)
+            cm, deg = _camera_change(cams, cal.w_T_c)
+            out["real_camera_vs_calibration_cm"], out["real_camera_vs_calibration_deg"] = cm, deg
     out["real_finalize_over_online"] = out["real_reproj_median_px_finalize"] / out["real_reproj_median_px_online"]
     ba = rp.solve_ours(s, cal, cameras="variable")
     out["real_reproj_median_px_batch"], berr = rp.reprojection(ba.points, uv, intr, ba.w_T_c, mask)

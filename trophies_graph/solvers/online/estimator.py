@@ -141,6 +141,7 @@ class OnlineEstimator:
         self.reprojection_px: dict[int, float] = {}   # frame → median of those (the self-check's input)
         self.warnings: list[dict] = []            # self-check warnings: {"frame", "recent_px", "warmup_px", "ratio"}
         self._warned = False
+        self._warm_px: list | None = None            # the warm-up frames' reprojection (self-check reference)
         self._cam_hist: list[np.ndarray] = []       # moving: per log row the cameras (C,4,4) as returned
         self._cam_lin: list[np.ndarray] = []        # moving: per log row their linearisation point (C,4,4)
         # per frame after warm-up: seconds in (predict, prefit, linearise, iSAM2 update, cameras, estimate)
@@ -699,7 +700,10 @@ class OnlineEstimator:
         if self.warm is None:
             return None
         w0 = self.first + self.warm.start
-        warm = [v for s, v in self.reprojection_px.items() if w0 <= s < w0 + self.cfg.warmup]
+        if self._warm_px is None:   # the warm-up frames' values are final once it has run
+            self._warm_px = [self.reprojection_px[s] for s in range(w0, w0 + self.cfg.warmup)
+                             if s in self.reprojection_px]
+        warm = self._warm_px
         lo = max(w0 + self.cfg.warmup, self.last - self.cfg.check_frames + 1)
         recent = [self.reprojection_px[s] for s in range(lo, self.last + 1) if s in self.reprojection_px]
         if not warm or len(recent) < min(self.cfg.check_frames, 10):
