@@ -112,7 +112,7 @@ def online_real(path=DOCS / "online_real_pose2sim.png", figures: dict | None = N
     for key, label, style in (("real_curve_px", "online, cameras variable", "-"),
                               ("real_curve_px_frozen", "online, cameras frozen after the warm-up", "--"),
                               ("real_curve_px_batch", "batch, cameras refined", ":")):
-        a.plot(r[key], style, label=f"{label} (median {np.median(r[key]):.2f} px)")
+        a.plot(r[key], style, label=f"{label} (median of the frames {np.median(r[key]):.2f} px)")
     a.axvspan(0, 29.5, color="0.9", label="warm-up window (batch)")
     a.set_xlabel("frame")
     a.set_ylabel("median reprojection (px)")
@@ -123,8 +123,8 @@ def online_real(path=DOCS / "online_real_pose2sim.png", figures: dict | None = N
     b.bar(np.arange(len(per)) * 100 + 50, per, width=80)
     b.set_xlabel("frame of the looped trial")
     b.set_ylabel("median reprojection (px)")
-    b.set_title(f"trial looped forward and back, {r['real_loop_frames']} frames: drift {r['real_loop_drift']:.2f}, "
-                f"cameras ≤ {r['real_loop_camera_max_sigma']:.1f} σ of the calibration", fontsize=9)
+    b.set_title(f"looped forward and back, {r['real_loop_frames']} frames: drift {r['real_loop_drift']:.2f},\n"
+                f"cameras within {r['real_loop_camera_max_sigma']:.1f} σ of the calibration", fontsize=9)
     fig.suptitle("Online (iSAM2) on the Pose2Sim balancing trial, 4 calibrated cameras, BODY_25B detections")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -2,7 +2,8 @@
 
 Modules by job: :mod:`.config` (settings, per-frame result), :mod:`.log` (the stream's record),
 :mod:`.frames` (one person-frame's factors — the batch graph's groups — and their
-linearisation), :mod:`.cameras` (camera sets and the periodic camera step), :mod:`.smoother`
+linearisation), :mod:`.cameras` (static cameras: sets and the periodic camera step), :mod:`.moving` (moving
+cameras: per-frame variables, SLAM, head ties), :mod:`.smoother`
 (the iSAM2 lifecycle and restarts), :mod:`.people` (warm-up solve, who is tracked),
 :mod:`.checkpoint` (save / resume), :mod:`.estimator` (the stream).
 """

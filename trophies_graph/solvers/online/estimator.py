@@ -1,4 +1,4 @@
-"""Online estimation with iSAM2: one update per frame, static camera rigs.
+"""Online estimation with iSAM2: one update per frame, static camera rigs or moving cameras.
 
 Frames: world (z up, metres), poses ``w_T_root`` / ``w_T_c``; θ in rad (axis-angle per joint,
 parent frame); pixels for keypoints. Shapes: C cameras, H people, K keypoints, J joints, A the
@@ -9,8 +9,9 @@ Life of a stream (:class:`OnlineEstimator`):
 1. **Warm-up**: the first ``warmup`` frames from the first one where somebody is seen by two
    views are buffered (``add_frame`` returns None) and solved as the batch solve would
    (:func:`.people.solve_window`), for the people with ``entry_frames`` good frames in it.
-2. **Global variables**: β frozen after a person's warm-up or entry solve; the cameras
-   "variable" (a periodic camera step, :mod:`.cameras`) or "frozen" (the warm-up's).
+2. **Global variables**: β frozen after a person's warm-up or entry solve; static cameras
+   "variable" (a periodic camera step beside iSAM2, :mod:`.cameras`) or "frozen" (the
+   warm-up's); moving cameras one pose per frame in iSAM2 (:mod:`.moving`).
 3. **Per frame**, per tracked person: root and θ predicted at constant velocity, re-fitted to the
    detections when the prediction is ``reinit_px`` off, one Gauss–Newton pre-fit, the frame's
    factors (the batch graph's groups, :mod:`.frames`) linearised there into native factors, one
@@ -20,7 +21,9 @@ Life of a stream (:class:`OnlineEstimator`):
    returning person keeps its β); one undetected for more than ``lost_frames`` gets no more
    variables and its coasted frames are marked absent.
 5. **Results**: the returned estimates are a filter; ``finalize()`` gives iSAM2's smoothed
-   values, ``finalize(batch=True)`` a batch LM pass over the same nonlinear factors.
+   values (each frame with its cameras), ``finalize(batch=True)`` a batch LM pass over the same
+   nonlinear factors; a self-check warns when the recent frames' reprojection grows against the
+   warm-up's (:meth:`OnlineEstimator.self_check`, ``info`` of both estimates).
 6. **Bounded tree**: every ``window`` frames iSAM2 restarts from the exact marginal of what the
    next frames connect to (:mod:`.smoother`).
 
@@ -29,9 +32,9 @@ an :class:`InputError`): a frame index ≤ the last one is rejected with a warni
 estimate returned with ``accepted=False``; a jump forward inserts the missing frames with no
 detections; a missing detection (NaN uv, conf ≤ 0 or NaN) gives zero rows, a frame with nobody no
 block at all; a failed warm-up or entry solve (the project's own errors) is logged and retried
-later (rig cameras kept for a failed warm-up). Checkpoints: :mod:`.checkpoint` (replayed on
-resume). Moving cameras are refused (per-frame camera variables would join every frame's clique);
-the batch solve handles them.
+later (rig cameras kept for a failed warm-up); a moving camera whose SLAM pose is NaN (tracking
+lost) keeps streaming (:mod:`.moving`). Checkpoints: :mod:`.checkpoint` (replayed on resume). A
+rig with static and moving cameras together is refused (the batch solve handles it).
 """
 
 from __future__ import annotations
@@ -79,7 +82,8 @@ _SOLVE_ERRORS = (TrophiesGraphError, np.linalg.LinAlgError)
 
 
 class OnlineEstimator:
-    """iSAM2 estimate of H people seen by C static cameras, one frame at a time (module docstring).
+    """iSAM2 estimate of H people seen by C cameras (all static, or all moving), one frame at a time
+    (module docstring).
 
     ``cameras``: the session's :class:`CameraInfo` tuple (intrinsics, static poses of
     ``config.problem.camera_source``); ``layout``: keypoint layout name; ``people``: person ids
