@@ -600,3 +600,8 @@ def test_moving_cameras_stream_resume_and_lose_tracking(ego, model, tmp_path, ca
     assert max(gap) < 0.15, gap      # it follows its wearer (who walks ≈ 5 cm a frame)
     with pytest.raises(InputError, match="slam"):
         lost.add_frame(36, s.uv[:, 0], s.conf[:, 0], np.zeros((3, 4, 4)))
+    # the whole take: smoothed bodies and cameras, and the LM pass over the bodies with them
+    fin, lm = ref.finalize(), ref.finalize(batch=True, max_iterations=2)
+    assert fin.w_T_c.shape == (36, 4, 4, 4) and np.isfinite(fin.w_T_c).all()
+    for p, q in zip(fin.people, lm.people):
+        assert np.isfinite(p.joints[p.present]).all() and np.isfinite(q.joints[q.present]).all()

@@ -17,7 +17,7 @@ from trophies_graph.solvers.online.people import WarmUp
 from trophies_graph.storage import load_npz_meta, save_npz_meta
 
 FORMAT = "trophies_graph.online_checkpoint"
-VERSION = 3
+VERSION = 4
 
 
 def save_checkpoint(est, path) -> None:
