@@ -71,7 +71,7 @@ def run_online(session, out, model=None, config: OnlineConfig | None = None, che
             run_ms.append(r.update_ms)
         if (t + 1) % checkpoint_every == 0:
             est.save_checkpoint(ck)
-        if (t + 1) % per_line == 0 or t == session.n_frames - 1:
+        if ((t + 1) % per_line == 0 or t == session.n_frames - 1) and (ms or not est.warmed_up):
             echo(_line(est, t, fps, ms, r, time.perf_counter() - t_last))
             ms, t_last = [], time.perf_counter()
     est.save_checkpoint(ck)
@@ -92,8 +92,7 @@ def run_online(session, out, model=None, config: OnlineConfig | None = None, che
 
 def _line(est, t: int, fps: float, ms: list, r, wall: float) -> str:
     if not ms:
-        return f"{(t + 1) / fps:6.1f} s  frame {t + 1:5d}  " + \
-            ("warm-up (frames buffered)" if not est.warmed_up else "no update after the warm-up yet")
+        return f"{(t + 1) / fps:6.1f} s  frame {t + 1:5d}  warm-up (frames buffered)"
     people = int(r.present.sum()) if r is not None else 0
     return (f"{(t + 1) / fps:6.1f} s  frame {t + 1:5d}  latency median {np.median(ms):6.2f} / p95 "
             f"{np.percentile(ms, 95):6.2f} ms  people tracked {people}  ({wall:.2f} s wall)")
