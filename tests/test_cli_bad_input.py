@@ -9,6 +9,7 @@ case), no traceback, and no output left behind where the command was told to wri
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -70,6 +71,8 @@ def files(tmp_path_factory):
     (tmp / "keypoints.json").write_text(json.dumps([{"image_id": 1, "keypoints": [1, 2]}]))
     (tmp / "alphapose.json").write_text(json.dumps([{"image_id": None, "keypoints": [0] * 78}]))
     (tmp / "no_takes" / "empty").mkdir(parents=True)
+    dataclasses.replace(scene.session, uv=np.full_like(scene.session.uv, np.nan),
+                        conf=np.zeros_like(scene.session.conf)).save(tmp / "nobody_session")
     for name, text in (("bad_config", "[solve\n"), ("bad_run_key", "[run]\nfps = 30\n")):
         shutil.copytree(tmp / "session", tmp / name / "take" / "session")
         (tmp / name / "Config.toml").write_text(text)
@@ -182,6 +185,13 @@ CASES = [
     Case("batch: bad Config.toml", ("batch", "{tmp}/bad_config"), r"Config.toml: not valid TOML"),
     Case("batch: unknown [run] key", ("batch", "{tmp}/bad_run_key"), r"\[run\] fps: unknown key"),
     Case("batch: zero jobs", ("batch", "{tmp}/bad_config", "--jobs", "0"), r"--jobs: expected a positive integer"),
+    # ----------------------------------------------------------------- online
+    Case("online: missing session", ("online", "{tmp}/nothing", "--out", "{tmp}/on1"), r"nothing: no such session folder",
+         ("on1",)),
+    Case("online: zero checkpoint interval", ("online", "{session}", "--out", "{tmp}/on2", "--checkpoint-every", "0"),
+         r"--checkpoint-every: expected a positive integer, got '0'", ("on2",)),
+    Case("online: nobody in the session", ("online", "{tmp}/nobody_session", "--out", "{tmp}/on3"),
+         r"nobody seen by two cameras in any of its 8 frames", ("on3",)),
     # ----------------------------------------------------------------- export / view
     Case("export: unknown format", ("export", "{estimate}", "--format", "fbx", "--out", "{tmp}/e1"),
          r"invalid choice: 'fbx'", ("e1",)),

@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "import": ("trophies_graph.frontends.cli", "front-end outputs (ViTPose, HMR2, DUSt3R, DROID, ...) into a session"),
     "detect": ("trophies_graph.commands.detect", "run a 2D keypoint detector on synchronized videos, write a session"),
     "solve": ("trophies_graph.commands.solve", "batch smoothing of a session folder"),
+    "online": ("trophies_graph.commands.online",
+               "stream a session frame by frame through the online (iSAM2) estimator; checkpoints, --resume"),
     "run": ("trophies_graph.commands.run",
             "videos → detect → associate people → solve → export: one take from video to result"),
     "eval": ("trophies_graph.commands.evaluate", "score an estimate against ground truth"),

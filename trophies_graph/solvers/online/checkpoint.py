@@ -2,8 +2,10 @@
 
 A checkpoint holds the configuration, the warm-up result and every frame's measurements since
 the first — keypoints and the checked cues (regressor views, contact, gravity, depth views; the
-depth sources and the counts of skipped cues in the manifest) — (``storage.save_npz_meta``,
-format :data:`FORMAT`). iSAM2's state depends on the whole
+depth sources and the counts of skipped cues in the manifest), moving cameras' streamed
+trajectory poses and their warm-up (per-frame cameras, trajectory scales, head offsets, the
+camera source's Sim(3)) — (``storage.save_npz_meta``, format :data:`FORMAT`, version
+:data:`VERSION`; every field and array is checked on load, a bad one an :class:`InputError`). iSAM2's state depends on the whole
 sequence of updates, so :func:`load_checkpoint` *replays* it — the same factors and updates in
 the same order, entries and restarts included — which reproduces the uninterrupted run; the
 stored history and values check the replay.
@@ -14,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from trophies_graph.errors import InputError, check_array
+from trophies_graph.geometry import check_poses
 from trophies_graph.solvers.online.config import OnlineConfig
 from trophies_graph.solvers.online.cues import DepthSourceInfo
 from trophies_graph.solvers.online.log import cues_from_arrays
@@ -21,7 +24,7 @@ from trophies_graph.solvers.online.people import WarmUp
 from trophies_graph.storage import load_npz_meta, save_npz_meta
 
 FORMAT = "trophies_graph.online_checkpoint"
-VERSION = 4
+VERSION = 5
 
 
 def save_checkpoint(est, path) -> None:
@@ -83,8 +86,19 @@ def load_checkpoint(cls, path, cameras, model=None, check: bool = True, depth=()
         cues = cues_from_arrays(a, first)
     except (KeyError, IndexError, ValueError, TypeError) as exc:
         raise InputError(f"{path}: online checkpoint cue arrays are incomplete ({type(exc).__name__}: {exc})") from None
-    frames = [(*est._sanitize(u, c), est.checker.check_logged(q, f"{path}: logged row {n} cues"))
-              for n, (u, c, q) in enumerate(zip(uv, conf, cues))]
+    slam = [None] * N
+    if est.rig is not None:
+        if "slam" not in a:
+            raise InputError(f"{path}: online checkpoint of moving cameras has no 'slam' array")
+        slam = check_array(a["slam"], f"{path}: checkpoint slam", (N, est.C, 4, 4), finite=False)
+        ok = np.isfinite(slam).all(axis=(2, 3))
+        if not (ok | np.isnan(slam).all(axis=(2, 3))).all():
+            raise InputError(f"{path}: checkpoint slam: each pose is finite or all NaN (tracking lost)")
+        check_poses(slam[ok], f"{path}: checkpoint slam", (int(ok.sum()),))
+    elif "slam" in a:
+        raise InputError(f"{path}: online checkpoint has moving cameras' 'slam' array, the cameras given are static")
+    frames = [(*est._sanitize(u, c), est.checker.check_logged(q, f"{path}: logged row {n} cues"), sl)
+              for n, (u, c, q, sl) in enumerate(zip(uv, conf, cues, slam))]
     warm = None
     if warmed:
         warm = WarmUp.from_arrays({k[5:]: v for k, v in a.items() if k.startswith("warm_")}, est.H, est.cfg.warmup,
@@ -97,6 +111,7 @@ def load_checkpoint(cls, path, cameras, model=None, check: bool = True, depth=()
         cur, h = est.current_values(), est.history()
         err = max(_max_diff(cur["w_T_root"], a.get("values_w_T_root")), _max_diff(cur["theta"], a.get("values_theta")),
                   _max_diff(h["joints"], a.get("history_joints")),
+                  _max_diff(cur["w_T_c"], a.get("values_w_T_c")) if "w_T_c" in cur else 0.0,
                   0.0 if np.array_equal(h["present"], a.get("history_present")) else np.inf)
         if err > 1e-9:
             raise InputError(f"{path}: replaying the checkpoint gives values {err:.3g} away from the "

@@ -28,20 +28,28 @@ def good_people(conf) -> np.ndarray:
     return ((np.asarray(conf) > 0).sum(-1) >= MIN_VIEW_KEYPOINTS).sum(0) >= 2
 
 
-class StreamLog:
-    """Measurements (uv (C,H,K,2) px, conf (C,H,K)) of every frame since the first, which people
-    were seen well in each, and the per-frame history of returned estimates."""
+def triangulable_people(conf) -> np.ndarray:
+    """(H,) bool from conf (C,H,K): ≥ ``MIN_VIEW_KEYPOINTS`` keypoints each detected in ≥ 2 views
+    (what the initialisation needs to triangulate a body in a frame)."""
+    return ((np.asarray(conf) > 0).sum(0) >= 2).sum(-1) >= MIN_VIEW_KEYPOINTS
 
-    def __init__(self, H: int, J: int):
-        self.H, self.J = H, J
+
+class StreamLog:
+    """Measurements (uv (C,H,K,2) px, conf (C,H,K), the checked cues; moving cameras (``C`` given)
+    also their streamed trajectory poses slam (C,4,4), NaN = tracking lost) of every frame since
+    the first, which people were seen well in each, and the per-frame history of returned estimates."""
+
+    def __init__(self, H: int, J: int, C: int | None = None):
+        self.H, self.J, self.C = H, J, C
         self.first: int | None = None
         self.last = -1
         self.uv, self.conf, self.good, self.cues = [], [], [], []
+        self.slam = []                      # moving cameras: per row (C,4,4)
         self.depth: list[DepthView] = []    # every depth view, in arrival order
         self.root, self.theta, self.joints, self.present = [], [], [], []
 
     # ------------------------------------------------------------------ measurements
-    def append(self, t: int, uv, conf, cues: FrameCues | None = None) -> None:
+    def append(self, t: int, uv, conf, cues: FrameCues | None = None, slam=None) -> None:
         cues = cues or FrameCues()
         self.last = t
         self.uv.append(uv)
@@ -49,9 +57,16 @@ class StreamLog:
         self.good.append(good_people(conf))
         self.cues.append(cues)
         self.depth.extend(cues.depth)
+        if self.C is not None:
+            self.slam.append(np.full((self.C, 4, 4), np.nan) if slam is None else slam)
 
     def cue(self, t: int) -> FrameCues:
         return self.cues[t - self.first]
+
+    def gravity_rows(self, rows: slice) -> np.ndarray:
+        """(n,C,3) the IMU gravity readings of log rows ``rows`` (NaN rows: none)."""
+        return np.stack([c.gravity if c.gravity is not None else np.full((self.C, 3), np.nan)
+                         for c in self.cues[rows]])
 
     def __len__(self) -> int:
         return len(self.uv)
@@ -140,7 +155,8 @@ class StreamLog:
         static cameras' depth views received up to the rows' end (each at its row, one received
         before the rows at their first frame: a static camera's depth holds for every frame; the
         latest per frame) and per camera the IMU gravity ``gravity`` (list of (3,) or None;
-        default the readings up to the rows' end, :meth:`gravity`)."""
+        default the readings up to the rows' end, :meth:`gravity`); moving cameras keep the
+        records they are given (the window's, :func:`.moving.window_cameras`)."""
         n0, n1 = rows.start or 0, rows.stop if rows.stop is not None else len(self.uv)
         L = n1 - n0
         uv, conf = self.window(slice(n0, n1), people)
@@ -173,7 +189,8 @@ class StreamLog:
                 depth.append(info.record(frames, np.stack([placed[f].values for f in frames]),
                                          np.stack([placed[f].conf for f in frames])))
         g = self.gravity(cameras, n1) if gravity is None else gravity
-        cams = tuple(dataclasses.replace(c, gravity=g[i], gravity_sigma=c.gravity_sigma or np.radians(1.0))
+        cams = tuple(c if not c.static else   # moving: the window's own records (moving.window_cameras)
+                     dataclasses.replace(c, gravity=g[i], gravity_sigma=c.gravity_sigma or np.radians(1.0))
                      if g[i] is not None else dataclasses.replace(c, gravity=None, gravity_sigma=None)
                      for i, c in enumerate(cameras))
         return Session(cams, tuple(ids), layout, uv, conf, depth=tuple(depth), body_init=body, contact=contact)
@@ -183,7 +200,8 @@ class StreamLog:
         """The measurement log as arrays: ``uv`` (N,C,H,K,2), ``conf`` (N,C,H,K); the cues: a flag per
         row and kind (``body_given`` …), the regressor's fields ``body_<field>`` (N,C,H,…),
         ``body_model`` (N,), ``contact`` (N,H,K), ``gravity`` (N,C,3), and per depth view m
-        ``depth_rows`` / ``depth_sources`` (M,), ``depth_values_<m>``, ``depth_conf_<m>``."""
+        ``depth_rows`` / ``depth_sources`` (M,), ``depth_values_<m>``, ``depth_conf_<m>``; moving
+        cameras also ``slam`` (N,C,4,4) the streamed trajectory poses (NaN: tracking lost)."""
         N, H = len(self.uv), self.H
         out = {"uv": np.stack(self.uv) if self.uv else np.zeros((0, C, H, K, 2)),
                "conf": np.stack(self.conf) if self.conf else np.zeros((0, C, H, K))}
@@ -203,6 +221,8 @@ class StreamLog:
         out["gravity_given"] = np.array([c.gravity is not None for c in self.cues], bool)
         out["gravity"] = np.stack([c.gravity if c.gravity is not None else np.full((C, 3), np.nan)
                                    for c in self.cues]) if N else np.zeros((0, C, 3))
+        if self.C is not None:
+            out["slam"] = np.stack(self.slam) if self.slam else np.zeros((0, C, 4, 4))
         out["depth_rows"] = np.array([v.t - self.first for v in self.depth], np.int64)
         out["depth_sources"] = np.array([v.source for v in self.depth], np.int64)
         for m, v in enumerate(self.depth):
@@ -232,4 +252,4 @@ def cues_from_arrays(a: dict, first: int) -> list[FrameCues]:
     return out
 
 
-__all__ = ["StreamLog", "cues_from_arrays", "good_people"]
+__all__ = ["StreamLog", "cues_from_arrays", "good_people", "triangulable_people"]

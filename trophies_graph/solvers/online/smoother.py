@@ -16,6 +16,7 @@ from trophies_graph.solvers.online.config import WILDFIRE_THRESHOLD
 from trophies_graph.solvers.online.frames import hessian_factor
 
 _POSE_LETTERS = (ord("x"), ord("c"))  # keys of Pose3 variables among the restart groups (roots, cameras)
+# the others are vectors: θ, trajectory log-scales
 
 
 def new_isam() -> gtsam.ISAM2:
@@ -32,8 +33,16 @@ class Smoother:
         self.counter = counter
         self.isam = new_isam()
 
-    def update(self, graph, values) -> None:
-        res = self.isam.update(graph, values)
+    def update(self, graph, values, full: bool = False) -> None:
+        """One ``ISAM2.update``; ``full``: back-substitution over the whole tree (the wildfire
+        threshold otherwise leaves changes below it unpropagated: the camera step's estimates of
+        the global variables are read exactly)."""
+        if full:
+            params = gtsam.ISAM2UpdateParams()
+            params.forceFullSolve = True
+            res = self.isam.update(graph, values, params)
+        else:
+            res = self.isam.update(graph, values)
         self.counter["reeliminated_last"] = res.getVariablesReeliminated()
         self.counter["updates"] += 1
 

@@ -53,6 +53,7 @@ from trophies_graph.init.world import World, initial_depth_scales
 from trophies_graph.solvers.online.frames import hessian_factor, rows
 
 _FRAME_LETTERS = (ord("x"), ord("q"))  # keys of frame variables (roots, θ); every other key is global
+_MOVING_LETTERS = (ord("c"), ord("l"))  # and, with moving cameras, their poses and trajectory scales
 #: σ (rad, m) of the world's yaw and origin (the cameras' mean yaw and centroid), held at the warm-up's
 GAUGE_SIGMA = 1e-3
 
@@ -373,10 +374,12 @@ class GlobalVariables:
 
     # ------------------------------------------------------------------ restarts
     @staticmethod
-    def carry(isam) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    def carry(isam, moving: bool = False) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """The global component of ``isam`` to carry into a new ISAM2: every factor on global keys
         only and those keys' linearisation points (the component is disconnected from the
-        frames', so this is its exact marginal; with the same points, the same linear system)."""
+        frames', so this is its exact marginal; with the same points, the same linear system).
+        ``moving``: the camera poses and trajectory scales are frame variables (:mod:`.moving`)."""
+        frame = _FRAME_LETTERS + (_MOVING_LETTERS if moving else ())
         lp = isam.getLinearizationPoint()
         factors = isam.getFactorsUnsafe()
         graph, keys = gtsam.NonlinearFactorGraph(), set()
@@ -385,7 +388,7 @@ class GlobalVariables:
             if f is None:
                 continue
             ks = list(f.keys())
-            if ks and all(gtsam.Symbol(k).chr() not in _FRAME_LETTERS for k in ks):
+            if ks and all(gtsam.Symbol(k).chr() not in frame for k in ks):
                 graph.add(f)
                 keys.update(ks)
         values = gtsam.Values()
