@@ -357,8 +357,7 @@ def read_qca(path, *, binning_factor: int = 1, distortion_per_64: bool = True,
         dscale = 64 * b if distortion_per_64 else 1.0
         dist = [num(it, k) / dscale for k in ("radialDistortion1", "radialDistortion2",
                                               "tangentalDistortion1", "tangentalDistortion2")]
-        k3 = it.get("radialDistortion3")
-        dist.append(float(k3) / dscale if k3 is not None else 0.0)
+        dist.append(num(it, "radialDistortion3") / dscale if it.get("radialDistortion3") is not None else 0.0)
         if w != round(w) or h != round(h):
             raise InputError(f"{where}: image size {w}×{h} px is not whole (binning_factor {binning_factor}?)")
         M = np.array([[num(tr, f"r{r}{c}") for c in (1, 2, 3)] for r in (1, 2, 3)])

@@ -106,7 +106,12 @@ def load_checkpoint(cls, path, cameras, model=None, check: bool = True, depth=()
         if warm.start + est.cfg.warmup > N:
             raise InputError(f"{path}: checkpoint warm-up starts at row {warm.start}, {N} frames logged")
     W = warm.start + est.cfg.warmup if warm is not None else len(frames)
-    est._replay(frames, warm, W)
+    try:
+        est._replay(frames, warm, W)
+    except RuntimeError as exc:   # gtsam's (an ill-posed system): values no run of this code wrote
+        why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"{path}: replaying the online checkpoint fails ({why}): its arrays are not "
+                         "those of a run") from None
     if warm is not None and check:
         cur, h = est.current_values(), est.history()
         err = max(_max_diff(cur["w_T_root"], a.get("values_w_T_root")), _max_diff(cur["theta"], a.get("values_theta")),

@@ -83,7 +83,7 @@ class WarmUp:
         start = np.asarray(a.get("start"))
         if start.shape != () or start.dtype.kind not in "iu":
             raise InputError(f"{where}: warm-up start: expected one integer, got {start.dtype.name} {start.shape}")
-        cams = get("cams", (C, 4, 4)) if "cams" in a else None
+        cams = get("cams", (C, 4, 4))   # every warm-up places or keeps the cameras
         out = cls(int(start), get("part", (H,), bool), cams, get("betas", (H, B)), get("roots", (H, W, 4, 4)),
                   get("thetas", (H, W, A)), get("prior", (H, W, 4, 4)),
                   world={k[6:]: v for k, v in a.items() if k.startswith("world_")} or None)
