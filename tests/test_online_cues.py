@@ -52,8 +52,8 @@ def stream(scene, model):
     captured = []
     real = online_frames.FrameFactors.linear
 
-    def spy(self, point, terms, blocks, keys, graph, h, anchored=False, collect=None):
-        out = real(self, point, terms, blocks, keys, graph, h, anchored, collect)
+    def spy(self, point, terms, blocks, keys, graph, h, anchored=False, collect=None, extra=None):
+        out = real(self, point, terms, blocks, keys, graph, h, anchored, collect, extra)
         if collect is None and not anchored:
             captured.append((point, terms, blocks, h, out))
         return out

@@ -1,4 +1,5 @@
-"""``trophies-graph bench online``: per-frame iSAM2 updates on ``static4`` and ``static4-2p``.
+"""``trophies-graph bench online``: per-frame iSAM2 updates on ``static4``, ``static4-2p``, ``ego4``
+and the real Pose2Sim trial.
 
 Timings are the wall time of ``OnlineEstimator.add_frame`` (update + newest estimate, joints
 included) for frames after the warm-up, measured in this process after a warm-up run (numba
@@ -27,6 +28,14 @@ as the batch solve, online (as returned), ``smoothed`` (``finalize()``) and ``fi
 (``finalize(batch=True)``), medians over seeds; the streams run first, the batch solves after.
 ``update_ms_*``: add_frame with every cue after the warm-up, median over seeds of the median /
 p95 per stream.
+
+``ego4`` (preset): 4 people wearing 4 moving cameras (DUSt3R-like keyframes, SLAM-like
+trajectories, IMU gravity; :mod:`trophies_graph.solvers.online.moving`), keypoints only (no body
+regressor, no contact); latency over ``T`` frames (``growth_p95_last_over_first_ego4`` as for
+static4), W-MPJPE (HSfM convention) of the estimates as returned and of the batch solve of the
+same measurements over ``T_EGO_ACCURACY`` frames (the batch of ego4 takes minutes; ``quick``:
+100 and 60 frames). ``real`` (preset, not in the default): the Pose2Sim balancing trial,
+:mod:`trophies_graph.bench.online_real` (``bench online-real``).
 """
 
 from __future__ import annotations
@@ -38,8 +47,10 @@ import numpy as np
 
 from trophies_graph import keys as K
 from trophies_graph import synth
+from trophies_graph.bench import online_real
 from trophies_graph.bench.ablation import ROWS as ABLATION_ROWS
 from trophies_graph.config import ProblemConfig
+from trophies_graph.errors import InputError
 from trophies_graph.evaluate import evaluate
 from trophies_graph.solvers.batch import SolverConfig, solve
 from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator, run_session
@@ -50,6 +61,8 @@ UNCALIBRATED_ROWS = {"full": ABLATION_ROWS["full"], "no_body_prior": {"body_prio
                      "no_contact": ABLATION_ROWS["no_contact"], "no_gravity": ABLATION_ROWS["no_gravity"]}
 UNCALIBRATED_METRICS = ("w_mpjpe_se3_mm", "pa_mpjpe_mm", "scale_err_pct", "gravity_err_deg", "foot_skate_mm")
 KINDS = ("batch", "online", "smoothed", "finalized")
+PRESETS = ("calibrated", "uncalibrated", "ego4", "real")
+DEFAULT_PRESETS = ("calibrated", "uncalibrated", "ego4")   # "real" is also ``bench online-real`` (``bench all``)
 
 
 def _timings(results, T) -> dict:
@@ -88,6 +101,40 @@ def _entry(T: int) -> dict:
     after = [r.update_ms for r in res[at + 1:]]
     return {"update_ms_entry": res[at].update_ms, "entry_frame": at,
             "update_ms_median_after_entry": float(np.median(after))}
+
+
+T_EGO_ACCURACY = 100
+
+
+def _ego4(quick: bool) -> dict:
+    """ego4: latency over T frames, accuracy against the batch over ``T_EGO_ACCURACY``."""
+    T = 100 if quick else 1000
+    Ta = 60 if quick else T_EGO_ACCURACY
+    pc = ProblemConfig(camera_source="dust3r", body_prior=False, contact=False)
+    cfg = OnlineConfig(problem=pc, warmup_iterations=10)
+    scene = synth.generate("ego4", seed=0, frames=T)
+    t0 = time.perf_counter()
+    est, res = run_session(scene.session, config=cfg)
+    out = {"frames_ego4": T, "wall_s_online_ego4": time.perf_counter() - t0}
+    tm = _timings(res, T)
+    out["update_ms_median_ego4"], out["update_ms_p95_ego4"] = tm["median"], tm["p95"]
+    out["update_ms_max_ego4"] = tm["max"]
+    out["growth_p95_last_over_first_ego4"] = tm["p95_last"] / tm["p95_first"] if T >= 300 else None
+    parts = np.array(est.timing)[10:] * 1e3
+    for n, name in enumerate(("predict", "prefit", "linearize", "isam2_update", "cameras", "estimate")):
+        out[f"ms_median_{name}_ego4"] = float(np.median(parts[:, n]))
+    acc = scene if Ta == T else synth.generate("ego4", seed=0, frames=Ta)
+    est_a = est if Ta == T else run_session(acc.session, config=cfg)[0]
+    w = lambda e: float(evaluate(e, acc.truth)["w_mpjpe_se3_mm"])  # noqa: E731
+    out["frames_ego4_accuracy"] = Ta
+    out["w_mpjpe_se3_mm_online_ego4"] = w(est_a.online_estimate(acc.session.times))
+    out["w_mpjpe_se3_mm_online_smoothed_ego4"] = w(est_a.finalize(times=acc.session.times))
+    t0 = time.perf_counter()
+    batch = solve(acc.session, config=SolverConfig(pc, progress=False))
+    out["wall_s_batch_ego4"] = time.perf_counter() - t0
+    out["w_mpjpe_se3_mm_batch_ego4"] = w(batch.estimate)
+    out["online_over_batch_ego4"] = out["w_mpjpe_se3_mm_online_ego4"] / out["w_mpjpe_se3_mm_batch_ego4"]
+    return out
 
 
 def _uncalibrated(quick: bool, rows) -> dict:
@@ -141,18 +188,23 @@ def _uncalibrated(quick: bool, rows) -> dict:
 
 
 def run(quick: bool = False, rows=None, presets=None) -> dict:
-    """``presets``: "calibrated" (static4 / static4-2p with the rig) and / or "uncalibrated"
-    (default both); ``rows``: the uncalibrated rows (default :data:`UNCALIBRATED_ROWS`)."""
-    presets = list(presets or ("calibrated", "uncalibrated"))
-    unknown = sorted(set(presets) - {"calibrated", "uncalibrated"}) + sorted(set(rows or ()) - set(UNCALIBRATED_ROWS))
+    """``presets``: any of :data:`PRESETS` — "calibrated" (static4 / static4-2p with the rig),
+    "uncalibrated", "ego4" (moving cameras), "real" (the Pose2Sim trial) (default :data:`DEFAULT_PRESETS`);
+    ``rows``: the uncalibrated rows (default :data:`UNCALIBRATED_ROWS`)."""
+    presets = list(presets or DEFAULT_PRESETS)
+    unknown = sorted(set(presets) - set(PRESETS)) + sorted(set(rows or ()) - set(UNCALIBRATED_ROWS))
     if unknown:
-        raise ValueError(f"bench online: unknown preset(s) / row(s) {unknown}; presets: calibrated, uncalibrated; "
+        raise InputError(f"bench online: unknown preset(s) / row(s) {unknown}; presets: {', '.join(PRESETS)}; "
                          f"rows: {', '.join(UNCALIBRATED_ROWS)}")
     out = {}
     if "calibrated" in presets:
         out.update(_calibrated(quick))
     if "uncalibrated" in presets:
         out["uncalibrated"] = _uncalibrated(quick, list(rows or UNCALIBRATED_ROWS))
+    if "real" in presets:
+        out.update(online_real.run(quick))
+    if "ego4" in presets:
+        out.update(_ego4(quick))
     return out
 
 
@@ -174,7 +226,7 @@ def _calibrated(quick: bool) -> dict:
     out["marginal_newest_ms"] = float(np.median(cov_ms))
     out["kernel_calls_per_frame"] = est_f.counter["kernel_calls"] / T
     parts = np.array(est_f.timing)[70:] * 1e3
-    for n, name in enumerate(("predict", "prefit", "linearize", "isam2_update", "estimate")):
+    for n, name in enumerate(("predict", "prefit", "linearize", "isam2_update", "cameras", "estimate")):
         out[f"ms_median_{name}"] = float(np.median(parts[:, n]))
     t0 = time.perf_counter()
     est, res_v = run_session(scene.session)          # the default: cameras variable
@@ -225,6 +277,8 @@ TARGETS = (("update_ms_median", "≤ 3"), ("update_ms_p95", "≤ 6"), ("growth_p
            ("update_ms_median_2p", "≤ 6"), ("update_ms_p95_2p", "≤ 12"), ("update_ms_p95_cams_variable", "≤ 15"),
            ("online_over_batch", "≤ 1.25"),
            ("marginal_newest_ms", "≤ 2"))
+EGO4_TARGETS = (("update_ms_median_ego4", "≤ 15"), ("update_ms_p95_ego4", "≤ 30"),
+                ("growth_p95_last_over_first_ego4", "≤ 1.3"), ("online_over_batch_ego4", "≤ 1.3"))
 
 
 UNCALIBRATED_TARGETS = (("online_over_batch", "≤ 1.25"), ("scale_online_over_batch", "≤ 1.25"),
@@ -250,7 +304,7 @@ def format_table(result: dict) -> str:
                   "w_mpjpe_se3_mm_online_2p", "wall_s_online", "wall_s_online_cams_frozen",
                   "wall_s_online_lm", "wall_s_batch",
                   "ms_median_predict", "ms_median_prefit", "ms_median_linearize", "ms_median_isam2_update",
-                  "ms_median_estimate"):
+                  "ms_median_cameras", "ms_median_estimate"):
             lines.append(f"  {k:<34} {result[k]:>9.3f}")
     u = result.get("uncalibrated")
     if u:
@@ -270,6 +324,18 @@ def format_table(result: dict) -> str:
                 lines.append(f"  full {k:<32} {f[k]:>9.3f}   target {target}")
             for k in ("online_over_batch_per_seed_median", "finalized_over_batch_per_seed_median", "smoothed_over_batch"):
                 lines.append(f"  full {k:<32} {f[k]:>9.3f}")
+    if "frames_ego4" in result:
+        lines.append(f"\nego4 (moving cameras), T={result['frames_ego4']}, accuracy over {result['frames_ego4_accuracy']} frames")
+        for k, target in EGO4_TARGETS:
+            v = result[k]
+            lines.append(f"  {k:<34} {'—' if v is None else format(v, '>9.3f'):>9}   target {target}")
+        for k in ("update_ms_max_ego4", "w_mpjpe_se3_mm_online_ego4", "w_mpjpe_se3_mm_online_smoothed_ego4",
+                  "w_mpjpe_se3_mm_batch_ego4", "wall_s_online_ego4", "wall_s_batch_ego4",
+                  "ms_median_predict_ego4", "ms_median_prefit_ego4", "ms_median_linearize_ego4",
+                  "ms_median_isam2_update_ego4", "ms_median_estimate_ego4"):
+            lines.append(f"  {k:<34} {result[k]:>9.3f}")
+    if "real_online_over_batch" in result:
+        lines += [""] + online_real.format_lines(result)
     return "\n".join(lines)
 
 

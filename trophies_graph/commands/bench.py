@@ -19,6 +19,7 @@ BENCHMARKS = {
     "batch": "trophies_graph.bench.batch",
     "covariance": "trophies_graph.bench.covariance",
     "online": "trophies_graph.bench.online",
+    "online-real": "trophies_graph.bench.online_real",
     "real-pose2sim": "trophies_graph.bench.real_pose2sim",
     "ablation": "trophies_graph.bench.ablation",
     "frontends-real": "trophies_graph.bench.frontends_real",

@@ -7,7 +7,9 @@ One take:
   session, batch solve, report in one folder), ``demo_data`` (the vendored two-person demo);
 - :mod:`.report` — the figures a take is judged by (``report.json``) and its picture;
 - :mod:`.uncalibrated` — people matched across views by epipolar geometry (cameras from people);
-- :mod:`.video` — videos → detection → solve with the calibration given → reprojection figures.
+- :mod:`.video` — videos → detection → solve with the calibration given → reprojection figures;
+- :mod:`.online` — a session streamed frame by frame through the online estimator, with
+  checkpoints and resume (``trophies-graph online``).
 
 Many takes, one job per module:
 

@@ -409,11 +409,13 @@ class FrameFactors:
             parts.append(A.get(K.sim3(0), np.zeros((n_rows, 7))))
         return np.hstack(parts)
 
-    def system(self, point, terms: Terms, blocks, h: int, held: dict | None = None):
+    def system(self, point, terms: Terms, blocks, h: int, held: dict | None = None, extra=None):
         """Gauss–Newton system of the single-frame terms (keypoint block, root prior, θ priors,
-        joint limits, floor, planted feet) at ``point`` over [root (6), θ (A)]: G (n,n), g (n,) and f with error ≈
-        ½(f − 2δᵀg + δᵀGδ); with a global block also (J_body, J_global, r) of the rows that see the
-        global variables (keypoints; the floor)."""
+        joint limits, floor, planted feet, ``extra``) at ``point`` over [root (6), θ (A)]: G (n,n),
+        g (n,) and f with error ≈ ½(f − 2δᵀg + δᵀGδ); with a global block also (J_body, J_global,
+        r) of the rows that see the global variables (keypoints; the floor; ``extra``).
+        ``extra``: whitened rows (J_body (m,n), J_cameras (m,6C), r (m,)) of another single-frame
+        term over the body and the cameras (a worn camera's head tie, :mod:`.moving`)."""
         n = 6 + self.A
         G, g, f = np.zeros((n, n)), np.zeros(n), 0.0
         glob = []
@@ -452,11 +454,18 @@ class FrameFactors:
                 if self.parts[3]:  # r = u(S)·r₀: ∂r/∂ξ_S = r₀ ⊗ ∂u/∂ξ_S (graph.contact.source_units)
                     A[K.sim3(0)] = np.outer(r0, terms.du_floor)
                 glob.append((J, self._global_columns(A, h, len(r)), r))
+        if extra is not None:
+            Jx, Jxc, rx = extra
+            G, g, f = G + Jx.T @ Jx, g - Jx.T @ rx, f + float(rx @ rx)
+            if self.parts[0]:
+                tail = self.B * self.parts[1] + 3 * self.parts[2] + 7 * self.parts[3]
+                glob.append((Jx, np.hstack([Jxc, np.zeros((len(rx), tail))]), rx))
         if not glob:
             return G, g, f, None
         return G, g, f, tuple(np.concatenate(x) for x in zip(*glob))
 
-    def linear(self, point, terms: Terms, blocks, keys, graph, h: int, anchored: bool = False, collect=None):
+    def linear(self, point, terms: Terms, blocks, keys, graph, h: int, anchored: bool = False, collect=None,
+               extra=None):
         """Add the frame's factors linearised at ``point`` to ``graph`` as native factors: one
         HessianFactor over (root, θ) of the single-frame terms (measured: iSAM2 eliminates Hessian
         factors ≈ 1.6× faster than the same Jacobian factors), the root second difference as a
@@ -476,9 +485,10 @@ class FrameFactors:
         The planted feet held at frame t−1 stay in (they anchor the world to the last estimate
         at 5 mm, and so hold its scale near the warm-up's): measured on static4, 300 frames,
         uncalibrated, W-MPJPE seeds 0/1/2 23.2 / 33.2 / 13.2 mm with them, 40.7 / 41.9 / 14.7
-        without (the frames' information then lets the world shrink)."""
+        without (the frames' information then lets the world shrink). ``extra``: as in
+        :meth:`system` (a wearer's head tie)."""
         held = {}
-        G, g, f, glob = self.system(point, terms, blocks, h, held)
+        G, g, f, glob = self.system(point, terms, blocks, h, held, extra)
         graph.add(gtsam.LinearContainerFactor(hessian_factor(keys, [6, self.A], G, g, f), point))
         n = 1
         if terms.pose2 is not None:
@@ -491,6 +501,19 @@ class FrameFactors:
         self.counter["factors_added"] += n
         if glob is None and collect is None and "floor" not in held:
             return None, None
+        return self._information(point, terms, keys, G, g, f, glob, held, anchored, collect)
+
+    def information(self, point, terms: Terms, blocks, h: int, extra=None):
+        """The frame's global information as :meth:`linear` returns it, without adding factors
+        (a wearer whose camera lost tracking: its head tie informs the camera only)."""
+        held = {}
+        G, g, f, glob = self.system(point, terms, blocks, h, held, extra)
+        if glob is None and "floor" not in held:
+            return None, None
+        return self._information(point, terms, None, G, g, f, glob, held, False, None)
+
+    def _information(self, point, terms, keys, G, g, f, glob, held, anchored, collect):
+        """The body marginalised from the frame's system (:meth:`linear`)."""
         G, g = G.copy(), g.copy()
         if not anchored:  # the system without the root prior (see above)
             A, r0 = rows(terms.prior, point)
@@ -542,7 +565,7 @@ class FrameFactors:
         held at their returned estimates (a better linearisation point for iSAM2; the caller's
         keypoint loss is the pre-fit's). Updates ``point`` in place."""
         xk, qk = keys
-        Lam, eta, _, _ = self.system(point, terms, blocks[:1], h)
+        Lam, eta, _, _ = self.system(point, terms, blocks[:1], h)   # a head tie: in the linearisation only
         if terms.pose2 is not None:
             r, A = split(terms.pose2, point, self.dims)
             Lam[:6, :6] += A[xk].T @ A[xk]

@@ -31,12 +31,19 @@ from trophies_graph.init import initialize
 from trophies_graph.solvers.batch import SolverConfig, optimize
 
 
+#: the warm-up fields of moving cameras (:class:`WarmUp`)
+_MOVING = ("cam_frames", "slam_scale", "head_offset", "src_R", "src_t", "src_s")
+
+
 @dataclass
 class WarmUp:
     """The warm-up: its first log row ``start``, who took part (``part`` (H,) bool), the cameras
     (C,4,4) (None before a failed warm-up of metric cameras: the rig's are kept), per person β
     (H,B), roots (H,W,4,4), reduced θ (H,W,A) and the root priors' centres (H,W,4,4); for
-    up-to-scale cameras also ``world``: the alignment stage's solution (:func:`world_arrays`)."""
+    up-to-scale cameras also ``world``: the alignment stage's solution (:func:`world_arrays`);
+    for moving cameras the window's cameras ``cam_frames`` (W,C,4,4), each trajectory's scale
+    ``slam_scale`` (C,), the head-to-camera offsets ``head_offset`` (C,4,4; NaN: wearer not in
+    the window) and the camera source's Sim(3) (``src_R`` (3,3), ``src_t`` (3,), ``src_s`` (1,))."""
 
     start: int
     part: np.ndarray
@@ -46,6 +53,12 @@ class WarmUp:
     thetas: np.ndarray
     prior: np.ndarray
     world: dict | None = None
+    cam_frames: np.ndarray | None = None
+    slam_scale: np.ndarray | None = None
+    head_offset: np.ndarray | None = None
+    src_R: np.ndarray | None = None
+    src_t: np.ndarray | None = None
+    src_s: np.ndarray | None = None
 
     @classmethod
     def empty(cls, start: int, part, cams, H: int, W: int, B: int, A: int) -> "WarmUp":
@@ -70,11 +83,31 @@ class WarmUp:
         start = np.asarray(a.get("start"))
         if start.shape != () or start.dtype.kind not in "iu":
             raise InputError(f"{where}: warm-up start: expected one integer, got {start.dtype.name} {start.shape}")
-        cams = get("cams", (C, 4, 4)) if "cams" in a else None
+        cams = get("cams", (C, 4, 4))   # every warm-up places or keeps the cameras
         out = cls(int(start), get("part", (H,), bool), cams, get("betas", (H, B)), get("roots", (H, W, 4, 4)),
                   get("thetas", (H, W, A)), get("prior", (H, W, 4, 4)),
                   world={k[6:]: v for k, v in a.items() if k.startswith("world_")} or None)
-        for name in ("cams", "roots", "prior"):
+        moving = [k for k in _MOVING if k in a]
+        if moving and len(moving) != len(_MOVING):
+            raise InputError(f"{where}: online checkpoint has the moving cameras' warm-up arrays {moving}, "
+                             f"not all of {list(_MOVING)}")
+        if moving:
+            out.cam_frames = get("cam_frames", (W, C, 4, 4))
+            out.slam_scale = get("slam_scale", (C,))
+            if not (out.slam_scale > 0).all():
+                raise InputError(f"{where}: warm-up slam_scale: trajectory scales must be > 0")
+            out.head_offset = get("head_offset", (C, 4, 4), finite=False)
+            known = np.isfinite(out.head_offset).all(axis=(1, 2))
+            if not (known | np.isnan(out.head_offset).all(axis=(1, 2))).all():
+                raise InputError(f"{where}: warm-up head_offset: each offset is a pose or all NaN (not known)")
+            check_poses(out.head_offset[known], f"{where}: warm-up head_offset", (int(known.sum()),))
+            out.src_R, out.src_t, out.src_s = get("src_R", (3, 3)), get("src_t", (3,)), get("src_s", (1,))
+            if not out.src_s[0] > 0:
+                raise InputError(f"{where}: warm-up src_s: the camera source's scale must be > 0")
+            R = np.eye(4)
+            R[:3, :3] = out.src_R
+            check_poses(R, f"{where}: warm-up src_R", ())
+        for name in ("cams", "roots", "prior", "cam_frames"):
             if getattr(out, name) is not None:
                 check_poses(getattr(out, name), f"{where}: warm-up {name}", getattr(out, name).shape[:-2])
         if out.start < 0:
@@ -91,7 +124,8 @@ def solve_window(session, model, config, cams=None) -> dict:
 
     Returns cams (C,4,4), betas (P,B), roots (P,L,4,4), thetas (P,L,A), prior (P,L,4,4) (the
     initialisation the root priors are centred on) and, uncalibrated, ``world``
-    (:func:`world_arrays`)."""
+    (:func:`world_arrays`); moving cameras (``cams`` None) also the :class:`WarmUp`'s moving
+    fields (cams then those of the window's last frame)."""
     if cams is not None:
         session = dataclasses.replace(session, depth=())
     pc = dataclasses.replace(config.problem, cameras="variable" if cams is None else "frozen", per_frame=False,
@@ -100,11 +134,12 @@ def solve_window(session, model, config, cams=None) -> dict:
     prob = build_problem(session, model, init, pc)
     values, *_ = optimize(prob, SolverConfig(problem=pc, max_iterations=config.warmup_iterations, progress=False))
     L, P, C = session.n_frames, session.n_people, session.n_cameras
-    out = {"cams": cams if cams is not None else np.stack([values.atPose3(K.camera(i, 0)).matrix() for i in range(C)]),
-           "betas": np.stack([values.atVector(K.shape(n)) for n in range(P)]),
-           "roots": np.stack([[values.atPose3(K.root(n, s)).matrix() for s in range(L)] for n in range(P)]),
-           "thetas": np.stack([[values.atVector(K.theta(n, s)) for s in range(L)] for n in range(P)]),
-           "prior": np.stack([np.asarray(init.people[n].w_T_root[:L], dtype=np.float64) for n in range(P)])}
+    moving = cams is None and not all(c.static for c in session.cameras)
+    if moving:
+        out = {**_people(values, init, L, P), **_moving(values, prob, init, session)}
+    else:
+        out = {"cams": cams if cams is not None else
+               np.stack([values.atPose3(K.camera(i, 0)).matrix() for i in range(C)]), **_people(values, init, L, P)}
     if init.world is not None:
         out["world"] = world_arrays(init.world, prob.world, values)
     return out
@@ -163,6 +198,30 @@ class Roster:
         self.shape_known[h] = True
         self.bodies[h] = prepare_body(self.model, self.layout, self.betas[h])
         self.joint_kernels[h] = prepare_body(self.model, "joints", self.betas[h])
+
+
+def _people(values, init, L: int, P: int) -> dict:
+    return {"betas": np.stack([values.atVector(K.shape(n)) for n in range(P)]),
+            "roots": np.stack([[values.atPose3(K.root(n, s)).matrix() for s in range(L)] for n in range(P)]),
+            "thetas": np.stack([[values.atVector(K.theta(n, s)) for s in range(L)] for n in range(P)]),
+            "prior": np.stack([np.asarray(init.people[n].w_T_root[:L], dtype=np.float64) for n in range(P)])}
+
+
+def _moving(values, prob, init, session) -> dict:
+    """The window's moving cameras as the stream continues them (:class:`WarmUp` fields)."""
+    C, L = session.n_cameras, session.n_frames
+    cams = np.stack([[values.atPose3(K.camera(i, s)).matrix() for i in range(C)] for s in range(L)])
+    scale = np.ones(C)
+    for i, cam in enumerate(session.cameras):
+        traj = [p for p in cam.poses if p.per_frame and p.frames is None]
+        if traj and traj[-1].frame in prob.world.sim3:
+            scale[i] = values.atSimilarity3(prob.world.sim3[traj[-1].frame]).scale()
+    offset = np.full((C, 4, 4), np.nan)     # a camera whose wearer is not in the window: not known
+    for i, k in prob.world.head_camera.items():
+        offset[i] = values.atPose3(k).matrix()
+    S = values.atSimilarity3(prob.world.sim3[init.world.cameras_frame])
+    return {"cams": cams[-1], "cam_frames": cams, "slam_scale": scale, "head_offset": offset,
+            "src_R": S.rotation().matrix(), "src_t": np.asarray(S.translation()), "src_s": np.array([S.scale()])}
 
 
 def check_depth(depth, cameras) -> tuple:
