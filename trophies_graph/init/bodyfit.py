@@ -359,6 +359,23 @@ def _fit_inputs(model, points, layout, weights, betas, sigma_point, sigma_theta,
 
 
 @one_blas_thread
+def _robust_schedule(rounds: int, robust_scale: float) -> list:
+    """The robust loss of each LM round: Huber at 4·scale, Cauchy at 2× and 1× scale (m); one
+    round: Cauchy at the scale."""
+    if rounds == 1:
+        return [("cauchy", robust_scale)]
+    return [("huber", 4.0 * robust_scale), ("cauchy", 2.0 * robust_scale), ("cauchy", robust_scale)]
+
+
+def _fit_unbounded(model: BodyModel, points, layout: str, weights, betas, options: dict) -> BodyFit:
+    """:func:`fit_body` of a model with bounded shape entries in its unbounded coordinates
+    (:class:`~trophies_graph.body.estimation.EstimationBody`); β returned in the model's own."""
+    body = EstimationBody(model, layout, offsets=False)
+    start = None if betas is None else body.from_model(model.check_betas(betas))
+    fit = fit_body(body, points, layout, weights, betas=start, fit_betas=True, **options)
+    return fit._replace(betas=body.model_betas(fit.betas))
+
+
 def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, betas=None,
              fit_betas: bool = True, sigma_point: float = 0.02, sigma_theta=None, theta_mean=None,
              sigma_beta: float = 1.0, robust_scale: float = 0.05, rounds: int = 3,
@@ -385,12 +402,9 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
     """
     if fit_betas and not isinstance(model, EstimationBody) and isinstance(model, BodyModel) \
             and np.isfinite(np.asarray(model.shape_bounds())).any():
-        body = EstimationBody(model, layout, offsets=False)
-        start = None if betas is None else body.from_model(model.check_betas(betas))
-        fit = fit_body(body, points, layout, weights, betas=start, fit_betas=True, sigma_point=sigma_point,
-                       sigma_theta=sigma_theta, theta_mean=theta_mean, sigma_beta=sigma_beta,
-                       robust_scale=robust_scale, rounds=rounds, iterations=iterations, min_points=min_points)
-        return fit._replace(betas=body.model_betas(fit.betas))
+        return _fit_unbounded(model, points, layout, weights, betas, dict(
+            sigma_point=sigma_point, sigma_theta=sigma_theta, theta_mean=theta_mean, sigma_beta=sigma_beta,
+            robust_scale=robust_scale, rounds=rounds, iterations=iterations, min_points=min_points))
     y, w, beta, sig_th, th_mean = _fit_inputs(model, points, layout, weights, betas, sigma_point, sigma_theta,
                                               theta_mean, sigma_beta, robust_scale)
     T, K = w.shape
@@ -407,8 +421,7 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
     yv, wv = y[idx], w[idx]
     roots, theta, ok = _init_pose(model, layout, beta, sk, yv, wv, th_mean[idx])
     valid[idx[~ok]] = False
-    keep = ok
-    idx, yv, wv, roots, theta = idx[keep], yv[keep], wv[keep], roots[keep], theta[keep]
+    idx, yv, wv, roots, theta = idx[ok], yv[ok], wv[ok], roots[ok], theta[ok]
     pm, pprec = th_mean[idx], 1.0 / sig_th[idx] ** 2
     if len(idx) == 0:
         return BodyFit(out_roots, out_theta, beta, valid, resid, 0)
@@ -416,10 +429,7 @@ def fit_body(model: BodyModel, points, layout: str = "joints", weights=None, *, 
     cols = active_theta(model, layout)
     beta_mean, beta_sigma = (np.asarray(a, dtype=np.float64) for a in model.shape_prior(sigma_beta))
     beta_prec = 1.0 / beta_sigma ** 2 if (fit_betas and B) else None
-    schedule = [("huber", 4.0 * robust_scale), ("cauchy", 2.0 * robust_scale), ("cauchy", robust_scale)]
-    if rounds == 1:
-        schedule = [("cauchy", robust_scale)]
-
+    schedule = _robust_schedule(rounds, robust_scale)
     ci = column_index(cols)
     Jbuf = np.empty(yv.shape + (N_ROOT + len(cols),))
 
