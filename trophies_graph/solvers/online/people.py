@@ -24,12 +24,16 @@ import numpy as np
 from factors.plane import plane_to_nd
 from trophies_graph import keys as K
 from trophies_graph.body.kinematics import prepare_body
-from trophies_graph.errors import InputError, check_array
+from trophies_graph.errors import InputError, TrophiesGraphError, check_array
 from trophies_graph.geometry import check_poses
 from trophies_graph.graph.builder import build_problem
 from trophies_graph.init import initialize
 from trophies_graph.solvers.batch import SolverConfig, optimize
 
+
+#: failures of a window solve (the warm-up, an entry) that must not escape ``add_frame`` (logged):
+#: the project's own errors and the numerical ones of an ill-conditioned window
+SOLVE_ERRORS = (TrophiesGraphError, np.linalg.LinAlgError)
 
 #: the warm-up fields of moving cameras (:class:`WarmUp`)
 _MOVING = ("cam_frames", "slam_scale", "head_offset", "src_R", "src_t", "src_s")
@@ -237,4 +241,4 @@ def check_depth(depth, cameras) -> tuple:
     return tuple(depth)
 
 
-__all__ = ["Roster", "WarmUp", "check_depth", "solve_window", "world_arrays"]
+__all__ = ["SOLVE_ERRORS", "Roster", "WarmUp", "check_depth", "solve_window", "world_arrays"]
