@@ -253,3 +253,21 @@ def test_online_estimator_newest_marginal_matches_its_graph():
         ref = np.asarray(M.marginalCovariance(k))
         _assert_spd(got[k], "online")
         np.testing.assert_allclose(got[k], ref, rtol=1e-6, atol=1e-9 * np.abs(ref).max())
+
+
+def test_covariances_with_the_model_error_terms(calib):
+    """With keypoint offsets and displacements the covariances come from the solver's own values
+    (the Estimate holds no displacements): SPD, and the joints' uncertainty is not below the
+    model's without those terms."""
+    sc = _scene(3)
+    session = bench.calibrated_session(sc.session, calib)
+    model = BuiltinBody()
+    plain = solve(session, model, bench.calibrated_config(calib))
+    res = solve(session, model, bench.calibrated_config(calib, keypoint_offsets=True, displacements=True))
+    assert any(K.describe(k)[0] == "displacement" for k in res.values.keys())
+    cov = BatchCovariances(res, model=model)
+    t = T // 2
+    _assert_spd(cov.root_position(0, t), "root position")
+    _assert_spd(cov.camera_center(1), "camera centre")
+    base = BatchCovariances(plain, model=model)
+    assert np.trace(cov.root_position(0, t)) >= 0.99 * np.trace(base.root_position(0, t))

@@ -148,9 +148,10 @@ def calibrated_session(session, cal):
 
 def calibrated_config(cal: Calibration, **kw) -> SolverConfig:
     """Solver config of the NEES protocol: l2, σ_px = √a, shape σ = 0.7, θ prior σ fitted
-    (:func:`fit_pose_prior`), converged LM. ``kw`` override ProblemConfig fields."""
+    (:func:`fit_pose_prior`), converged LM, no model-error terms (the protocol's people come from
+    the estimator's own body: the covariances are of that model). ``kw`` override ProblemConfig fields."""
     kw = {"loss": "l2", "sigma_px": float(np.sqrt(cal.a)), "shape_sigma": SHAPE_SIGMA,
-          "theta_sigmas": np.asarray(cal.theta_sigmas), **kw}
+          "theta_sigmas": np.asarray(cal.theta_sigmas), "keypoint_offsets": False, "displacements": False, **kw}
     prob = ProblemConfig(**kw)
     return SolverConfig(problem=prob, progress=False, relative_tol=1e-6, max_iterations=50)
 

@@ -66,6 +66,7 @@ class BatchResult:
     init_wall_s: float
     residuals: dict          # per_camera / per_keypoint statistics (see residual_stats)
     problem: Problem
+    values: gtsam.Values | None = None   # the optimised variables (displacements and per-frame shapes too)
 
 
 def elimination_ordering(problem: Problem) -> gtsam.Ordering:
@@ -353,7 +354,8 @@ def solve(session, model: BodyModel | None = None, config: SolverConfig | None =
     estimate.info.update({"iterations": iters, "wall_s": wall, "per_frame": pc.per_frame,
                           "refused_people": refused, "bridged_frames": bridged_frames(estimate),
                           "body": body_info(body, init, estimate, pc)})
-    return BatchResult(estimate, iters, e0, e1, wall, t_init, residual_stats(problem, values, session), problem)
+    return BatchResult(estimate, iters, e0, e1, wall, t_init, residual_stats(problem, values, session), problem,
+                       values)
 
 
 #: An estimated keypoint offset longer than this many prior σ is implausible (a warning names it).

@@ -83,7 +83,9 @@ class BatchCovariances:
     def __init__(self, result=None, *, problem=None, values: gtsam.Values | None = None, model=None):
         if result is not None:
             problem = result.problem
-            values = values if values is not None else optimized_values(problem, result.estimate)
+            if values is None:
+                values = result.values if getattr(result, "values", None) is not None else \
+                    optimized_values(problem, result.estimate)
         if problem is None or values is None:
             raise InputError("BatchCovariances needs a BatchResult, or problem= and values=")
         self.problem, self.values = problem, values
