@@ -348,8 +348,14 @@ def test_rerun_skips_done_retries_failed_and_reruns_changed_takes(serial, takes_
     assert [entries[f"take{s}"]["status"] for s in SEEDS] == ["skipped"] * 3
     assert entries["take0"]["metrics"] == _by_path(first.report)["take0"]["metrics"]
     shutil.rmtree(root / "corrupt")
+    # a batch stopped after a take's record but before its attempt markers were cleared: the
+    # re-run skips the take and removes the stale markers
+    stale = root / "take0" / "solve" / ".attempts"
+    stale.mkdir(parents=True, exist_ok=True)
+    (stale / "old-run.1.2.json").write_text("{}")
     assert cli.main(["batch", str(root), "--no-progress"]) == 0
     assert "3 skipped" in capsys.readouterr().out
+    assert not stale.exists()
 
     # one input file changed: only that take re-runs
     from trophies_graph import synth

@@ -218,6 +218,9 @@ def run_batch(root, *, jobs: int | None = None, scheduler: str | None = None, da
     engine = engine or make_engine(jobs, scheduler, dask_local)
     try:
         takes, entries, tasks = plan(root, overwrite)
+        for t, e in zip(takes, entries):
+            if e is not None and e["status"] == "skipped":
+                clear_markers(t.out_dir)  # left by a batch stopped after the take's record was written
         n_done = sum(e is not None and e["status"] == "skipped" for e in entries)
         n_failed = sum(e is not None and e["status"] == "failed" for e in entries)
         results: list[dict] = []
