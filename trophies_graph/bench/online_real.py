@@ -2,10 +2,10 @@
 
 Data and conventions of :mod:`trophies_graph.bench.real_pose2sim` (4 calibrated cameras, camera
 prior σ 0.02 rad / 5 cm, OpenPose BODY_25B, 100 frames, σ 3 px, Geman–McClure). The body is the
-built-in one with keypoint offsets (:class:`~trophies_graph.bench.real_pose2sim.KeypointOffsetBody`)
-estimated from the online warm-up's frames only (what a live stream has when it starts); the
-batch it is compared with is ``bench real-pose2sim``'s "cameras refined" (its offsets from the
-whole trial).
+built-in one with constant keypoint offsets (:class:`KeypointOffsetBody`) estimated from the
+online warm-up's frames only (what a live stream has when it starts); the batch it is compared
+with is ``bench real-pose2sim``'s "cameras refined" (its offsets estimated as shape entries over
+the whole trial).
 
 Figures (``real_`` keys): the median reprojection over the trial's observations (each frame's
 estimate as returned right after its update, with the cameras it was estimated with) with the
@@ -22,10 +22,12 @@ from __future__ import annotations
 import numpy as np
 
 from trophies_graph.body.builtin import BuiltinBody
+from trophies_graph.body.model import BodyModel, LinearBodyModel
 from trophies_graph.body.kinematics import forward_kinematics
 from trophies_graph.bench import real_pose2sim as rp
 from trophies_graph.camera import project
 from trophies_graph.config import ProblemConfig
+from trophies_graph.errors import InputError, check_array
 from trophies_graph.geometry import rotation_angle_deg
 from trophies_graph.init import initialize_people
 from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator
@@ -33,14 +35,92 @@ from trophies_graph.solvers.online import OnlineConfig, OnlineEstimator
 LOOP = 1000
 
 
+class KeypointOffsetBody(LinearBodyModel):
+    """A linear body model whose keypoints of ``layout`` are moved by per-keypoint offsets.
+
+    ``delta`` (K, 3) m, in the frame of the keypoint's joint (canonical orientation at rest:
+    +y up, +z forward, +x left). Keypoints the base model places as a weighted sum over several
+    joints (the built-in ``neck`` and ``mid_hip`` are midpoints of the shoulders / hips) are
+    re-attached rigidly to those joints' nearest common ancestor (``neck`` → ``spine3``), so an
+    offset does not swing with one arm. Joints, shape basis and every other keypoint are the
+    base model's. ``delta`` = 0 gives the base model's keypoints at rest.
+    """
+
+    def __init__(self, base: LinearBodyModel, layout: str, delta=None):
+        if not isinstance(base, LinearBodyModel) or type(base).keypoint_offsets is not BodyModel.keypoint_offsets:
+            raise InputError(f"KeypointOffsetBody: base model {getattr(base, 'name', base)!r} must be a "
+                             "LinearBodyModel with offsets linear in β (e.g. the built-in body)")
+        names = base.keypoints(layout).names
+        K = len(names)
+        delta = np.zeros((K, 3)) if delta is None else check_array(delta, f"keypoint offsets delta ({K}×3 m)", (K, 3))
+        self.base, self.layout, self.delta = base, layout, delta
+        self.name = f"{base.name}+offsets"
+        self.joint_names, self.parents, self.n_betas = base.joint_names, base.parents, base.n_betas
+        self.beta_names = getattr(base, "beta_names", ())
+        self.joints0, self.joint_dirs = base.joints0, base.joint_dirs
+        table = base.attachments()
+        idx = {n: i for i, n in enumerate(base.joint_names)}
+        for k, n in enumerate(names):
+            entries = table[n]
+            if len(entries) > 1:  # a blend: one rigid attachment at the common ancestor
+                j = self._common_ancestor([idx[e[0]] for e in entries])
+                p0 = sum(w * (base.joints0[idx[jn]] + o) for jn, w, o, _ in entries) - base.joints0[j]
+                d = sum(w * (base.joint_dirs[idx[jn]] + od) for jn, w, _, od in entries) - base.joint_dirs[j]
+                entries = [(base.joint_names[j], 1.0, p0, d)]
+            table[n] = [(jn, w, np.asarray(o, float) + delta[k], np.asarray(od, float)) for jn, w, o, od in entries]
+        self._table = table
+
+    def _common_ancestor(self, joints) -> int:
+        chains = []
+        for j in joints:
+            c = []
+            while j >= 0:
+                c.append(int(j))
+                j = int(self.parents[j])
+            chains.append(c)
+        common = set(chains[0]).intersection(*chains[1:])
+        return next(j for j in chains[0] if j in common)
+
+    def attachments(self):
+        return {k: [(j, w, o.copy(), d.copy()) for j, w, o, d in v] for k, v in self._table.items()}
+
+
+def estimate_keypoint_offsets(model: KeypointOffsetBody, w_T_root, theta, betas, points, *,
+                              min_frames: int = 10, max_offset: float = 0.10) -> np.ndarray:
+    """(K, 3) offsets (m, joint frame) to add to ``model.delta``: per keypoint the median over
+    frames of Rᵀ(X − p), X its triangulated position (``points`` (T, K, 3), NaN = none), p and R
+    the model keypoint and its joint's world rotation for the body (``w_T_root`` (T,4,4),
+    ``theta`` (T,69), ``betas``). Keypoints with fewer than ``min_frames`` points get 0; an
+    offset is shortened to ``max_offset`` m."""
+    kin = forward_kinematics(model, w_T_root, theta, betas, layout=model.layout)
+    rot = forward_kinematics(model, w_T_root, theta, betas).rotations       # (T, J, 3, 3)
+    km = model.keypoints(model.layout)
+    X = check_array(points, f"points (T×{km.n_keypoints}×3)", (len(kin.points), km.n_keypoints, 3), finite=False)
+    out = np.zeros((km.n_keypoints, 3))
+    for k in range(km.n_keypoints):
+        j = km.joint[km.kp == k]
+        ok = np.isfinite(X[:, k]).all(-1) & np.isfinite(kin.points[:, k]).all(-1)
+        if len(j) != 1 or ok.sum() < min_frames:
+            continue
+        local = np.einsum("tji,tj->ti", rot[ok, j[0]], X[ok, k] - kin.points[ok, k])
+        d = np.median(local, axis=0)
+        n = np.linalg.norm(d)
+        out[k] = d if n <= max_offset else d * (max_offset / n)
+    return out
+
+
+
+
 def warmup_body(session, calibration, frames: int):
-    """The keypoint-offset body with offsets from the first ``frames`` frames of ``session``."""
+    """The keypoint-offset body with offsets from the first ``frames`` frames of ``session``
+    (the initial fit's triangulated keypoints against the body's: what a live stream has when it
+    starts; the batch solve estimates its offsets as shape entries instead)."""
     base = BuiltinBody()
-    body = rp.KeypointOffsetBody(base, session.layout)
+    body = KeypointOffsetBody(base, session.layout)
     intr = [c.intrinsics for c in session.cameras]
     r = initialize_people(session.subset(frames=range(frames)), body, calibration.w_T_c, intr)[0]
-    return rp.KeypointOffsetBody(base, session.layout, rp.estimate_keypoint_offsets(body, r.w_T_root, r.theta,
-                                                                                      r.betas, r.points))
+    return KeypointOffsetBody(base, session.layout, estimate_keypoint_offsets(body, r.w_T_root, r.theta,
+                                                                              r.betas, r.points))
 
 
 def looped(n_frames: int, length: int) -> np.ndarray:

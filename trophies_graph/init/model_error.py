@@ -20,7 +20,8 @@ the offsets are estimated when, for some person, at least ``config.offset_fracti
 counted keypoints ask for one (the fractions measured on the body's own people and on others:
 docs/model_error.md); the people's triangulated frames are then refitted with the offsets,
 starting from δ̂.
-``config.displacements`` None follows the offsets; the noise model applies where offsets are
+``config.displacements`` None follows the offsets when the cameras are frozen (none with the cameras
+variables: keypoint motion and camera poses would explain the same pixels); the noise model applies where offsets are
 estimated without displacements. Also recorded: the ``gain``, the fraction of the fit's squared
 residual (clipped at ``CLIP``) the offsets explain. Units: metres, seconds.
 """
@@ -162,7 +163,9 @@ def plan_model_error(session, body, plain, people, config: ProblemConfig, metric
         people = [_refit(body, plain, p, d) for p, d in zip(people, guesses)]
     else:
         body = plain
-    disp = keep if config.displacements is None else bool(config.displacements)
+    # displacements only against a given calibration: with the cameras variables, per-frame keypoint
+    # motion and the camera poses explain the same pixels (the cameras then leave their prior)
+    disp = (keep and config.cameras == "frozen") if config.displacements is None else bool(config.displacements)
     plan = ModelErrorPlan(keep, disp, keep and not disp, config.model_sigma, config.displacement_tau, summary)
     return body, people, plan
 

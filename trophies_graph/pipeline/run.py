@@ -148,9 +148,9 @@ def _detector_options(options: RunOptions) -> dict:
     return opts
 
 
-def _selfcal_session(session, model, progress: bool):
+def _selfcal_session(session, model):
     """The session with the people's cameras (source ``selfcal``) and the self-calibration."""
-    sc = self_calibrate(session, model, progress=progress)
+    sc = self_calibrate(session, model)
     return calibrated_session(session, sc.w_T_c, source=SOURCE), sc
 
 
@@ -198,7 +198,7 @@ def run_detections(raw, calibration, out_dir, options: RunOptions | None = None,
     selfcal = None
     if opts.cameras_from_people:
         first, _ = st.run("associate (no camera poses)", associate_uncalibrated, raw)
-        _, selfcal = st.run("self_calibrate", _selfcal_session, first, model, False)
+        _, selfcal = st.run("self_calibrate", _selfcal_session, first, model)
         raw = dataclasses.replace(raw, cameras=_with_poses(raw.cameras, selfcal.w_T_c))
     elif opts.camera_sigma is not None:
         sr, stt = (float(x) for x in opts.camera_sigma)
