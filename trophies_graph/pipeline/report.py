@@ -34,11 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from trophies_graph.body.kinematics import forward_kinematics
-from trophies_graph.body.projection import project_body
 from trophies_graph.init.participants import mirror_permutation
 from trophies_graph.io.calibration import Calibration, match_cameras, read_calibration
 from trophies_graph.metrics import align_cameras, rotation_angle_deg
-from trophies_graph.pipeline.video import reprojection_errors
+from trophies_graph.pipeline.video import projected_keypoints, reprojection_errors
 from trophies_graph.session import apply_affine
 from trophies_graph.storage import atomic_path
 from trophies_graph.viz.plots import draw_cameras_and_bodies
@@ -94,7 +93,7 @@ def build_report(session, estimate, model, raw, people, *, wall_s: dict, selfcal
     byst = people.bystander_detections & eligible
     rest = eligible & ~byst
     good = np.zeros_like(rest)
-    proj = _projections(session, estimate, model)                             # (C, T, H, K, 2)
+    proj = projected_keypoints(session, estimate, model)                             # (C, T, H, K, 2)
     perm = mirror_permutation(session.layout)
     for c in range(C):
         for t in range(T):
@@ -171,19 +170,6 @@ def compare_cameras(estimate, calibration, names) -> dict:
             "sim3_scale": float(S.s)}
 
 
-def _projections(session, estimate, model) -> np.ndarray:
-    """(C, T, H, K, 2) the solved bodies' keypoints projected into every camera (NaN behind)."""
-    intr = [c.intrinsics for c in session.cameras]
-    out = np.full(session.uv.shape, np.nan)
-    for h, pid in enumerate(session.people):
-        p = estimate.person(pid)
-        bp = project_body(model, p.w_T_root, p.theta, p.betas, session.layout, intr, estimate.w_T_c[0],
-                          jacobians=False)
-        uv = np.transpose(bp.uv, (1, 0, 2, 3))
-        out[:, :, h] = np.where(np.transpose(bp.valid, (1, 0, 2))[..., None], uv, np.nan)
-    return out
-
-
 def _frame_to_show(people) -> int:
     """A frame with every participant seen by the most cameras (ties: the middle one)."""
     idx = people.association.index
@@ -220,6 +206,7 @@ def report_figure(path, session, estimate, model, raw, people, frame: int | None
     t = _frame_to_show(people) if frame is None else int(frame)
     intr = [c.intrinsics for c in session.cameras]
     w_T_c = np.asarray(estimate.w_T_c[0])
+    proj = projected_keypoints(session, estimate, model)                     # (C, T, H, K, 2)
     fig = plt.figure(figsize=(3.2 * C + 6, 7.5))
     grid = fig.add_gridspec(1, C + 2)
     for c in range(C):
@@ -236,10 +223,7 @@ def report_figure(path, session, estimate, model, raw, people, frame: int | None
             col = COLOURS[h % len(COLOURS)]
             det = session.uv[c, t, h][session.conf[c, t, h] >= MIN_CONFIDENCE]
             ax.scatter(det[:, 0], det[:, 1], s=14, facecolors="none", edgecolors=col, lw=1.0)
-            p = estimate.person(pid)
-            bp = project_body(model, p.w_T_root[t:t + 1], p.theta[t:t + 1], p.betas, session.layout, intr, w_T_c,
-                              jacobians=False)
-            uv = bp.uv[0, c][bp.valid[0, c]]
+            uv = proj[c, t, h][np.isfinite(proj[c, t, h]).all(-1)]
             ax.scatter(uv[:, 0], uv[:, 1], s=14, marker="x", color=col, lw=1.0,
                        label=f"{pid}" if c == 0 else None)
         for b in people.bystanders:

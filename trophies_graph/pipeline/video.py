@@ -34,15 +34,14 @@ __all__ = ["CALIBRATION_SOURCE", "REPROJ_MIN_CONFIDENCE", "reprojection_errors",
 CALIBRATION_SOURCE = "calibration"
 
 
-def reprojection_errors(session, estimate, model) -> np.ndarray:
-    """(C, T, H, K) pixel distance between ``session``'s detections and ``estimate``'s keypoints
-    (layout of the session: the person track's own ``keypoints`` when it carries them, else the
-    body's) projected through the estimate's cameras; NaN where no detection or the keypoint is
-    behind the camera. Static cameras only."""
+def projected_keypoints(session, estimate, model) -> np.ndarray:
+    """(C, T, H, K, 2) ``estimate``'s keypoints of ``session``'s layout in every camera (the person
+    track's own ``keypoints`` when it carries them — keypoint offsets and displacements included —,
+    else the body's), through the estimate's static cameras; NaN behind a camera."""
     if not np.all(estimate.camera_static):
         raise InputError("reprojection_errors: only static cameras")
     intr = [c.intrinsics for c in session.cameras]
-    err = np.full(session.conf.shape, np.nan)
+    out = np.full(session.uv.shape, np.nan)
     for h, pid in enumerate(session.people):
         p = estimate.person(pid)
         if p.keypoints is not None and p.keypoints.shape[1] == session.n_keypoints:
@@ -55,9 +54,14 @@ def reprojection_errors(session, estimate, model) -> np.ndarray:
                               jacobians=False)
             uv = np.transpose(bp.uv, (1, 0, 2, 3))              # (C, T, K, 2)
             valid = np.transpose(bp.valid, (1, 0, 2))
-        e = np.linalg.norm(uv - session.uv[:, :, h], axis=-1)
-        err[:, :, h] = np.where(valid, e, np.nan)
-    return err
+        out[:, :, h] = np.where(valid[..., None], uv, np.nan)
+    return out
+
+
+def reprojection_errors(session, estimate, model) -> np.ndarray:
+    """(C, T, H, K) pixel distance between ``session``'s detections and :func:`projected_keypoints`;
+    NaN where no detection or the keypoint is behind the camera. Static cameras only."""
+    return np.linalg.norm(projected_keypoints(session, estimate, model) - session.uv, axis=-1)
 
 
 def run_video_pipeline(videos, calibration, frames=None, *, detector="mediapipe", fit: str = "letterbox",
