@@ -291,3 +291,24 @@ def test_openpose_detections_given(tmp_path):
     assert REPORT_KEYS <= set(rep) and rep["people"] == ["p0", "p1"]
     assert all(p["coverage"] == 1.0 for p in rep["per_person"].values())
     assert json.loads((tmp_path / "o" / "report.json").read_text())["people"] == ["p0", "p1"]
+
+
+def test_cameras_from_people_on_the_real_trial(tmp_path):
+    """``cameras_from_people``: the real balancing trial's OpenPose detections through the stages
+    after detection with only the calibration's intrinsics — the cameras self-calibrated from the
+    person, compared with ``Calib_scene.toml`` after Sim(3) in the report (measured here 1.17°,
+    6.6 cm; the bound is the target of ``bench real-multiperson``'s cameras-from-people row)."""
+    from trophies_graph.detect.frontend import raw_from_openpose
+    from trophies_graph.io import read_openpose_folders
+    from trophies_graph.pipeline.run import RunOptions, run_detections
+
+    demo = Path(__file__).parent / "data" / "pose2sim_demo"
+    pose = demo / "S00_P00_SingleParticipant" / "S00_P00_T01_BalancingTrial" / "pose"
+    calib = demo / "calibration" / "Calib_scene.toml"
+    dets = read_openpose_folders(sorted(pose.glob("cam0*_json")), "body25b")
+    raw = raw_from_openpose(dets, calib, fps=60.0)
+    rep = run_detections(raw, calib, tmp_path / "o", RunOptions(progress=False, figure=False, cameras_from_people=True))
+    assert rep["people"] == ["p0"] and rep["per_person"]["p0"]["coverage"] > 0.9
+    sc = rep["selfcal"]
+    assert sc["max_rotation_err_deg"] < 3.0 and sc["max_centre_err_cm"] < 10.0, sc
+    assert all(v < 15.0 for v in rep["per_person"]["p0"]["per_camera_px"].values())
