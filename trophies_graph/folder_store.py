@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from trophies_graph.errors import InputError, SessionFieldError
-from trophies_graph.storage import default_mode, fsync_dir, load_npz, save_npz, temp_is_stale, temp_prefix
+from trophies_graph.storage import default_mode, fsync_dir, load_npz, save_npz, stale_entries, temp_prefix
 
 
 def _shape_str(shape) -> str:
@@ -184,15 +184,9 @@ def remove_stale_folders(folder) -> list[Path]:
     folder = Path(folder)
     pattern = re.compile(rf"\.{re.escape(folder.name)}\.(?:tmp|old)-([A-Za-z0-9_-]+)-(\d+)\.[A-Za-z0-9_]+")
     removed = []
-    try:
-        entries = list(os.scandir(folder.parent))
-    except OSError:
-        return removed
-    for e in entries:
-        m = pattern.fullmatch(e.name)
-        if m and e.is_dir(follow_symlinks=False) and temp_is_stale(e, m.group(1), int(m.group(2))):
-            shutil.rmtree(e.path, ignore_errors=True)
-            removed.append(Path(e.path))
+    for e in stale_entries(folder.parent, pattern, folders=True):
+        shutil.rmtree(e.path, ignore_errors=True)
+        removed.append(Path(e.path))
     return removed
 
 

@@ -108,17 +108,27 @@ def remove_stale_temps(path, *, suffix: str = ".tmp", stem: str | None = None) -
     name = path.name if stem is None else stem
     pattern = re.compile(rf"\.{re.escape(name)}\.([A-Za-z0-9_-]+)-(\d+)\.[A-Za-z0-9_]+{re.escape(suffix)}")
     removed = []
+    for e in stale_entries(path.parent, pattern, folders=False):
+        with contextlib.suppress(OSError):
+            os.unlink(e.path)
+            removed.append(Path(e.path))
+    return removed
+
+
+def stale_entries(directory, pattern: re.Pattern, folders: bool) -> list[os.DirEntry]:
+    """The entries of ``directory`` (files, or with ``folders`` folders) whose names match
+    ``pattern`` (groups 1, 2: the writer's host and pid) and that :func:`temp_is_stale` calls left
+    over; [] when the directory cannot be read."""
     try:
-        entries = list(os.scandir(path.parent))
+        entries = list(os.scandir(directory))
     except OSError:
-        return removed
+        return []
+    out = []
     for e in entries:
         m = pattern.fullmatch(e.name)
-        if m and not e.is_dir(follow_symlinks=False) and temp_is_stale(e, m.group(1), int(m.group(2))):
-            with contextlib.suppress(OSError):
-                os.unlink(e.path)
-                removed.append(Path(e.path))
-    return removed
+        if m and e.is_dir(follow_symlinks=False) == folders and temp_is_stale(e, m.group(1), int(m.group(2))):
+            out.append(e)
+    return out
 
 
 def _finish(tmp: str | Path, path: Path) -> None:
